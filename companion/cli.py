@@ -1,0 +1,60 @@
+"""The ``hippo`` command line: one subcommand per job of the stack."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+# benchmark name -> module implementing add_arguments(parser) and run(args) -> dict
+BENCHMARKS = {
+    "primitive": "companion.bench.primitive",
+}
+
+
+def _print_figures(figures: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(figures, sort_keys=True))
+        return
+    width = max(len(k) for k in figures)
+    for key, value in figures.items():
+        text = f"{value:,.1f}" if isinstance(value, float) else str(value)
+        print(f"{key:<{width}}  {text}")
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    bench = sub.add_parser("bench", help="measure the speed of the numerical core")
+    names = bench.add_subparsers(dest="benchmark", required=True, metavar="NAME")
+    for name, module_name in BENCHMARKS.items():
+        module = importlib.import_module(module_name)
+        p = names.add_parser(name, help=(module.__doc__ or "").strip().splitlines()[0])
+        module.add_arguments(p)
+        p.add_argument("--json", action="store_true", help="print one JSON object")
+        p.set_defaults(func=lambda a, m=module: _print_figures(m.run(a), a.json))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hippo", description="Agile ring catching for the HippoCampus micro AUV"
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_bench(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result = args.func(args)
+    except ValueError as exc:  # includes ConfigError: a clear message, no traceback
+        print(f"hippo: error: {exc}", file=sys.stderr)
+        return 2
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
