@@ -83,11 +83,7 @@ def axis_cost(
     g = np.asarray(gamma, dtype=np.float64)
     T = np.asarray(duration, dtype=np.float64)
     return (
-        g * g
-        + b * g * T
-        + (b * b + a * g) * T * T / 3.0
-        + a * b * T**3 / 4.0
-        + a * a * T**4 / 20.0
+        g * g + b * g * T + (b * b + a * g) * T * T / 3.0 + a * b * T**3 / 4.0 + a * a * T**4 / 20.0
     )
 
 

@@ -200,7 +200,9 @@ DUECKER_HIPPOCAMPUS = VehicleParams(
         (0.0, 0.055, 0.055),
     ),
 )
-"""Older vehicle (m = 1.47 kg, thrusters 0.055 m off the x axis in y and z); only as a model-mismatch case for the simulator.
+"""Older vehicle (m = 1.47 kg, thrusters 0.055 m off the x axis in y and z).
+
+Only as a model-mismatch case for the simulator.
 
 Only the values DESIGN.md gives differ from hippo3; the rest is hippo3. A simulator run with
 this vehicle while the companion plans with :data:`HIPPO3` is a deliberate mismatch.
