@@ -60,9 +60,13 @@ def axis_coefficients(
     """
     T = np.asarray(duration, dtype=np.float64)
     case_arr = np.asarray(case)
-    x = np.stack(np.broadcast_arrays(dp, dv * T, da * T * T), axis=-1)  # (..., 3)
-    if case_arr.ndim == 0 or np.all(case_arr == case_arr.flat[0]):
-        gains = _GAINS[int(case_arr.flat[0])]
+    dv_a = np.asarray(dv, dtype=np.float64)
+    da_a = np.asarray(da, dtype=np.float64)
+    x = np.stack(
+        np.broadcast_arrays(np.asarray(dp, dtype=np.float64), dv_a * T, da_a * T * T), axis=-1
+    )  # (..., 3)
+    if case_arr.size == 0 or np.all(case_arr == case_arr.flat[0]):
+        gains = _GAINS[int(case_arr.flat[0]) if case_arr.size else _ALL_FIXED]
         scaled = x @ gains.T  # (..., 3)
     else:
         scaled = np.einsum("...ij,...j->...i", _GAINS[case_arr], x)

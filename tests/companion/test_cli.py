@@ -1,0 +1,44 @@
+"""The ``hippo`` command line: benchmark output format and error handling."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from companion.cli import main
+
+
+def test_bench_primitive_json_prints_one_object(capsys):
+    assert main(["bench", "primitive", "--n", "300", "--repeats", "2", "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1
+    figures = json.loads(out[0])
+    assert figures["benchmark"] == "primitive"
+    assert figures["batch"] == 300
+    for key in ("generate_ns", "generate_free_accel_ns", "generate_mixed_ns"):
+        assert figures[key] > 0.0
+    assert figures["candidates_per_second"] == pytest.approx(1e9 / figures["generate_ns"])
+    assert figures["numpy"]
+
+
+def test_bench_primitive_text(capsys):
+    assert main(["bench", "primitive", "--n", "50", "--repeats", "1"]) == 0
+    assert "generate_ns" in capsys.readouterr().out
+
+
+def test_bad_argument_is_a_clear_error(capsys):
+    assert main(["bench", "primitive", "--n", "0"]) == 2
+    assert "--n must be >= 1" in capsys.readouterr().err
+
+
+def test_companion_import_does_not_pull_in_the_simulator():
+    code = (
+        "import sys, companion.cli, companion.primitive, companion.vehicle, companion.config;"
+        "companion.cli.build_parser();"
+        "bad = [m for m in sys.modules if m == 'sitl' or m.startswith('sitl.')];"
+        "assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
