@@ -17,8 +17,9 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# the main job; until the closed-loop SITL + companion demo exists it runs the benchmarks
 demo: $(STAMP)
-	$(BIN)/hippo demo
+	$(BIN)/hippo bench primitive
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
