@@ -45,6 +45,37 @@ _GAINS.setflags(write=False)
 _ALL_FIXED = 0b111
 
 
+def _combine(weights: FloatArray, x: tuple[FloatArray, FloatArray, FloatArray]) -> FloatArray:
+    """Σ_i weights[i]·x[i] with scalar weights, skipping zero weights."""
+    out: FloatArray | None = None
+    for w, xi in zip(weights, x):
+        if w != 0.0:
+            term = xi * w
+            out = term if out is None else out + term
+    return np.zeros_like(x[0]) if out is None else out
+
+
+def _scaled_coefficients(
+    dp: ArrayLike, dv: ArrayLike, da: ArrayLike, duration: ArrayLike, case: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(α T⁵, β T⁴, γ T³) [m] of one axis: the dimensionless gains applied to (Δp, TΔv, T²Δa)."""
+    T = np.asarray(duration, dtype=np.float64)
+    x0, x1, x2 = np.broadcast_arrays(
+        np.asarray(dp, dtype=np.float64),
+        np.asarray(dv, dtype=np.float64) * T,
+        np.asarray(da, dtype=np.float64) * (T * T),
+    )
+    x = (x0, x1, x2)
+    case_arr = np.asarray(case)
+    if case_arr.size == 0 or np.all(case_arr == case_arr.flat[0]):
+        gains = _GAINS[int(case_arr.flat[0]) if case_arr.size else _ALL_FIXED]
+        a, b, g = (_combine(gains[r], x) for r in range(3))
+    else:
+        G = _GAINS[case_arr]  # (..., 3, 3)
+        a, b, g = (G[..., r, 0] * x0 + G[..., r, 1] * x1 + G[..., r, 2] * x2 for r in range(3))
+    return a, b, g
+
+
 def axis_coefficients(
     dp: ArrayLike,
     dv: ArrayLike,
@@ -59,23 +90,15 @@ def axis_coefficients(
     ``case`` (see ``_GAINS``) broadcast elementwise. No validation: callers validate.
     """
     T = np.asarray(duration, dtype=np.float64)
-    case_arr = np.asarray(case)
-    dv_a = np.asarray(dv, dtype=np.float64)
-    da_a = np.asarray(da, dtype=np.float64)
-    x = np.stack(
-        np.broadcast_arrays(np.asarray(dp, dtype=np.float64), dv_a * T, da_a * T * T), axis=-1
-    )  # (..., 3)
-    if case_arr.size == 0 or np.all(case_arr == case_arr.flat[0]):
-        gains = _GAINS[int(case_arr.flat[0]) if case_arr.size else _ALL_FIXED]
-        scaled = x @ gains.T  # (..., 3)
-    else:
-        scaled = np.einsum("...ij,...j->...i", _GAINS[case_arr], x)
-    T2 = T * T
-    T3 = T2 * T
-    alpha = scaled[..., 0] / (T3 * T2)
-    beta = scaled[..., 1] / (T2 * T2)
-    gamma = scaled[..., 2] / T3
-    return alpha, beta, gamma
+    a, b, g = _scaled_coefficients(dp, dv, da, T, case)
+    inv_t = 1.0 / T
+    inv_t3 = inv_t * inv_t * inv_t
+    return a * (inv_t3 * inv_t * inv_t), b * (inv_t3 * inv_t), g * inv_t3
+
+
+def _scaled_cost(a: FloatArray, b: FloatArray, g: FloatArray) -> FloatArray:
+    """J·T⁶ from the scaled coefficients (A, B, G) = (α T⁵, β T⁴, γ T³) [m²]."""
+    return g * g + b * g + (b * b + a * g) / 3.0 + a * b / 4.0 + a * a / 20.0
 
 
 def axis_cost(
@@ -86,8 +109,13 @@ def axis_cost(
     b = np.asarray(beta, dtype=np.float64)
     g = np.asarray(gamma, dtype=np.float64)
     T = np.asarray(duration, dtype=np.float64)
+    T2 = T * T
     return (
-        g * g + b * g * T + (b * b + a * g) * T * T / 3.0 + a * b * T**3 / 4.0 + a * a * T**4 / 20.0
+        g * g
+        + b * g * T
+        + (b * b + a * g) * T2 / 3.0
+        + a * b * T2 * T / 4.0
+        + a * a * T2 * T2 / 20.0
     )
 
 
@@ -256,8 +284,11 @@ def generate(
         dp = np.where(fixed_p, PF - P0 - V0 * Tc - 0.5 * A0 * Tc * Tc, 0.0)
         dv = np.where(fixed_v, VF - V0 - A0 * Tc, 0.0)
         da = np.where(fixed_a, AF - A0, 0.0)
-    alpha, beta, gamma = axis_coefficients(dp, dv, da, Tc, case)
-    cost = axis_cost(alpha, beta, gamma, Tc).sum(axis=1)
+    A, B, G = _scaled_coefficients(dp, dv, da, Tc, case)
+    inv_t = 1.0 / Tc
+    inv_t3 = inv_t * inv_t * inv_t
+    alpha, beta, gamma = A * (inv_t3 * inv_t * inv_t), B * (inv_t3 * inv_t), G * inv_t3
+    cost = _scaled_cost(A, B, G).sum(axis=1) * (inv_t3 * inv_t3)[:, 0]
     out = Primitive(
         p0=np.array(P0),
         v0=np.array(V0),
