@@ -9,6 +9,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from companion import __version__
+
 # benchmark name -> module implementing add_arguments(parser) and run(args) -> dict
 BENCHMARKS = {
     "primitive": "companion.bench.primitive",
@@ -36,12 +38,36 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
         p.set_defaults(func=lambda a, m=module: _print_figures(m.run(a), a.json))
 
 
+def _config_command(args: argparse.Namespace) -> int:
+    from companion.config import load_config
+
+    if args.action == "check" and args.file is None:
+        raise ValueError("config check needs a FILE")
+    config = load_config(args.file)
+    if args.action == "show":
+        print(config.to_toml(), end="")
+    else:
+        print(f"{args.file}: OK")
+    return 0
+
+
+def _add_config(sub: argparse._SubParsersAction) -> None:
+    cfg = sub.add_parser("config", help="validate or print the companion configuration")
+    cfg.add_argument(
+        "action", choices=["check", "show"], help="check FILE, or show the effective config"
+    )
+    cfg.add_argument("file", nargs="?", default=None, help="TOML file (show: defaults if omitted)")
+    cfg.set_defaults(func=_config_command)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hippo", description="Agile ring catching for the HippoCampus micro AUV"
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_bench(sub)
+    _add_config(sub)
     return parser
 
 

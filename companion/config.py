@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion.environment import Environment
 from companion.params import ConfigError, load_toml, section_from_mapping, section_to_mapping
+from companion.toml_writer import dumps
 from companion.vehicle import VehicleParams
 
 
@@ -22,6 +24,9 @@ class CompanionConfig:
     """All sections of the companion configuration."""
 
     vehicle: VehicleParams = field(default_factory=VehicleParams)
+    """``[vehicle]``: physical parameters (defaults: hippo3)."""
+    environment: Environment = field(default_factory=Environment)
+    """``[environment]``: tank, extra half-space limits, obstacles (world NED)."""
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any]) -> CompanionConfig:
@@ -41,3 +46,12 @@ class CompanionConfig:
     def to_mapping(self) -> dict[str, Any]:
         """Plain nested dict of every value (the effective configuration, for logs)."""
         return section_to_mapping(self)
+
+    def to_toml(self) -> str:
+        """The effective configuration as a TOML document (loads back to an equal config)."""
+        return dumps(self.to_mapping())
+
+
+def load_config(path: str | Path | None) -> CompanionConfig:
+    """The configuration in ``path``, or the defaults when ``path`` is None."""
+    return CompanionConfig() if path is None else CompanionConfig.from_toml(path)

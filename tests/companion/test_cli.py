@@ -42,3 +42,21 @@ def test_companion_import_does_not_pull_in_the_simulator():
         "assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_config_show_round_trips_and_check_reports_typos(tmp_path, capsys):
+    from companion.config import CompanionConfig
+
+    assert main(["config", "show"]) == 0
+    shown = capsys.readouterr().out
+    path = tmp_path / "effective.toml"
+    path.write_text(shown)
+    assert CompanionConfig.from_toml(path) == CompanionConfig()
+    assert main(["config", "check", str(path)]) == 0
+    assert "OK" in capsys.readouterr().out
+
+    path.write_text("[environment.tank]\nupper = [2.0, 4.0]\n")
+    assert main(["config", "check", str(path)]) == 2
+    assert "environment.tank.upper must have 3 elements" in capsys.readouterr().err
+    assert main(["config", "check"]) == 2
+    assert "needs a FILE" in capsys.readouterr().err
