@@ -127,7 +127,10 @@ def encode(detection: RingDetection) -> bytes:
 def _number(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise DetectionFormatError(RejectReason.BAD_TYPE, f"{name} must be a number")
-    f = float(value)
+    try:
+        f = float(value)
+    except OverflowError:  # a JSON integer literal beyond the float range
+        raise DetectionFormatError(RejectReason.OUT_OF_RANGE, f"{name} is too large") from None
     if not math.isfinite(f):
         raise DetectionFormatError(RejectReason.NOT_FINITE, f"{name} is not finite")
     return f
