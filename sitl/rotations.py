@@ -1,0 +1,170 @@
+"""Unit quaternions and rotation matrices (w, x, y, z; body FRD → world NED), batched.
+
+A quaternion ``q`` maps body vectors to world vectors: ``v_world = R(q) v_body``. Every function
+accepts a single quaternion (4,) or a batch (N, 4) (any leading shape) and returns matching
+shapes. Euler angles appear only in :func:`quat_from_euler`, a convenience for tests and
+scenario files (an edge), never inside the simulator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def normalize(q: ArrayLike) -> FloatArray:
+    """``q / |q|`` (the sign of q is kept); raises ValueError for zero or non-finite q. (..., 4)."""
+    a = np.asarray(q, dtype=np.float64)
+    norm = np.linalg.norm(a, axis=-1, keepdims=True)
+    if np.any(norm < 1e-12) or not np.all(np.isfinite(a)):
+        raise ValueError(f"quaternion must be finite and non-zero, got {a!r}")
+    return a / norm
+
+
+def multiply(p: ArrayLike, q: ArrayLike) -> FloatArray:
+    """Hamilton product ``p ⊗ q`` (apply q first, then p). (..., 4)."""
+    a = np.asarray(p, dtype=np.float64)
+    b = np.asarray(q, dtype=np.float64)
+    pw, px, py, pz = np.moveaxis(a, -1, 0)
+    qw, qx, qy, qz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        (
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ),
+        axis=-1,
+    )
+
+
+def conjugate(q: ArrayLike) -> FloatArray:
+    """Inverse of a unit quaternion. (..., 4)."""
+    a = np.array(q, dtype=np.float64)
+    a[..., 1:] *= -1.0
+    return a
+
+
+def to_rotation_matrix(q: ArrayLike) -> FloatArray:
+    """Rotation matrix R (body → world) of a unit quaternion. (..., 3, 3)."""
+    a = np.asarray(q, dtype=np.float64)
+    w, x, y, z = np.moveaxis(a, -1, 0)
+    r = np.empty((*a.shape[:-1], 3, 3))
+    r[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    r[..., 0, 1] = 2.0 * (x * y - w * z)
+    r[..., 0, 2] = 2.0 * (x * z + w * y)
+    r[..., 1, 0] = 2.0 * (x * y + w * z)
+    r[..., 1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    r[..., 1, 2] = 2.0 * (y * z - w * x)
+    r[..., 2, 0] = 2.0 * (x * z - w * y)
+    r[..., 2, 1] = 2.0 * (y * z + w * x)
+    r[..., 2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    return r
+
+
+def from_rotation_matrix(r: ArrayLike) -> FloatArray:
+    """Unit quaternion (w ≥ 0) of a rotation matrix (Shepperd's method, stable). (..., 4)."""
+    m = np.asarray(r, dtype=np.float64)
+    batch = m.shape[:-2]
+    m = m.reshape(-1, 3, 3)
+    tr = np.trace(m, axis1=1, axis2=2)
+    diag = np.stack((tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]), axis=1)  # (N, 4)
+    k = np.argmax(diag, axis=1)
+    q = np.empty((m.shape[0], 4))
+    for case in range(4):  # four formula branches, each vectorised over its rows
+        sel = k == case
+        if not np.any(sel):
+            continue
+        s = m[sel]
+        if case == 0:
+            t = np.sqrt(1.0 + tr[sel]) * 2.0
+            q[sel] = np.stack(
+                (
+                    0.25 * t,
+                    (s[:, 2, 1] - s[:, 1, 2]) / t,
+                    (s[:, 0, 2] - s[:, 2, 0]) / t,
+                    (s[:, 1, 0] - s[:, 0, 1]) / t,
+                ),
+                axis=1,
+            )
+        elif case == 1:
+            t = np.sqrt(1.0 + s[:, 0, 0] - s[:, 1, 1] - s[:, 2, 2]) * 2.0
+            q[sel] = np.stack(
+                (
+                    (s[:, 2, 1] - s[:, 1, 2]) / t,
+                    0.25 * t,
+                    (s[:, 0, 1] + s[:, 1, 0]) / t,
+                    (s[:, 0, 2] + s[:, 2, 0]) / t,
+                ),
+                axis=1,
+            )
+        elif case == 2:
+            t = np.sqrt(1.0 + s[:, 1, 1] - s[:, 0, 0] - s[:, 2, 2]) * 2.0
+            q[sel] = np.stack(
+                (
+                    (s[:, 0, 2] - s[:, 2, 0]) / t,
+                    (s[:, 0, 1] + s[:, 1, 0]) / t,
+                    0.25 * t,
+                    (s[:, 1, 2] + s[:, 2, 1]) / t,
+                ),
+                axis=1,
+            )
+        else:
+            t = np.sqrt(1.0 + s[:, 2, 2] - s[:, 0, 0] - s[:, 1, 1]) * 2.0
+            q[sel] = np.stack(
+                (
+                    (s[:, 1, 0] - s[:, 0, 1]) / t,
+                    (s[:, 0, 2] + s[:, 2, 0]) / t,
+                    (s[:, 1, 2] + s[:, 2, 1]) / t,
+                    0.25 * t,
+                ),
+                axis=1,
+            )
+    q = np.where(q[:, :1] < 0.0, -q, q)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return q.reshape(*batch, 4)
+
+
+def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> FloatArray:
+    """Quaternion of a rotation by ``angle`` [rad] about ``axis`` (normalised here). (..., 4)."""
+    ax = np.asarray(axis, dtype=np.float64)
+    norm = np.linalg.norm(ax, axis=-1, keepdims=True)
+    if np.any(norm < 1e-12):
+        raise ValueError("rotation axis must be non-zero")
+    half = 0.5 * np.asarray(angle, dtype=np.float64)[..., None]
+    return np.concatenate((np.cos(half), np.sin(half) * ax / norm), axis=-1)
+
+
+def rotation_angle(q: ArrayLike) -> FloatArray:
+    """Angle [rad] in [0, π] of the rotation a unit quaternion describes. (...,)."""
+    a = np.asarray(q, dtype=np.float64)
+    vec = np.linalg.norm(a[..., 1:], axis=-1)
+    return 2.0 * np.arctan2(vec, np.abs(a[..., 0]))
+
+
+def angle_between(p: ArrayLike, q: ArrayLike) -> FloatArray:
+    """Angle [rad] in [0, π] of the rotation from attitude ``p`` to attitude ``q``. (...,)."""
+    return rotation_angle(multiply(conjugate(p), q))
+
+
+def rotate(q: ArrayLike, v: ArrayLike) -> FloatArray:
+    """``R(q) v``: a body vector expressed in the world frame. (..., 3)."""
+    r = to_rotation_matrix(q)
+    return np.einsum("...ij,...j->...i", r, np.asarray(v, dtype=np.float64))
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> FloatArray:
+    """Quaternion of ZYX Euler angles [rad] (yaw, then pitch, then roll). Edge use only. (4,)."""
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.array(
+        (
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        )
+    )
