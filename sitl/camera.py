@@ -102,6 +102,7 @@ class Visibility(enum.Enum):
     OUT_OF_RANGE = "out_of_range"
     EDGE_ON = "edge_on"
     DROPPED = "dropped"
+    NO_RING = "no_ring"
 
 
 _COVARIANCE_FLOOR = 1e-8
@@ -196,8 +197,17 @@ def parse_detection_url(url: str) -> tuple[str, int]:
     return host, port
 
 
-RingPose = Callable[[Any, float], tuple[FloatArray, FloatArray]]
-"""(world, t) -> (ring centre (3,) NED [m], ring axis (3,) NED) at vehicle time t [s]."""
+RingPoseFn = Callable[[Any, float], tuple[FloatArray, FloatArray] | None]
+"""(world, t) -> (ring centre (3,) NED [m], ring axis (3,) NED) at vehicle time t [s], or None
+when there is no ring."""
+
+
+def world_ring_pose(world: Any, t: float) -> tuple[FloatArray, FloatArray] | None:
+    """Ring pose from a :class:`sitl.world.World` (``world.ring(t)``), None without a ring."""
+    pose = world.ring(t)
+    if pose is None:
+        return None
+    return np.asarray(pose.center, dtype=np.float64), np.asarray(pose.normal, dtype=np.float64)
 
 
 @dataclass
@@ -227,8 +237,8 @@ class SimulatedCamera:
         self,
         params: CameraParams,
         destination: tuple[str, int],
-        ring_pose: RingPose,
         clock_origin: float,
+        ring_pose: RingPoseFn = world_ring_pose,
     ) -> None:
         self.params = params
         self._destination = destination
@@ -272,9 +282,13 @@ class SimulatedCamera:
         camera_position = np.asarray(state.position) + rotation @ np.array(
             self.params.mount_position
         )
-        ring_position, ring_normal = self._ring_pose(world, time)
-        obs = observe(self.params, camera_position, rotation, ring_position, ring_normal, self._rng)
+        pose = self._ring_pose(world, time)
         self.counters.frames += 1
+        if pose is None:
+            self.counters.count(Visibility.NO_RING)
+            return
+        ring_position, ring_normal = pose
+        obs = observe(self.params, camera_position, rotation, ring_position, ring_normal, self._rng)
         self.counters.count(obs.visibility)
         if obs.position is None or obs.normal is None:
             return
