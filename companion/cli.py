@@ -60,6 +60,36 @@ def _add_config(sub: argparse._SubParsersAction) -> None:
     cfg.set_defaults(func=_config_command)
 
 
+def _add_params(sub: argparse._SubParsersAction) -> None:
+    from companion import params_tool
+
+    p = sub.add_parser("params", help="apply or check a PX4 .params file through MAVSDK")
+    params_tool.add_arguments(p)
+    p.set_defaults(func=params_tool.run)
+
+
+def _sitl_command(args: argparse.Namespace) -> int:
+    from sitl.runner import run  # lazy: importing companion never imports sitl
+
+    return run(args)
+
+
+def _add_sitl(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sitl", help="run the SITL stand-in (simulated PX4 HippoCampus)")
+    p.add_argument("--scenario", default="default", help="scenario NAME or TOML FILE")
+    p.add_argument(
+        "--mavlink", default="udpout://127.0.0.1:14540", help="udpout://HOST:PORT or udpin://"
+    )
+    p.add_argument(
+        "--detections", default=None, help="udp://HOST:PORT for ring detections (off if omitted)"
+    )
+    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--params", default=None, help="PX4 .params file (default: px4_params/)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--quiet", action="store_true", help="no status lines")
+    p.set_defaults(func=_sitl_command)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hippo", description="Agile ring catching for the HippoCampus micro AUV"
@@ -68,6 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_bench(sub)
     _add_config(sub)
+    _add_params(sub)
+    _add_sitl(sub)
     return parser
 
 

@@ -1,0 +1,237 @@
+"""``hippo sitl``: the stand-in assembled and run — simulation, PX4-like MAVLink endpoint, camera.
+
+:func:`create_stand_in` builds the pieces (also used by tests and the demo):
+
+- :class:`sitl.sim.Simulation` for the scenario (tank, ring motion, obstacles, start state),
+  its attitude controller fed with the *live* PX4 parameters (UUV_* gains: a PARAM_SET takes
+  effect at the next control step; invalid values are refused and keep the old value);
+- :class:`sitl.mavlink_vehicle.MavlinkVehicle` serving the parameters of ``px4_params/``;
+- optionally :class:`sitl.camera.SimulatedCamera` sending ring detections to a UDP address,
+  stamped on the wall clock (``time.time()`` at start + vehicle time).
+
+:func:`run` is the command: it prints one status line a second and stops cleanly on Ctrl-C,
+SIGTERM or after ``--duration`` seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+from types import FrameType
+from typing import Any, TextIO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.params import ConfigError
+from sitl.attitude_control import PX4_NAMES, AttitudeGains
+from sitl.camera import CameraParams, SimulatedCamera, parse_detection_url
+from sitl.mavlink_vehicle import MavlinkVehicle, MavlinkVehicleConfig
+from sitl.param_table import ParamTable, load_param_table
+from sitl.scenario import Scenario, load_scenario
+from sitl.sim import AttitudeSetpoint, Simulation
+
+DEFAULT_PARAM_FILE = Path(__file__).resolve().parent.parent / "px4_params" / "hippocampus.params"
+"""The HippoCampus parameter set the stand-in serves by default."""
+
+
+def gains_from_params(table: ParamTable) -> AttitudeGains:
+    """AttitudeGains from the UUV_* parameters (absent ones keep PX4's defaults)."""
+    values = {
+        f.name: table.value(PX4_NAMES[f.name], float(getattr(AttitudeGains, f.name)))
+        for f in fields(AttitudeGains)
+    }
+    return AttitudeGains(**values)
+
+
+def make_setpoint(
+    quaternion: NDArray[np.float64],
+    thrust_body: NDArray[np.float64],
+    body_rates: NDArray[np.float64] | None,
+) -> AttitudeSetpoint:
+    """The simulation's setpoint from the commander's attitude, thrust and rates."""
+    return AttitudeSetpoint(quaternion=quaternion, thrust_body=thrust_body, body_rates=body_rates)
+
+
+@dataclass
+class StandIn:
+    """A running (after :meth:`start`) simulated PX4 HippoCampus."""
+
+    simulation: Simulation
+    vehicle: MavlinkVehicle
+    camera: SimulatedCamera | None
+
+    def start(self) -> None:
+        """Start the vehicle thread."""
+        self.vehicle.start()
+
+    def stop(self) -> None:
+        """Stop the vehicle thread and close every socket (safe to call twice)."""
+        try:
+            self.vehicle.stop()
+        finally:
+            if self.camera is not None:
+                self.camera.close()
+
+    def __enter__(self) -> StandIn:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def create_stand_in(
+    scenario: Scenario | str | Path = "default",
+    mavlink_url: str = "udpout://127.0.0.1:14540",
+    *,
+    detections_url: str | None = None,
+    speed: float = 1.0,
+    param_file: str | Path | None = None,
+    config: MavlinkVehicleConfig | None = None,
+    camera_params: CameraParams | None = None,
+    seed: int = 0,
+) -> StandIn:
+    """Build (not start) the stand-in; ConfigError/ValueError on bad inputs."""
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    table = load_param_table(param_file if param_file is not None else DEFAULT_PARAM_FILE)
+    base = config or MavlinkVehicleConfig()
+    if speed != base.speed:
+        base = MavlinkVehicleConfig(**{**base.__dict__, "speed": speed})
+    simulation = Simulation(
+        scenario,
+        gains=gains_from_params(table),
+        seed=seed,
+        control_rate=base.control_rate,
+    )
+
+    def apply_params(params: ParamTable) -> None:
+        simulation.gains = gains_from_params(params)
+
+    camera = None
+    if detections_url is not None:
+        destination = parse_detection_url(detections_url)
+        camera = SimulatedCamera(
+            camera_params or CameraParams(),
+            destination,
+            clock_origin=time.time() - simulation.time,
+        )
+    tank = simulation.world.tank
+
+    def inside_tank(position: NDArray[np.float64]) -> bool:
+        return tank.contains((float(position[0]), float(position[1]), float(position[2])))
+
+    try:
+        vehicle = MavlinkVehicle(
+            simulation,
+            table,
+            make_setpoint,
+            mavlink_url,
+            base,
+            sensors=(camera,) if camera is not None else (),
+            on_params_changed=apply_params,
+            inside_tank=inside_tank,
+        )
+    except BaseException:
+        if camera is not None:
+            camera.close()
+        raise
+    return StandIn(simulation, vehicle, camera)
+
+
+def format_status(stand_in: StandIn) -> str:
+    """One status line: time, real-time factor, arming, mode, position, catches, traffic."""
+    s = stand_in.vehicle.status()
+    w, x, y, z = s.quaternion
+    # the nose direction is enough to see what the vehicle does (no Euler angles)
+    nose = (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y))
+    det = ""
+    if stand_in.camera is not None:
+        det = f" det={stand_in.camera.counters.sent}"
+    return (
+        f"t={s.time:7.2f}s rtf={s.realtime_factor:4.2f} "
+        f"{'ARMED   ' if s.armed else 'disarmed'} {s.mode:<11} "
+        f"pos=({s.position[0]:5.2f},{s.position[1]:5.2f},{s.position[2]:5.2f}) "
+        f"nose=({nose[0]:+.2f},{nose[1]:+.2f},{nose[2]:+.2f}) "
+        f"caught={stand_in.simulation.catches} rx={s.counters.received} "
+        f"bad={s.counters.malformed} peers={s.peers}{det}"
+    )
+
+
+def serve(
+    stand_in: StandIn,
+    stop: threading.Event,
+    *,
+    duration: float | None = None,
+    out: TextIO | None = sys.stdout,
+) -> None:
+    """Run ``stand_in`` until ``stop`` is set, ``duration`` [s, wall] elapses or it fails."""
+    start = time.monotonic()
+    stand_in.start()
+    try:
+        next_line = start
+        while not stop.is_set():
+            now = time.monotonic()
+            if duration is not None and now - start >= duration:
+                break
+            if not stand_in.vehicle.running:
+                break  # the loop failed; stop() below re-raises the reason
+            if out is not None and now >= next_line:
+                print(format_status(stand_in), file=out, flush=True)
+                next_line += 1.0
+            wait = next_line - now if out is not None else 0.2
+            if duration is not None:
+                wait = min(wait, start + duration - now)
+            stop.wait(max(0.0, min(wait, 0.2)))
+    finally:
+        stand_in.stop()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``hippo sitl`` (arguments from ``companion.cli``)."""
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigError(f"--duration must be > 0, got {args.duration}")
+    stand_in = create_stand_in(
+        args.scenario,
+        args.mavlink,
+        detections_url=args.detections,
+        speed=args.speed,
+        param_file=args.params,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous: dict[int, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, on_signal)
+    out = None if args.quiet else sys.stdout
+    try:
+        if out is not None:
+            scenario = stand_in.simulation.scenario
+            print(
+                f"hippo sitl: scenario {scenario.name!r}, MAVLink {args.mavlink}, "
+                f"detections {args.detections or 'off'}, speed {args.speed:g}; Ctrl-C stops",
+                file=out,
+                flush=True,
+            )
+        serve(stand_in, stop, duration=args.duration, out=out)
+    except RuntimeError as exc:
+        print(f"hippo sitl: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if out is not None:
+        print("hippo sitl: stopped", file=out, flush=True)
+    return 0
