@@ -393,8 +393,7 @@ def test_track_states_none_tentative_confirmed_lost() -> None:
 
 def test_out_of_order_detections_equal_in_order() -> None:
     """Latencies uniform in 30–250 ms reorder arrivals; 10 % outliers exercise re-gating."""
-    for model in ("constant_velocity", "circular"):
-        params = RingEstimatorParams(motion_model=model)  # type: ignore[arg-type]
+    for params in (RingEstimatorParams(), CIRCULAR):
         rng = np.random.default_rng(11)
         dets = noisy_detections(circle, 4.0, rng)
         for i in rng.choice(np.arange(5, len(dets)), size=6, replace=False):
@@ -468,7 +467,8 @@ def test_normal_stays_unit_and_follows_30_deg_per_s(axis: np.ndarray, n0: np.nda
     mean 1.2–1.3° (max 3.4°), 0.5 s ahead mean 2.0–2.4° (max 5.1°).
     """
     truth = _rotating_normal(30.0, axis, n0)
-    errs_now, errs_ahead = [], []
+    errs_now: list[float] = []
+    errs_ahead: list[float] = []
     for seed in range(10):
         rng = np.random.default_rng(seed)
         est = RingEstimator()
