@@ -117,12 +117,18 @@ class TrajectoryController:
         self.curve = ThrustCurve.from_vehicle(vehicle)
         self.max_thrust = vehicle.thruster_count * self.curve.max_forward_thrust
 
-    def command(self, prim: Primitive, current_quaternion: FloatArray) -> AttitudeThrustCommand:
-        """The setpoint for the first (and only) primitive of ``prim`` at t = lookahead."""
+    def command(
+        self, prim: Primitive, current_quaternion: FloatArray, at: float = 0.0
+    ) -> AttitudeThrustCommand:
+        """The setpoint for the only primitive of ``prim`` at t = at + lookahead [s].
+
+        ``at`` is the time since the primitive's start (0 for a fresh plan; > 0 when an
+        older plan is followed); t is clipped to the primitive's duration.
+        """
         if len(prim) != 1:
             raise ValueError(f"command() needs exactly one primitive, got {len(prim)}")
         q_now = np.asarray(current_quaternion, dtype=np.float64)
-        t = np.array([min(self.params.lookahead, float(prim.duration[0]))])
+        t = np.array([min(at + self.params.lookahead, float(prim.duration[0]))])
         force = required_force(prim, t, self.vehicle)[0]
         magnitude = float(np.linalg.norm(force))
         rates = np.zeros(3)

@@ -1,0 +1,115 @@
+"""The mission's step logic, closed around the planning model (a perfectly tracking vehicle).
+
+The vehicle here is the planner's own point-mass model with instantaneous attitude; the real
+6-DOF simulator closes the loop in the integration tests.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.controller import TrajectoryController
+from companion.detection_format import RingDetection
+from companion.feasibility import FeasibilityLimits
+from companion.goal_sampler import GoalSamplingParams
+from companion.mission import MissionParams, MissionPhase, RingCatchingMission, VehicleSnapshot
+from companion.planner import Planner
+from companion.ring_estimator import RingEstimator
+from companion.rotations import from_axis_angle, to_rotation_matrix
+from companion.vehicle import HIPPO3
+
+DT = 0.02
+
+
+def make_mission(**mission):
+    sampling = GoalSamplingParams(horizon_min=0.3, horizon_max=4.0, horizon_count=10)
+    planner = Planner(HIPPO3, FeasibilityLimits.from_vehicle(HIPPO3), sampling=sampling)
+    return RingCatchingMission(
+        planner, TrajectoryController(HIPPO3), RingEstimator(), MissionParams(**mission)
+    )
+
+
+def see_ring(mission, t, centre, normal=(0.0, 1.0, 0.0), seq=0):
+    det = RingDetection(
+        stamp=t, position=np.asarray(centre, float), normal=np.asarray(normal, float), seq=seq
+    )
+    mission.estimator.add(det, now=t)
+
+
+class PointMass:
+    """m̃ a = f x_B − d v with the commanded attitude reached at once (the planning model)."""
+
+    def __init__(self, position):
+        self.p = np.asarray(position, dtype=float)
+        self.v = np.zeros(3)
+        self.q = from_axis_angle([0.0, 0.0, 1.0], np.pi / 2)  # nose east
+
+    def snapshot(self):
+        return VehicleSnapshot(self.p.copy(), self.v.copy(), self.q.copy(), np.zeros(3))
+
+    def apply(self, command, dt):
+        self.q = command.quaternion
+        x_b = to_rotation_matrix(self.q)[:, 0]
+        for _ in range(10):
+            a = (command.thrust * x_b - HIPPO3.planning_damping * self.v) / HIPPO3.planning_mass
+            self.v = self.v + a * dt / 10
+            self.p = self.p + self.v * dt / 10
+
+
+def test_waits_with_neutral_setpoints_until_the_ring_is_confirmed():
+    mission = make_mission()
+    vehicle = PointMass([1.0, 0.8, 0.7])
+    result = mission.step(0.0, vehicle.snapshot())
+    assert result.phase is MissionPhase.WAITING and result.command.thrust == 0.0
+    assert result.record["track"] == "NONE"
+    see_ring(mission, 0.01, [1.0, 2.6, 0.7])
+    assert mission.step(0.02, vehicle.snapshot()).phase is MissionPhase.WAITING  # tentative
+
+
+def test_catches_a_moving_ring_in_closed_loop_with_the_planning_model():
+    mission = make_mission()
+    vehicle = PointMass([1.0, 0.7, 0.7])
+    t = 0.0
+    ring = lambda t: np.array([0.8 + 0.05 * t, 2.7, 0.7])  # noqa: E731  0.05 m/s drift north
+    sources = []
+    for k in range(int(20.0 / DT)):
+        t = k * DT
+        if k % 3 == 0:  # ~16 Hz detections
+            see_ring(mission, t, ring(t), seq=k)
+        result = mission.step(t, vehicle.snapshot())
+        sources.append(result.record.get("source"))
+        if result.phase.terminal:
+            break
+        vehicle.apply(result.command, DT)
+    assert result.phase is MissionPhase.CAUGHT, (result.phase, mission.reason)
+    # the first plan commits to an arrival within the longest horizon (4 s) after confirmation
+    assert mission.catch_time is not None and mission.catch_time < 5.0
+    assert "plan" in sources
+    # the step records carry the plan summaries
+    assert result.command.thrust == 0.0  # neutral once caught
+
+
+def test_aborts_when_no_plan_is_feasible_for_too_long():
+    mission = make_mission(max_no_plan_time=0.5)
+    vehicle = PointMass([1.0, 0.8, 0.7])
+    for k in range(200):
+        t = k * DT
+        see_ring(mission, t, [1.0, 3.98, 0.7], seq=k)  # against the far wall: unreachable
+        result = mission.step(t, vehicle.snapshot())
+        if result.phase.terminal:
+            break
+        vehicle.apply(result.command, DT)
+    assert result.phase is MissionPhase.ABORTED
+    assert "no feasible plan" in mission.reason
+    assert result.command.thrust == 0.0
+
+
+def test_mission_timeout():
+    mission = make_mission(timeout=0.1)
+    vehicle = PointMass([1.0, 0.8, 0.7])
+    mission.step(0.0, vehicle.snapshot())
+    result = mission.step(0.2, vehicle.snapshot())
+    assert result.phase is MissionPhase.ABORTED and mission.reason == "mission timeout"
+    # terminal phases stay terminal with neutral setpoints
+    again = mission.step(0.3, vehicle.snapshot())
+    assert again.phase is MissionPhase.ABORTED and again.command.thrust == 0.0
