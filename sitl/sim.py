@@ -2,8 +2,9 @@
 and the world, stepped as fast as the machine allows (no wall clock here).
 
 One physics step (default 1 ms) is: [attitude controller + allocation at ``control_rate``,
-held in between] → RK4 of the 17-element state (rigid body 13 + motor speeds 4, motor lag
-included) → quaternion renormalisation → wall/obstacle contacts → catch test. Given the
+held in between; a new setpoint object passed to :meth:`Simulation.step` takes effect at
+once] → RK4 of the 17-element state (rigid body 13 + motor speeds 4, motor lag included) →
+quaternion renormalisation → wall/obstacle contacts → catch test. Given the
 scenario, parameters and ``seed``, a run is deterministic (the seed only matters when the
 scenario has a random disturbance).
 
@@ -185,6 +186,8 @@ class Simulation:
         self._t0 = state.time
         self._steps = 0
         self._speed_cmd = [0.0] * self.thrusters.count
+        self._setpoint: AttitudeSetpoint | None = None
+        self._since_update = self.control_interval  # the first physics step updates
         self._torque_cmd = np.zeros(3)
         self._thrust_cmd = np.zeros(3)
         self._motor_cmd = np.zeros(self.thrusters.count)
@@ -247,8 +250,12 @@ class Simulation:
             return d
 
         x = self._x
+        if setpoint is not self._setpoint:  # a new setpoint takes effect at once
+            self._setpoint = setpoint
+            self._since_update = self.control_interval
         for _ in range(n_steps):
-            if self._steps % self.control_interval == 0:
+            if self._since_update >= self.control_interval:
+                self._since_update = 0
                 self._update_commands(x, setpoint)
                 cmd[:] = self._speed_cmd
                 if not inv_tau:
@@ -260,6 +267,7 @@ class Simulation:
             x = rk4_step(f, x, h)
             renormalize_quaternion(x)
             self._steps += 1
+            self._since_update += 1
             t1 = self._t0 + self._steps * h
             contacts = world.resolve_contacts(x, t1)
             if contacts:

@@ -1,0 +1,106 @@
+"""Thruster geometry, wrench, allocation and saturation, motor lag."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3
+from sitl.sim import AttitudeSetpoint, Simulation
+from sitl.thrusters import ThrusterSet
+
+THR = ThrusterSet.from_vehicle(HIPPO3)
+
+
+@pytest.mark.parametrize("vehicle", [HIPPO3, DUECKER_HIPPOCAMPUS])
+def test_allocation_is_the_scaled_plus_minus_quarter_mixer(vehicle) -> None:  # type: ignore[no-untyped-def]
+    thr = ThrusterSet.from_vehicle(vehicle)
+    a = thr.allocation  # (4, 6): roll, pitch, yaw, thrust x, y, z
+    pos = np.asarray(vehicle.thruster_positions)
+    np.testing.assert_allclose(a[:, 0], np.asarray(vehicle.thruster_spin))
+    np.testing.assert_allclose(a[:, 1], np.sign(pos[:, 2]))
+    np.testing.assert_allclose(a[:, 2], -np.sign(pos[:, 1]))
+    np.testing.assert_allclose(a[:, 3], 1.0)
+    np.testing.assert_array_equal(a[:, 4:], 0.0)  # no side or vertical force possible
+    np.testing.assert_allclose(np.abs(a[:, :4]), 1.0)  # = 4 x hippo_control's ±0.25 table
+
+
+def test_each_axis_command_produces_only_its_own_wrench() -> None:
+    # linearised (force proportional to command): effectiveness @ allocation is diagonal
+    m = THR.effectiveness @ THR.allocation[:, :4]  # (6, 4)
+    rows = [0, 1, 2, 3]  # roll, pitch, yaw moment, x force
+    for col, row in enumerate(rows):
+        others = np.delete(m[:, col], row)
+        assert m[row, col] > 0.0
+        np.testing.assert_allclose(others, 0.0, atol=1e-15)
+
+
+def test_wrench_signs_and_reaction_torque() -> None:
+    f = 2.0
+    for i, ((_, y, z), s) in enumerate(zip(HIPPO3.thruster_positions, HIPPO3.thruster_spin)):
+        forces = np.zeros(4)
+        forces[i] = f
+        w = THR.wrench_from_forces(forces)
+        np.testing.assert_allclose(
+            w, [f, 0.0, 0.0, s * HIPPO3.reaction_torque_coefficient * f, z * f, -y * f]
+        )
+    # bottom thrusters (z > 0) pushing forward pitch the nose up (+q in FRD)
+    bottom = np.array([p[2] > 0 for p in HIPPO3.thruster_positions], dtype=float)
+    assert THR.wrench_from_forces(bottom)[4] > 0.0
+
+
+def test_scalar_wrench_equals_vectorised() -> None:
+    rng = np.random.default_rng(3)
+    for speeds in rng.uniform(-60.0, 60.0, size=(50, 4)):
+        np.testing.assert_allclose(
+            THR.wrench_from_speeds_scalar(speeds.tolist()),
+            THR.wrench_from_speeds(speeds),
+            atol=1e-12,
+        )
+
+
+def test_full_thrust_drives_all_motors_to_one_and_torque_has_priority() -> None:
+    np.testing.assert_allclose(THR.allocate([0, 0, 0], [1, 0, 0]), 1.0)
+    np.testing.assert_allclose(THR.allocate([0, 0, 0], [-0.4, 0, 0]), -0.4)
+    u = THR.allocate([0.0, 0.3, 0.0], [1.0, 0.0, 0.0])
+    assert np.abs(u).max() == pytest.approx(1.0)
+    # the pitch part is kept whole, thrust reduced to 0.7
+    np.testing.assert_allclose(u, 0.7 + 0.3 * THR.allocation[:, 1])
+    # torque beyond the motor range: direction kept, thrust dropped
+    u = THR.allocate([0.8, 0.8, 0.0], [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(u, (0.8 * THR.allocation[:, 0] + 0.8 * THR.allocation[:, 1]) / 1.6)
+    # side and vertical thrust cannot be produced: ignored
+    np.testing.assert_allclose(THR.allocate([0, 0, 0], [0.5, 1.0, -1.0]), 0.5)
+    for _ in range(200):
+        rng = np.random.default_rng(_)
+        u = THR.allocate(rng.uniform(-2, 2, 3), rng.uniform(-2, 2, 3))
+        assert np.all(np.abs(u) <= 1.0 + 1e-12)
+
+
+def test_motor_lag_is_first_order_with_the_vehicle_time_constant() -> None:
+    vehicle = HIPPO3.replace(motor_time_constant=0.05)
+    sim = Simulation(vehicle=vehicle)
+    sp = AttitudeSetpoint(sim.state.quaternion, np.array([0.6, 0.0, 0.0]))
+    # the mean over the motors sees the thrust command only (torque columns sum to zero)
+    sim.step(sp, 0.05)
+    n_final = 0.6 * vehicle.max_motor_speed
+    assert sim.state.motor_speeds.mean() == pytest.approx(n_final * (1 - math.exp(-1)), rel=1e-6)
+    sim.step(sp, 0.5)
+    assert sim.state.motor_speeds.mean() == pytest.approx(n_final, rel=1e-4)
+    # neutral command: every motor spins down with the same lag
+    before = sim.state.motor_speeds
+    sim.step(None, 0.05)
+    np.testing.assert_allclose(sim.state.motor_speeds, before * math.exp(-1), rtol=1e-6)
+
+
+def test_instantaneous_motors_when_time_constant_is_zero() -> None:
+    sim = Simulation(vehicle=HIPPO3.replace(motor_time_constant=0.0))
+    sim.step(AttitudeSetpoint(sim.state.quaternion, np.array([0.5, 0.0, 0.0])), 0.001)
+    assert sim.state.motor_speeds == pytest.approx(25.0, rel=1e-3)
+
+
+def test_bad_geometry_is_rejected() -> None:
+    with pytest.raises(ValueError, match="same"):
+        ThrusterSet(positions=((0.0, 0.1, 0.1),), spin=(1.0, -1.0), curve=THR.curve)
