@@ -1,0 +1,211 @@
+"""Bernstein-basis bounds of batched polynomials and the vectorised bisection engine.
+
+A polynomial ``q(s) = Σ_j b_j B_{j,n}(s)`` on the unit interval ``s ∈ [0, 1]`` lies inside the
+convex hull of its Bernstein coefficients: ``min_j b_j ≤ q(s) ≤ max_j b_j``, and the end
+coefficients are exact values, ``b_0 = q(0)``, ``b_n = q(1)``. Halving a section (de Casteljau
+at s = 1/2) gives the coefficients of both halves and tightens the hull quadratically in the
+section length. The feasibility and collision checks map each section ``t ∈ [t0, t0 + h]`` of a
+primitive to ``s = (t − t0)/h`` and use these facts: a bound proven on every section is proven
+on [0, T] (sound), an end coefficient that violates a bound is a witness (a real violation).
+
+Everything works on batches: coefficient arrays are ``(M, ..., n + 1)`` with the coefficient
+index last and ``M`` sections first. The matrices here are small constants (cached).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import cache
+from math import comb
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+CodeArray = NDArray[np.int8]
+
+# Verdicts a classifier gives a section.
+SECTION_OK = 0
+"""The constraint is proven on the whole section."""
+SECTION_VIOLATED = 1
+"""An end point of the section violates the constraint (a witness)."""
+SECTION_UNDECIDED = 2
+"""Neither: split the section (or give up below the minimum section time)."""
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    a.setflags(write=False)
+    return a
+
+
+@cache
+def monomial_to_bernstein(degree: int) -> FloatArray:
+    """(n+1, n+1) matrix ``M``: ``b = a @ M`` for ascending monomial coefficients a on [0, 1].
+
+    ``b_j = Σ_{i ≤ j} C(j, i) / C(n, i) · a_i``.
+    """
+    n = degree
+    m = np.zeros((n + 1, n + 1))
+    for j in range(n + 1):
+        for i in range(j + 1):
+            m[i, j] = comb(j, i) / comb(n, i)
+    return _frozen(m)
+
+
+@cache
+def halving_matrices(degree: int) -> tuple[FloatArray, FloatArray]:
+    """(left, right) (n+1, n+1) matrices: ``b @ left`` / ``b @ right`` are the halves' coefficients.
+
+    Left half s ∈ [0, ½]: ``bL_j = 2^{-j} Σ_{i ≤ j} C(j, i) b_i``; right half s ∈ [½, 1]:
+    ``bR_j = 2^{-(n−j)} Σ_{i ≥ j} C(n − j, i − j) b_i`` (de Casteljau at s = ½).
+    """
+    n = degree
+    left = np.zeros((n + 1, n + 1))
+    right = np.zeros((n + 1, n + 1))
+    for j in range(n + 1):
+        for i in range(j + 1):
+            left[i, j] = comb(j, i) / 2.0**j
+        for i in range(j, n + 1):
+            right[i, j] = comb(n - j, i - j) / 2.0 ** (n - j)
+    return _frozen(left), _frozen(right)
+
+
+@cache
+def elevation_matrix(degree: int, target: int) -> FloatArray:
+    """(m+1, n+1) matrix raising Bernstein coefficients from degree m to degree n ≥ m."""
+    m, n = degree, target
+    if n < m:
+        raise ValueError(f"cannot elevate degree {m} to lower degree {n}")
+    e = np.zeros((m + 1, n + 1))
+    for i in range(m + 1):
+        for j in range(i, i + n - m + 1):
+            e[i, j] = comb(m, i) * comb(n - m, j - i) / comb(n, j)
+    return _frozen(e)
+
+
+@cache
+def interpolation_nodes(degree: int) -> FloatArray:
+    """Chebyshev–Lobatto nodes on [0, 1] (degree + 1 of them, both ends included), ascending."""
+    k = np.arange(degree + 1)
+    return _frozen(0.5 - 0.5 * np.cos(np.pi * k / degree))
+
+
+@cache
+def values_to_bernstein(degree: int) -> FloatArray:
+    """(n+1, n+1) matrix ``W`` with ``b = W @ y`` for values ``y`` at :func:`interpolation_nodes`.
+
+    Exact for every polynomial of degree ≤ n, so values of a lower-degree polynomial give its
+    degree-elevated Bernstein coefficients directly.
+    """
+    return _frozen(np.asarray(np.linalg.inv(bernstein_at_nodes(degree)), dtype=np.float64))
+
+
+@cache
+def bernstein_at_nodes(degree: int) -> FloatArray:
+    """(n+1, n+1) matrix ``E`` with ``y = E @ b``: values at :func:`interpolation_nodes`."""
+    n = degree
+    s = interpolation_nodes(n)
+    basis = np.array(
+        [[comb(n, j) * s_i**j * (1.0 - s_i) ** (n - j) for j in range(n + 1)] for s_i in s]
+    )
+    return _frozen(basis)
+
+
+@cache
+def monomial_at_nodes(degree: int, nodes_degree: int, derivative: int = 0) -> FloatArray:
+    """(k+1, m+1) matrix: ``V @ a`` evaluates the ``derivative`` of ``Σ_i a_i s^i`` (degree m).
+
+    The evaluation points are the :func:`interpolation_nodes` of ``nodes_degree`` (k).
+    """
+    s = interpolation_nodes(nodes_degree)
+    v = np.zeros((nodes_degree + 1, degree + 1))
+    for i in range(derivative, degree + 1):
+        factor = float(np.prod(np.arange(i - derivative + 1, i + 1)))
+        v[:, i] = factor * s ** (i - derivative)
+    return _frozen(v)
+
+
+def scaled_coefficients(coeffs: list[FloatArray], duration: FloatArray) -> FloatArray:
+    """Stack (N, 3) monomial coefficients in t into (m+1, 3, N) coefficients in s = t/T.
+
+    ``coeffs[i]`` multiplies t^i; the result multiplies s^i (i.e. ``coeffs[i] · T^i``).
+    """
+    out = np.empty((len(coeffs), 3, duration.shape[0]))  # (m+1, 3, N), C-contiguous
+    out[0] = coeffs[0].T
+    power = duration
+    for i in range(1, len(coeffs)):
+        np.multiply(coeffs[i].T, power, out=out[i])
+        if i + 1 < len(coeffs):
+            power = power * duration
+    return out
+
+
+ClassifyFn = Callable[[FloatArray], tuple[CodeArray, CodeArray, FloatArray]]
+"""``classify(B) -> (verdict, reason, witness_s)`` for section coefficients ``B`` (..., n+1, M).
+
+``verdict`` (M,) holds SECTION_OK / SECTION_VIOLATED / SECTION_UNDECIDED; ``reason`` (M,) the
+outcome code to record for a violated or undecided section (ignored for OK); ``witness_s`` (M,)
+the local time s ∈ [0, 1] of the violating point (ignored unless violated).
+"""
+
+
+def bisect_sections(
+    coeffs: FloatArray,
+    duration: FloatArray,
+    min_section_time: float,
+    classify: ClassifyFn,
+) -> tuple[CodeArray, FloatArray]:
+    """Decide every candidate by recursive halving of its undecided sections.
+
+    ``coeffs`` (..., n+1, N) are the Bernstein coefficients of each candidate's constraint
+    polynomials on its whole interval [0, T] (``duration`` (N,) [s]); sections are the last
+    axis. Each level classifies all live sections; violated ones mark their candidate with the
+    section's reason code and a witness time, undecided ones are halved (only those, and only
+    for candidates not already rejected) while the halves stay ≥ ``min_section_time`` [s],
+    otherwise their reason code is recorded. Codes combine by maximum, so the numbering must
+    rank rejections above indeterminable above feasible (0).
+
+    Returns ``(codes (N,) int8, witness_time (N,) [s], NaN where no violation was found)``.
+    """
+    n = duration.shape[0]
+    codes = np.zeros(n, dtype=np.int8)
+    witness = np.full(n, np.nan)
+    if n == 0:
+        return codes, witness
+    rejected = np.zeros(n, dtype=bool)
+    degree = coeffs.shape[-2] - 1
+    left, right = halving_matrices(degree)
+    left_t, right_t = left.T, right.T
+    cand: IntArray = np.arange(n)
+    t0 = np.zeros(n)
+    h = np.asarray(duration, dtype=np.float64)
+    B = coeffs
+    while True:
+        verdict, reason, wit_s = classify(B)
+        bad = verdict == SECTION_VIOLATED
+        if bad.any():
+            bc = cand[bad]
+            np.maximum.at(codes, bc, reason[bad])
+            rejected[bc] = True
+            hit = reason[bad] == codes[bc]
+            witness[bc[hit]] = (t0[bad] + wit_s[bad] * h[bad])[hit]
+            undecided = (verdict == SECTION_UNDECIDED) & ~rejected[cand]
+        else:
+            undecided = verdict == SECTION_UNDECIDED
+        if not undecided.any():
+            break
+        too_short = undecided & (0.5 * h < min_section_time)
+        if too_short.any():
+            np.maximum.at(codes, cand[too_short], reason[too_short])
+            undecided &= ~too_short
+            if not undecided.any():
+                break
+        split = np.flatnonzero(undecided)
+        cand = np.concatenate([cand[split], cand[split]])
+        half = 0.5 * h[split]
+        t0 = np.concatenate([t0[split], t0[split] + half])
+        h = np.concatenate([half, half])
+        Bs = B[..., split]
+        B = np.concatenate([left_t @ Bs, right_t @ Bs], axis=-1)
+    return codes, witness
