@@ -13,8 +13,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion.controller import ControllerParams
+from companion.detections import DetectionInputParams
 from companion.environment import Environment
+from companion.feasibility import FeasibilityConfig
+from companion.goal_sampler import GoalSamplingParams, RingGeometry
+from companion.link import LinkParams
+from companion.mission import MissionParams
 from companion.params import ConfigError, load_toml, section_from_mapping, section_to_mapping
+from companion.planner import PlannerParams
+from companion.ring_estimator import RingEstimatorParams
+from companion.service import ServiceParams
 from companion.toml_writer import dumps
 from companion.vehicle import VehicleParams
 
@@ -27,6 +36,34 @@ class CompanionConfig:
     """``[vehicle]``: physical parameters (defaults: hippo3)."""
     environment: Environment = field(default_factory=Environment)
     """``[environment]``: tank, extra half-space limits, obstacles (world NED)."""
+    ring: RingGeometry = field(default_factory=RingGeometry)
+    """``[ring]``: size of the ring to catch."""
+    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
+    """``[feasibility]``: thrust, body-rate, wall and obstacle limits of the checks."""
+    sampling: GoalSamplingParams = field(default_factory=GoalSamplingParams)
+    """``[sampling]``: candidate end states around the predicted ring."""
+    planner: PlannerParams = field(default_factory=PlannerParams)
+    """``[planner]``: selection among the feasible candidates."""
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    """``[controller]``: trajectory → attitude + thrust setpoints."""
+    ring_estimator: RingEstimatorParams = field(default_factory=RingEstimatorParams)
+    """``[ring_estimator]``: the Kalman filter that predicts the ring."""
+    detections: DetectionInputParams = field(default_factory=DetectionInputParams)
+    """``[detections]``: the UDP detection input."""
+    link: LinkParams = field(default_factory=LinkParams)
+    """``[link]``: the MAVSDK connection to PX4."""
+    mission: MissionParams = field(default_factory=MissionParams)
+    """``[mission]``: control rate, idle thrust, abort conditions."""
+    service: ServiceParams = field(default_factory=ServiceParams)
+    """``[service]``: arming and the run log directory."""
+
+    def __post_init__(self) -> None:
+        limits = self.feasibility.resolve(self.vehicle)  # validates the derived limits too
+        if self.mission.idle_thrust <= limits.f_min:
+            raise ConfigError(
+                f"mission.idle_thrust ({self.mission.idle_thrust} N) must exceed the thrust "
+                f"limit f_min ({limits.f_min:.3g} N): otherwise no plan can start from it"
+            )
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any]) -> CompanionConfig:

@@ -1,7 +1,9 @@
 """A small TOML writer for configuration dumps (the standard library only reads TOML).
 
 Handles what the configuration sections contain: tables, arrays of tables, arrays, strings,
-booleans, integers and finite floats. Output round-trips through :mod:`tomllib`.
+booleans, integers and finite floats. ``None`` (a key whose default is derived, e.g. from the
+vehicle) is left out, since TOML has no null: loading the output gives the same None back.
+Output round-trips through :mod:`tomllib`.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ def dumps(document: Mapping[str, Any]) -> str:
     lines: list[str] = []
 
     def emit(table: Mapping[str, Any], prefix: str) -> None:
-        scalars = {k: v for k, v in table.items() if not isinstance(v, Mapping)}
+        scalars = {k: v for k, v in table.items() if v is not None and not isinstance(v, Mapping)}
         scalars = {k: v for k, v in scalars.items() if not _is_table_array(v)}
         for key, value in scalars.items():
             lines.append(f"{key} = {_value(value)}")
