@@ -237,32 +237,33 @@ def _axis_blocks(model: MotionModel, dt: FloatArray, q: float) -> tuple[FloatArr
     """
     k = dt.shape[0]
     a = np.abs(dt)
-    one = np.ones_like(dt)
-    zero = np.zeros_like(dt)
-    if model == "constant_velocity":
-        f = np.stack([np.stack([one, dt], -1), np.stack([zero, one], -1)], -2)  # (K, 2, 2)
-        qm = np.stack(
-            [np.stack([a**3 / 3, a**2 / 2], -1), np.stack([a**2 / 2, a], -1)], -2
-        )  # (K, 2, 2)
+    m = 2 if model == "constant_velocity" else 3
+    f = np.zeros((k, m, m))
+    qm = np.empty((k, m, m))
+    idx = np.arange(m)
+    f[:, idx, idx] = 1.0
+    if m == 2:
+        f[:, 0, 1] = dt
+        qm[:, 0, 0] = a**3 / 3
+        qm[:, 0, 1] = qm[:, 1, 0] = a**2 / 2
+        qm[:, 1, 1] = a
     else:
-        f = np.stack(
-            [
-                np.stack([one, dt, dt**2 / 2], -1),
-                np.stack([zero, one, dt], -1),
-                np.stack([zero, zero, one], -1),
-            ],
-            -2,
-        )  # (K, 3, 3)
-        qm = np.stack(
-            [
-                np.stack([a**5 / 20, a**4 / 8, a**3 / 6], -1),
-                np.stack([a**4 / 8, a**3 / 3, a**2 / 2], -1),
-                np.stack([a**3 / 6, a**2 / 2, a], -1),
-            ],
-            -2,
-        )  # (K, 3, 3)
-    assert f.shape[0] == k
+        f[:, 0, 1] = f[:, 1, 2] = dt
+        f[:, 0, 2] = dt**2 / 2
+        qm[:, 0, 0] = a**5 / 20
+        qm[:, 0, 1] = qm[:, 1, 0] = a**4 / 8
+        qm[:, 0, 2] = qm[:, 2, 0] = a**3 / 6
+        qm[:, 1, 1] = a**3 / 3
+        qm[:, 1, 2] = qm[:, 2, 1] = a**2 / 2
+        qm[:, 2, 2] = a
     return f, q * q * qm
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross product of two 3-vectors (cheaper than np.cross for single vectors)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def _kron_i3(blocks: FloatArray) -> FloatArray:
@@ -353,9 +354,9 @@ def tangent_basis(n: FloatArray) -> FloatArray:
     """An orthonormal basis (3, 2) of the plane tangent to the unit vector ``n`` (3,)."""
     e = np.zeros(3)
     e[int(np.argmin(np.abs(n)))] = 1.0
-    b1 = np.cross(n, e)
+    b1 = _cross(n, e)
     b1 /= np.linalg.norm(b1)
-    b2 = np.cross(n, b1)
+    b2 = _cross(n, b1)
     return np.stack([b1, b2], axis=1)
 
 
@@ -402,7 +403,7 @@ def normal_flow(
     f[:, 3, 1] = -speed * sin
     f[:, 3, 3] = cos
     # frame coordinates (θa, θc, ua, uc) -> basis coordinates (θ1, θ2, u1, u2)
-    rot = np.stack([basis.T @ axis, basis.T @ np.cross(n, axis)], axis=1)  # (2, 2)
+    rot = np.stack([basis.T @ axis, basis.T @ _cross(n, axis)], axis=1)  # (2, 2)
     frame_to_basis = np.zeros((4, 4))
     frame_to_basis[0:2, 0:2] = rot
     frame_to_basis[2:4, 2:4] = rot
@@ -773,5 +774,5 @@ def _apply_normal_correction(
     rate = rate - float(np.dot(rate, normal)) * normal
     b1 = basis[:, 0] - float(np.dot(basis[:, 0], normal)) * normal
     b1 /= np.linalg.norm(b1)
-    basis = np.stack([b1, np.cross(normal, b1)], axis=1)
+    basis = np.stack([b1, _cross(normal, b1)], axis=1)
     return normal, rate, basis
