@@ -21,8 +21,9 @@ Two independent filters make up one track:
     over the exact closed-form flow; an EKF would need the Jacobian of that flow including its
     ``‖Ω‖ → 0`` limits, for no benefit at n = 9. The measurement (the ring centre) is linear in
     the state, so the update stays the exact linear Kalman update of the same ``KalmanFilter``.
-    ``tests/companion/test_ring_estimator.py`` measures why it matters: on a 0.3 m/s circle
-    the linear models' 1-s-ahead error is several times larger.
+    ``tests/companion/test_ring_estimator.py`` measures why it matters: after 3 s of 15 Hz
+    detections of a ring on a 0.5 m-radius circle at 0.3 m/s, the 1-s-ahead error is 0.07 m
+    with this model against 0.18 m with the linear ones (after only 1 s: 0.15 m vs 0.19 m).
 
 * **Normal** — the ring axis ``n`` is a point on the unit sphere that moves along a great
   circle at a constant angular rate ``u`` (a tangent vector, rad/s). Its uncertainty is a

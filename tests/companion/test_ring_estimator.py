@@ -12,6 +12,8 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from companion.detection_format import RingDetection
@@ -493,3 +495,49 @@ def test_normal_stays_unit_and_follows_30_deg_per_s(axis: np.ndarray, n0: np.nda
         assert est.track_id == 1 and est.counts["outlier"] == 0
     assert np.mean(errs_now) < 2.0 and max(errs_now) < 4.0
     assert np.mean(errs_ahead) < 3.5 and max(errs_ahead) < 6.0
+
+
+# ---------------------------------------------------------------------------- robustness
+
+unit_vectors = (
+    st.tuples(*(st.floats(-1.0, 1.0),) * 3)
+    .filter(lambda v: 0.1 < math.hypot(*v))
+    .map(lambda v: np.array(v) / np.linalg.norm(v))
+)
+detections = st.builds(
+    lambda dt, p, n, var, std, seq: det(
+        T0 + dt,
+        np.array(p),
+        n,
+        covariance=None if var is None else var * np.eye(3),
+        normal_std=std,
+        seq=seq,
+    ),
+    st.floats(0.0, 3.0),
+    st.tuples(*(st.floats(-5.0, 5.0),) * 3),
+    unit_vectors,
+    st.none() | st.floats(0.0, 1.0),
+    st.none() | st.floats(1e-3, math.pi),
+    st.integers(0, 5),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.sampled_from(["constant_velocity", "constant_acceleration", "circular"]),
+    st.lists(detections, min_size=1, max_size=25),
+)
+def test_any_detection_sequence_keeps_the_state_sane(model: str, dets: list) -> None:
+    est = RingEstimator(RingEstimatorParams(motion_model=model))  # type: ignore[arg-type]
+    for d in dets:
+        outcome = est.add(d)
+        assert isinstance(outcome, DetectionOutcome)
+    assert est.time is not None
+    pred = est.predict(est.time + np.array([-0.2, 0.0, 0.5, 2.0]))
+    for arr in pred:
+        assert np.all(np.isfinite(arr))
+    np.testing.assert_allclose(np.linalg.norm(pred.normals, axis=1), 1.0, atol=1e-9)
+    assert np.all(np.linalg.eigvalsh(pred.covariances) > 0)
+    assert np.all(np.linalg.eigvalsh(pred.normal_covariances) > -1e-12)
+    total = sum(v for k, v in est.counts.items() if k not in ("out_of_order", "replayed"))
+    assert total == len(dets)
