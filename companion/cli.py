@@ -14,6 +14,8 @@ from companion import __version__
 # benchmark name -> module implementing add_arguments(parser) and run(args) -> dict
 BENCHMARKS = {
     "primitive": "companion.bench.primitive",
+    "planner": "companion.bench.planner",
+    "estimator": "companion.bench.ring_estimator",
 }
 
 
@@ -90,6 +92,17 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_sitl_command)
 
 
+def _add_run_and_demo(sub: argparse._SubParsersAction) -> None:
+    from companion import run_command
+
+    p = sub.add_parser("run", help="run the ring-catching service (on the vehicle)")
+    run_command.add_run_arguments(p)
+    p.set_defaults(func=run_command.run)
+    p = sub.add_parser("demo", help="SITL stand-in + companion: catch the ring on a laptop")
+    run_command.add_demo_arguments(p)
+    p.set_defaults(func=run_command.demo)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hippo", description="Agile ring catching for the HippoCampus micro AUV"
@@ -100,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(sub)
     _add_params(sub)
     _add_sitl(sub)
+    _add_run_and_demo(sub)
     return parser
 
 

@@ -58,13 +58,13 @@ class RingGeometry:
 
 @dataclass(frozen=True)
 class GoalSamplingParams:
-    """The ``[sampling]`` table: how many end states of which kind (defaults: 4,096)."""
+    """The ``[sampling]`` table: how many end states of which kind (defaults: 5,760)."""
 
-    horizon_min: float = 0.8
+    horizon_min: float = 0.4
     """Shortest horizon T [s]."""
     horizon_max: float = 4.0
     """Longest horizon T [s]."""
-    horizon_count: int = 8
+    horizon_count: int = 10
     """Horizons, evenly spaced in [horizon_min, horizon_max]."""
     disc_count: int = 8
     """Tip points on the catch disc (Vogel spiral, the first at the centre)."""
@@ -74,9 +74,9 @@ class GoalSamplingParams:
     """Approach directions on the cap (the first along the normal)."""
     cap_angle: float = math.radians(25.0)
     """Half-angle of the cap of approach directions around the ring normal [rad]."""
-    end_speeds: tuple[float, ...] = (0.25, 0.5)
+    end_speeds: tuple[float, ...] = (0.3, 0.6, 0.9)
     """End speeds along the approach direction [m/s]."""
-    end_thrusts: tuple[float, ...] = (2.0, 4.0)
+    end_thrusts: tuple[float, ...] = (2.0, 4.0, 6.0)
     """End thrust along the approach direction [N] (ignored with free_end_acceleration)."""
     free_end_acceleration: bool = False
     """Leave the end acceleration free instead of fixing it from end_thrusts."""

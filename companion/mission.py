@@ -20,6 +20,7 @@ Units SI, world NED, body FRD, quaternions (w, x, y, z).
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from collections.abc import Mapping
@@ -183,10 +184,6 @@ class RingCatchingMission:
         if self._caught(vehicle, q, centre, normal):
             self.catch_time = now
             return self._finish(MissionPhase.CAUGHT, "nose passed through the ring", q), None
-        horizons = self._step_horizons(now)
-        if horizons is None:  # the committed arrival is (almost) now: finish the last plan
-            return self._fallback(now, q, record), None
-        prediction = self.estimator.predict(now + horizons)
         start = StartState(
             position=np.asarray(vehicle.position, dtype=np.float64),
             velocity=np.asarray(vehicle.velocity, dtype=np.float64),
@@ -194,15 +191,17 @@ class RingCatchingMission:
                 vehicle.velocity, q, self._applied_thrust, self.controller.vehicle
             ),
         )
-        assert self.start_time is not None
-        plan = self.planner.plan(
-            start,
-            prediction.positions,
-            prediction.normals,
-            horizons,
-            rotation=(self.steps * _GOLDEN) % (2 * math.pi),
-            environment_time=now - self.start_time,
-        )
+        horizons = self._step_horizons(now)
+        plan = None if horizons is None else self._plan(start, now, horizons)
+        if (plan is None or plan.status is not PlanStatus.OK) and self._deadline is not None:
+            # the vehicle lags its committed arrival (model mismatch): let the arrival slip
+            elapsed = 0.0 if plan is None else plan.calculation_duration
+            plan = self._plan(start, now, self.planner.sampling.horizons())
+            plan = dataclasses.replace(
+                plan, calculation_duration=plan.calculation_duration + elapsed
+            )
+            record["deadline_relaxed"] = True
+        assert plan is not None
         record["plan"] = {
             "status": plan.status.name,
             "candidates": plan.candidates,
@@ -224,13 +223,27 @@ class RingCatchingMission:
             return self.controller.command(plan.primitive, q), plan
         return self._fallback(now, q, record), plan
 
+    def _plan(self, start: StartState, now: float, horizons: FloatArray) -> Plan:
+        """One planner call towards the ring predicted at now + horizons."""
+        assert self.start_time is not None
+        prediction = self.estimator.predict(now + horizons)
+        return self.planner.plan(
+            start,
+            prediction.positions,
+            prediction.normals,
+            horizons,
+            rotation=(self.steps * _GOLDEN) % (2 * math.pi),
+            environment_time=now - self.start_time,
+        )
+
     def _step_horizons(self, now: float) -> FloatArray | None:
         """This step's horizons [s]: the sampling grid, capped by the committed arrival time.
 
         Once a plan was chosen, the arrival never recedes: later steps may arrive earlier, not
         later (otherwise the cheapest candidate is always the longest horizon and the goal
         keeps moving away, since the min-jerk cost falls with T). None when the committed
-        arrival is closer than the shortest useful horizon (one control step).
+        arrival is closer than the shortest useful horizon (one control step). When nothing
+        meets the deadline (the vehicle lags the plan) the step re-plans with the full grid.
         """
         sampling = self.planner.sampling
         upper = sampling.horizon_max

@@ -31,7 +31,7 @@ def test_every_candidate_puts_the_nose_inside_the_ring_moving_through_it():
     params, T, centres, normals = ring_track()
     ring = RingGeometry(inner_radius=0.15)
     goals = sample_goals(centres, normals, T, np.array([1.0, 0.5, 0.7]), params, ring, HIPPO3)
-    assert len(goals) == params.candidate_count == 8 * 8 * 8 * 2 * 2
+    assert len(goals) == params.candidate_count == 8 * 8 * 8 * 3 * 3
     c = centres[goals.horizon_index]
     n = normals[goals.horizon_index]
     np.testing.assert_allclose(goals.duration, T[goals.horizon_index])
@@ -78,7 +78,7 @@ def test_free_end_acceleration_leaves_it_nan():
         RingGeometry(),
         HIPPO3,
     )
-    assert len(goals) == params.candidate_count == 3 * 8 * 8 * 2
+    assert len(goals) == params.candidate_count == 3 * 8 * 8 * 3
     assert np.all(np.isnan(goals.acceleration))
 
 
