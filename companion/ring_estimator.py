@@ -487,7 +487,7 @@ class RingEstimator:
 
     @property
     def time(self) -> float | None:
-        """Stamp [s] the filter state refers to (the newest fused detection), None if no track."""
+        """Stamp [s] the state refers to (the newest detection processed), None if no track."""
         return self._cur.time if self._cur.initialised else None
 
     @property
