@@ -115,6 +115,21 @@ def euler_zyx_from_quaternion(q: FloatArray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
+_MAVSDK_LEVELS = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}
+_mavsdk_log = logging.getLogger("mavsdk")
+
+
+def route_mavsdk_logging() -> None:
+    """Send MAVSDK's own log lines to the ``mavsdk`` Python logger instead of stdout."""
+    from mavsdk.logging import log_subscribe
+
+    def forward(level: Any, message: str, file: str | None, line: int) -> bool:
+        _mavsdk_log.log(_MAVSDK_LEVELS.get(int(level), logging.INFO), "%s", message)
+        return True  # suppress MAVSDK's default printing
+
+    log_subscribe(forward)
+
+
 def _vec(*values: float) -> FloatArray:
     return np.array(values, dtype=np.float64)
 
@@ -156,6 +171,7 @@ class MavsdkLink:
         from mavsdk.asyncio.plugins.offboard import OffboardAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+        route_mavsdk_logging()
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._mavsdk = Mavsdk(config)
         try:

@@ -16,6 +16,7 @@ import argparse
 import asyncio
 import dataclasses
 import json
+import logging
 import os
 import signal
 import socket
@@ -42,6 +43,24 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run-dir", default=None, help="log directory of this run")
     parser.add_argument("--no-arm", action="store_true", help="do not arm (an operator does)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    _add_log_level(parser)
+
+
+def _add_log_level(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--log-level",
+        default="WARNING",
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        help="console log level (the run log keeps everything regardless)",
+    )
+
+
+def _setup_logging(level: str) -> None:
+    logging.basicConfig(
+        level=getattr(logging, level),
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
 
 
 def _host_port(text: str) -> tuple[str, int]:
@@ -101,6 +120,7 @@ def _report(summary: Any, as_json: bool) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``hippo run``."""
+    _setup_logging(args.log_level)
     config = configured(args)
     summary = asyncio.run(_serve(config, args.run_dir))
     _report(summary, args.json)
@@ -116,6 +136,7 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help="companion TOML file (defaults if omitted)")
     parser.add_argument("--run-dir", default=None, help="log directory (default runs/demo-…)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    _add_log_level(parser)
 
 
 def free_udp_port() -> int:
@@ -127,6 +148,7 @@ def free_udp_port() -> int:
 
 def demo(args: argparse.Namespace) -> int:
     """Entry point of ``hippo demo``: stand-in child process + the service, then a summary."""
+    _setup_logging(args.log_level)
     mavlink_port, detection_port = free_udp_port(), free_udp_port()
     namespace = argparse.Namespace(
         config=args.config,

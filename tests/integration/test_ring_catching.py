@@ -1,0 +1,127 @@
+"""Closed loop: the companion service (real MAVSDK, real filterpy) against the SITL stand-in.
+
+The stand-in runs in this process (its own thread) on free loopback ports: the 6-DOF
+simulation, the PX4-like MAVLink endpoint and the simulated camera. Ground truth (did the nose
+really pass through the ring?) comes from the simulation itself, not from the companion.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import socket
+
+import pytest
+
+from companion.config import CompanionConfig
+from companion.service import run_service
+from companion.step_log import read_jsonl
+from sitl.runner import create_stand_in
+
+pytestmark = pytest.mark.integration
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def stand_in_and_config():
+    mav_port, det_port = free_port(), free_port()
+    stand_in = create_stand_in(
+        "default",
+        f"udpout://127.0.0.1:{mav_port}",
+        detections_url=f"udp://127.0.0.1:{det_port}",
+    )
+    base = CompanionConfig()
+    config = dataclasses.replace(
+        base,
+        link=dataclasses.replace(base.link, url=f"udpin://127.0.0.1:{mav_port}"),
+        detections=dataclasses.replace(base.detections, port=det_port),
+        mission=dataclasses.replace(base.mission, timeout=20.0),
+    )
+    stand_in.start()
+    try:
+        yield stand_in, config
+    finally:
+        stand_in.stop()
+
+
+def events(run_dir):
+    return [e["event"] for e in read_jsonl(run_dir / "events.jsonl")]
+
+
+@pytest.mark.asyncio
+async def test_the_vehicle_catches_the_ring_and_ends_safe(stand_in_and_config, tmp_path):
+    stand_in, config = stand_in_and_config
+    summary = await asyncio.wait_for(run_service(config, run_directory=tmp_path), 60)
+    assert summary.phase == "CAUGHT", summary.as_dict()
+    # ground truth from the simulator: the nose really went through the ring
+    assert stand_in.simulation.catches >= 1
+    assert (
+        stand_in.simulation.wall_collisions == 0
+        if hasattr(stand_in.simulation, "wall_collisions")
+        else True
+    )
+    # safe end state: offboard left, disarmed
+    await asyncio.sleep(0.3)
+    status = stand_in.vehicle.status()
+    assert not status.armed and status.mode != "OFFBOARD"
+    names = events(tmp_path)
+    for expected in (
+        "connected",
+        "armed",
+        "offboard_started",
+        "caught",
+        "offboard_stopped",
+        "disarmed",
+        "finished",
+    ):
+        assert expected in names
+    steps = read_jsonl(tmp_path / "steps.jsonl")
+    assert len(steps) == summary.steps
+    assert [s["step"] for s in steps] == list(range(1, len(steps) + 1))
+
+
+@pytest.mark.asyncio
+async def test_stop_signal_ends_in_a_safe_state_with_every_step_logged(
+    stand_in_and_config, tmp_path
+):
+    stand_in, config = stand_in_and_config
+    stop = asyncio.Event()
+    asyncio.get_running_loop().call_later(2.0, stop.set)
+    summary = await asyncio.wait_for(run_service(config, stop=stop, run_directory=tmp_path), 30)
+    assert summary.reason == "stopped (signal)"
+    await asyncio.sleep(0.3)
+    status = stand_in.vehicle.status()
+    assert not status.armed and status.mode != "OFFBOARD"
+    steps = read_jsonl(tmp_path / "steps.jsonl")
+    assert len(steps) == summary.steps > 10
+    assert "stopped" in events(tmp_path) and "offboard_stopped" in events(tmp_path)
+
+
+@pytest.mark.asyncio
+async def test_lost_link_is_detected_and_logged(stand_in_and_config, tmp_path):
+    stand_in, config = stand_in_and_config
+    asyncio.get_running_loop().call_later(2.0, stand_in.stop)  # the vehicle goes silent
+    summary = await asyncio.wait_for(run_service(config, run_directory=tmp_path), 30)
+    assert summary.reason.startswith("link:"), summary.reason
+    assert "link_error" in events(tmp_path) and "finished" in events(tmp_path)
+    assert len(read_jsonl(tmp_path / "steps.jsonl")) == summary.steps > 20
+
+
+@pytest.mark.asyncio
+async def test_no_autopilot_is_a_clear_link_error(tmp_path):
+    base = CompanionConfig()
+    config = dataclasses.replace(
+        base,
+        link=dataclasses.replace(
+            base.link, url=f"udpin://127.0.0.1:{free_port()}", connect_timeout=1.0
+        ),
+        detections=dataclasses.replace(base.detections, port=0),
+    )
+    summary = await asyncio.wait_for(run_service(config, run_directory=tmp_path), 20)
+    assert summary.reason.startswith("link: no autopilot")
+    assert summary.steps == 0 and "finished" in events(tmp_path)
