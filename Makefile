@@ -17,9 +17,9 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# the main job; until the closed-loop SITL + companion demo exists it runs the benchmarks
+# the main job: SITL stand-in + companion catching the ring (default scenario), logs in runs/
 demo: $(STAMP)
-	$(BIN)/hippo bench primitive
+	$(BIN)/hippo demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
