@@ -313,8 +313,8 @@ def _run(
 def test_outliers_do_not_pull_the_estimate() -> None:
     """10 % of detections 0.5 m off (random direction) over 6 s on the line.
 
-    Measured: all outliers gated, no good detection rejected, the final error equals the
-    clean run's to < 1 mm.
+    Measured (5 seeds): all outliers gated, no good detection rejected, final error 1.6–2.3 cm,
+    at most 2.3 mm from the run that got the true detections instead of the outliers.
     """
     worst_shift = 0.0
     for seed in range(5):
@@ -343,8 +343,8 @@ def test_outliers_do_not_pull_the_estimate() -> None:
 def test_moved_ring_is_reacquired_within_one_second() -> None:
     """Static ring at A for 2 s, then at B 0.6 m away (moving on at 0.3 m/s).
 
-    Measured: re-initialised after 5 rejections, CONFIRMED and within 5 cm of the truth
-    0.61 s after the move (by receive time).
+    Measured (20 seeds): re-initialised after 5 rejections, CONFIRMED and within 5 cm of the
+    truth 0.48–0.61 s after the move (by receive time).
     """
     rng = np.random.default_rng(7)
     a = np.array([1.0, 1.0, 0.6])
