@@ -369,6 +369,7 @@ class MavlinkVehicle:
         self._status: VehicleStatus | None = None
         self._error: BaseException | None = None
         self._boot_time = model.time
+        self._realtime_factor = 0.0
         self._wall_anchor = 0.0
         self._sim_anchor = 0.0
 
@@ -394,7 +395,7 @@ class MavlinkVehicle:
         self._state = self._model.state
         if self._on_params_changed is not None:
             self._on_params_changed(self._params)
-        self._update_status(time.monotonic(), 0.0)
+        self._update_status()
         self._thread = threading.Thread(target=self._run, name="mavlink-vehicle", daemon=True)
         self._thread.start()
 
@@ -452,7 +453,6 @@ class MavlinkVehicle:
         self._wall_anchor = time.monotonic()
         self._sim_anchor = self._model.time
         rtf_wall, rtf_sim = self._wall_anchor, self._sim_anchor
-        realtime_factor = 0.0
         try:
             while not self._stop_event.is_set():
                 now = time.monotonic()
@@ -468,9 +468,9 @@ class MavlinkVehicle:
                 self._send_streams(now)
                 self._send_param_batch()
                 if now - rtf_wall >= 1.0:
-                    realtime_factor = (self._model.time - rtf_sim) / (now - rtf_wall)
+                    self._realtime_factor = (self._model.time - rtf_sim) / (now - rtf_wall)
                     rtf_wall, rtf_sim = now, self._model.time
-                self._update_status(now, realtime_factor)
+                self._update_status()
                 next_control = (
                     self._wall_anchor + (self._model.time + control_dt - self._sim_anchor) / speed
                 )
@@ -516,16 +516,16 @@ class MavlinkVehicle:
     def _estimator_ready(self) -> bool:
         return self._vehicle_time() >= self._config.estimator_init_time
 
-    def _update_status(self, now: float, realtime_factor: float) -> None:
+    def _update_status(self) -> None:
         state = self._state
-        peers = self._live_peers(now)
+        peers = self._live_peers(time.monotonic())
         status = VehicleStatus(
             time=float(self._model.time),
             armed=self._commander.armed,
             mode=self._commander.mode.name,
             position=tuple(float(x) for x in state.position),  # type: ignore[arg-type]
             quaternion=tuple(float(x) for x in state.quaternion),  # type: ignore[arg-type]
-            realtime_factor=realtime_factor,
+            realtime_factor=self._realtime_factor,
             offboard_losses=self._commander.offboard_losses,
             counters=self._counters.freeze(),
             peers=len(peers),
@@ -605,6 +605,25 @@ class MavlinkVehicle:
 
     # ----------------------------------------------------------------- commands
     def _handle_command(self, msg: Any, command: int, p: tuple[float, ...]) -> None:
+        try:
+            outcome, after = self._execute_command(command, p)
+        except (ValueError, TypeError, OverflowError) as exc:  # never leave a command unanswered
+            outcome, after = CommandOutcome(MavResult.DENIED, f"invalid parameters: {exc}"), None
+        self._counters.commands += 1
+        self._update_status()  # the snapshot shows the command's effect before its ACK leaves
+        self._mav.command_ack_send(
+            command, int(outcome.result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        if after is not None:
+            after()
+        if outcome.reason:
+            self._statustext(_SEVERITY_WARNING, outcome.reason)
+        self._flush_events()
+
+    def _execute_command(
+        self, command: int, p: tuple[float, ...]
+    ) -> tuple[CommandOutcome, Callable[[], None] | None]:
+        """Run one command; returns its outcome and what to send after the ACK."""
         attitude = np.asarray(self._state.quaternion)
         now = self._model.time
         outcome: CommandOutcome
@@ -655,15 +674,7 @@ class MavlinkVehicle:
                     self._mav.message_interval_send(msg_id, interval_us)
         else:
             outcome = CommandOutcome(MavResult.UNSUPPORTED)
-        self._counters.commands += 1
-        self._mav.command_ack_send(
-            command, int(outcome.result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-        )
-        if after is not None:
-            after()
-        if outcome.reason:
-            self._statustext(_SEVERITY_WARNING, outcome.reason)
-        self._flush_events()
+        return outcome, after
 
     def _message_sender(self, msg_id: int) -> Callable[[], None] | None:
         senders: dict[int, Callable[[], None]] = {
@@ -694,7 +705,7 @@ class MavlinkVehicle:
             stream.interval = stream.default
         else:
             stream.interval = max(interval_us * 1e-6, 1e-3)
-        stream.next_due = time.monotonic()
+        stream.next_due = math.inf if math.isinf(stream.interval) else time.monotonic()
         return CommandOutcome(MavResult.ACCEPTED)
 
     def _is_inside_tank(self) -> bool:
@@ -760,6 +771,8 @@ class MavlinkVehicle:
             return
         entry = self._params.get(name)
         try:
+            if msg.param_type != entry.param_type:
+                raise ValueError(f"type {msg.param_type} is not the parameter's {entry.param_type}")
             if entry.param_type == MAV_PARAM_TYPE_REAL32 and not math.isfinite(msg.param_value):
                 raise ValueError("not finite")
             self._params.set_from_wire(name, msg.param_value)
@@ -798,6 +811,7 @@ class MavlinkVehicle:
         events = self._commander.events
         if not events:
             return
+        self._update_status()
         for text in events:
             denied = text.startswith(("Arming denied", "Offboard lost"))
             self._statustext(_SEVERITY_WARNING if denied else _SEVERITY_INFO, text)

@@ -155,6 +155,13 @@ TYPEMASK_THROTTLE_IGNORE = 64
 TYPEMASK_ATTITUDE_IGNORE = 128
 
 
+def _as_int(param: float) -> int:
+    """A command parameter as an integer; unused parameters (NaN, as MAVSDK sends) are 0."""
+    if not math.isfinite(param) or abs(param) > 2**31:
+        return 0
+    return int(param)
+
+
 @dataclass(frozen=True)
 class OffboardSetpoint:
     """A decoded SET_ATTITUDE_TARGET, in body FRD / world NED.
@@ -316,9 +323,9 @@ class Commander:
         self, base_mode: float, custom_main: float, custom_sub: float, now: float, attitude: NDArray
     ) -> CommandOutcome:
         """MAV_CMD_DO_SET_MODE (176) with PX4 custom modes (base_mode bit 1 set)."""
-        if not int(base_mode) & MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not _as_int(base_mode) & MODE_FLAG_CUSTOM_MODE_ENABLED:
             return CommandOutcome(MavResult.UNSUPPORTED, "only PX4 custom modes are supported")
-        target = FlightMode(int(custom_main), int(custom_sub))
+        target = FlightMode(_as_int(custom_main), _as_int(custom_sub))
         if target.main != MainMode.AUTO:
             target = FlightMode(target.main, 0)
         if target not in SUPPORTED_MODES:
