@@ -28,6 +28,7 @@ of :meth:`ThrustCurve.thrust_from_speed` for the simulator's inner loop (tested 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,6 +122,25 @@ class ThrustCurve:
             return f if f > 0.0 else 0.0
         f = c2 * n * n - c1 * n + c0
         return -self.reverse_thrust_ratio * f if f > 0.0 else 0.0
+
+    def thrust_from_speeds_scalar(self, speeds: Sequence[float]) -> list[float]:
+        """Float-only :meth:`thrust_from_speed` for a few motors at once [N] (one call)."""
+        nmax = self.max_motor_speed
+        c2, c1, c0 = self.coefficients
+        r = self.reverse_thrust_ratio
+        out = []
+        for n in speeds:
+            if n > nmax:
+                n = nmax
+            elif n < -nmax:
+                n = -nmax
+            if n >= 0.0:
+                f = c2 * n * n + c1 * n + c0
+                out.append(f if f > 0.0 else 0.0)
+            else:
+                f = c2 * n * n - c1 * n + c0
+                out.append(-r * f if f > 0.0 else 0.0)
+        return out
 
     # ---- inverse: force -> speed ----
     def speed_from_thrust(self, thrust: ArrayLike) -> FloatArray:

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.vehicle import HIPPO3, VehicleParams
 from sitl import rotations
-from sitl.attitude_control import AttitudeGains, attitude_control
+from sitl.attitude_control import AttitudeGains, attitude_control_scalar
 from sitl.dynamics import (
     BODY_STATE_SIZE,
     HydroModel,
@@ -66,6 +66,9 @@ class AttitudeSetpoint:
     """(3,) normalised thrust in [-1, 1] along body FRD axes; HippoCampus uses x only."""
     body_rates: np.ndarray | None = None
     """(3,) optional body rate feed-forward [rad/s] FRD."""
+    _q: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _thrust: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _rates: tuple[float, ...] | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         q = _array("quaternion", self.quaternion, 4)
@@ -78,6 +81,11 @@ class AttitudeSetpoint:
         object.__setattr__(self, "thrust_body", _array("thrust_body", self.thrust_body, 3))
         if self.body_rates is not None:
             object.__setattr__(self, "body_rates", _array("body_rates", self.body_rates, 3))
+        # float copies for the simulator's control loop
+        object.__setattr__(self, "_q", tuple(q.tolist()))
+        object.__setattr__(self, "_thrust", tuple(self.thrust_body.tolist()))
+        rates = None if self.body_rates is None else tuple(self.body_rates.tolist())
+        object.__setattr__(self, "_rates", rates)
 
     @classmethod
     def hold(cls, quaternion: ArrayLike, thrust: float = 0.0) -> AttitudeSetpoint:
@@ -300,16 +308,15 @@ class Simulation:
             self._thrust_cmd = np.zeros(3)
             u = np.zeros(self.thrusters.count)
         else:
-            q = np.asarray(x[3:7])
-            w = np.asarray(x[10:13])
-            torque, thrust = attitude_control(
-                q, w, setpoint.quaternion, setpoint.thrust_body, self.gains, setpoint.body_rates
+            torque, thrust = attitude_control_scalar(
+                x[3:7], x[10:13], setpoint._q, setpoint._thrust, self.gains, setpoint._rates
             )
-            self._torque_cmd = torque
-            self._thrust_cmd = thrust
-            u = self.thrusters.allocate(torque, thrust)
+            self._torque_cmd = np.array(torque)
+            self._thrust_cmd = np.array(thrust)
+            u = np.array(self.thrusters.allocate_scalar(torque, thrust))
         self._motor_cmd = u
-        self._speed_cmd = self.thrusters.speed_commands(u).tolist()
+        n_max = self.thrusters.curve.max_motor_speed
+        self._speed_cmd = [n_max * c for c in u.tolist()]
 
     def _update_disturbance(self, h: float) -> None:
         d = self.scenario.disturbance

@@ -31,6 +31,7 @@ little as needed to fit; if the torque part alone exceeds the range it is scaled
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -72,6 +73,8 @@ class ThrusterSet:
     """(6, N) body wrench (roll, pitch, yaw moment; x, y, z force) per unit thruster force."""
     allocation: FloatArray = field(init=False, repr=False, compare=False)
     """(N, 6) normalised commands (roll, pitch, yaw, thrust x, y, z) → motor commands."""
+    _arms: tuple[tuple[float, float, float], ...] = field(init=False, repr=False, compare=False)
+    _rows: tuple[tuple[float, ...], ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if len(self.positions) != len(self.spin) or not self.positions:
@@ -93,6 +96,10 @@ class ThrusterSet:
         alloc.setflags(write=False)
         object.__setattr__(self, "effectiveness", eff)
         object.__setattr__(self, "allocation", alloc)
+        arms = tuple((float(a), float(b), float(c)) for a, b, c in zip(eff[0], eff[1], eff[2]))
+        object.__setattr__(self, "_arms", arms)
+        rows = tuple(tuple(float(v) for v in row) for row in alloc)
+        object.__setattr__(self, "_rows", rows)
 
     @classmethod
     def from_vehicle(cls, vehicle: VehicleParams) -> ThrusterSet:
@@ -123,15 +130,12 @@ class ThrusterSet:
 
     def wrench_from_speeds_scalar(self, speeds: Sequence[float]) -> list[float]:
         """Float-only :meth:`wrench_from_speeds` for the simulator's inner loop."""
-        thrust = self.curve.thrust_from_speed_scalar
-        k = self.reaction_torque_coefficient
         fx = mx = my = mz = 0.0
-        for n, (_, y, z), s in zip(speeds, self.positions, self.spin):
-            f = thrust(n)
+        for f, (kx, ky, kz) in zip(self.curve.thrust_from_speeds_scalar(speeds), self._arms):
             fx += f
-            mx += s * k * f
-            my += z * f
-            mz -= y * f
+            mx += kx * f
+            my += ky * f
+            mz += kz * f
         return [fx, 0.0, 0.0, mx, my, mz]
 
     # ---- allocation ----
@@ -166,6 +170,32 @@ class ThrusterSet:
             return self.allocate(tq, np.array([th[0], 0.0, 0.0]))
         t = min(max(t, lo), hi)
         return np.clip(base + col * t, -1.0, 1.0)
+
+    def allocate_scalar(self, torque: Sequence[float], thrust: Sequence[float]) -> list[float]:
+        """Float-only :meth:`allocate` (same rule, same results; for the simulator's loop)."""
+        tq = [-1.0 if c < -1.0 else (1.0 if c > 1.0 else c) for c in torque]
+        th = [-1.0 if c < -1.0 else (1.0 if c > 1.0 else c) for c in thrust]
+        rows = self._rows
+        u_torque = [r[0] * tq[0] + r[1] * tq[1] + r[2] * tq[2] for r in rows]
+        peak = max(abs(u) for u in u_torque)
+        if peak > 1.0:
+            return [u / peak for u in u_torque]
+        base = [ut + r[4] * th[1] + r[5] * th[2] for ut, r in zip(u_torque, rows)]
+        t = th[0]
+        u = [b + r[3] * t for b, r in zip(base, rows)]
+        if max(abs(v) for v in u) <= 1.0:
+            return u
+        lo, hi = -math.inf, math.inf
+        for b, r in zip(base, rows):
+            c = r[3]
+            if c > 0.0:
+                lo, hi = max(lo, (-1.0 - b) / c), min(hi, (1.0 - b) / c)
+            elif c < 0.0:
+                lo, hi = max(lo, (1.0 - b) / c), min(hi, (-1.0 - b) / c)
+        if lo > hi:
+            return self.allocate_scalar(tq, [th[0], 0.0, 0.0])
+        t = min(max(t, lo), hi)
+        return [min(max(b + r[3] * t, -1.0), 1.0) for b, r in zip(base, rows)]
 
     def speed_commands(self, motor_commands: ArrayLike) -> FloatArray:
         """Motor speed setpoints [rev/s] of normalised motor commands. (N,)."""

@@ -358,6 +358,8 @@ class World:
         self.tip_length = v.tip_length
         self.tail_length = v.length - v.tip_length
         self.hull_radius = v.hull_radius
+        self._reach = max(self.tip_length, self.tail_length) + self.hull_radius
+        self._ring_cache: tuple[float, Vec3] | None = None
         self._wall_contacts: set[str] = set()
         self._obstacle_contacts: set[str] = set()
         self._spheres = [
@@ -398,6 +400,7 @@ class World:
         """Forget ongoing contacts (a new run starts)."""
         self._wall_contacts.clear()
         self._obstacle_contacts.clear()
+        self._ring_cache = None
 
     # ---- per physics step ----
     def tip(self, x: list[float]) -> Vec3:
@@ -416,11 +419,15 @@ class World:
         if rp is None:
             return None
         m = rp.motion
+        cache = self._ring_cache
+        c0 = cache[1] if cache is not None and cache[0] == t0 else m.center_at(t0)
+        c1 = m.center_at(t1)
+        self._ring_cache = (t1, c1)
         return classify_pass(
             tip0,
             tip1,
-            m.center_at(t0),
-            m.center_at(t1),
+            c0,
+            c1,
             m.normal,
             rp.inner_radius,
             rp.outer_radius,
@@ -435,6 +442,18 @@ class World:
         Removes the velocity into each touched surface; returns the contacts that began now.
         """
         events: list[Event] = []
+        lo, hi = self.environment.tank.lower, self.environment.tank.upper
+        reach = self._reach + CONTACT_HYSTERESIS
+        if (  # far from every wall: nothing to do (the common case, kept cheap)
+            lo[0] + reach < x[0] < hi[0] - reach
+            and lo[1] + reach < x[1] < hi[1] - reach
+            and lo[2] + reach < x[2] < hi[2] - reach
+            and not self._spheres
+            and not self._cylinders
+        ):
+            if self._wall_contacts:
+                self._wall_contacts.clear()
+            return events
         qw, qx, qy, qz = x[3], x[4], x[5], x[6]
         ex = (  # body x axis in world
             1.0 - 2.0 * (qy * qy + qz * qz),
@@ -442,7 +461,6 @@ class World:
             2.0 * (qx * qz - qw * qy),
         )
         r = self.hull_radius
-        lo, hi = self.environment.tank.lower, self.environment.tank.upper
         for axis in range(3):
             c = x[axis]
             a = c + self.tip_length * ex[axis]

@@ -112,3 +112,13 @@ def test_bad_parameters_and_inputs() -> None:
         ThrustCurve(max_motor_speed=5.0)
     with pytest.raises(ValueError, match="finite"):
         CURVE.speed_from_thrust([1.0, float("nan")])
+
+
+def test_list_twin_equals_vectorised() -> None:
+    speeds = np.linspace(-70.0, 70.0, 281)
+    for curve in (CURVE, ASYM):
+        np.testing.assert_allclose(
+            curve.thrust_from_speeds_scalar(speeds.tolist()),
+            curve.thrust_from_speed(speeds),
+            atol=1e-12,
+        )

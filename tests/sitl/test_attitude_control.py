@@ -14,7 +14,12 @@ from hypothesis import strategies as st
 from companion.environment import Environment, Tank
 from companion.px4_param_file import ParamFile
 from sitl import rotations
-from sitl.attitude_control import AttitudeGains, attitude_control, attitude_error
+from sitl.attitude_control import (
+    AttitudeGains,
+    attitude_control,
+    attitude_control_scalar,
+    attitude_error,
+)
 from sitl.scenario import InitialState, Scenario
 from sitl.sim import AttitudeSetpoint, Simulation
 
@@ -179,3 +184,25 @@ def test_exactly_180_degrees_is_an_equilibrium_in_the_stand_in() -> None:
     near = rotations.from_axis_angle([0, 0, 1], math.radians(178.0))
     _, errors = _step_response(LEVEL, near, thrust=0.2, duration=8.0)
     assert math.degrees(errors[-1]) < 5.0
+
+
+def test_scalar_twin_equals_the_vectorised_law() -> None:
+    rng = np.random.default_rng(5)
+    gains = AttitudeGains(torque_sat=0.5, thrust_sat=0.8)
+    for i in range(300):
+        q = rotations.normalize(rng.normal(size=4))
+        qd = rotations.normalize(rng.normal(size=4))
+        w = rng.normal(scale=2.0, size=3)
+        thrust = rng.uniform(-1.5, 1.5, size=3)
+        rates = rng.normal(size=3) if i % 2 else None
+        ref_t, ref_f = attitude_control(q, w, qd, thrust, gains, rates)
+        t, f = attitude_control_scalar(
+            q.tolist(), w.tolist(), qd.tolist(), thrust.tolist(), gains,
+            None if rates is None else rates.tolist(),
+        )  # fmt: skip
+        np.testing.assert_allclose(t, ref_t, atol=1e-14)
+        np.testing.assert_allclose(f, ref_f, atol=1e-15)
+    t, f = attitude_control_scalar(
+        [1.0, 0, 0, 0], [float("nan"), 0, 0], [1.0, 0, 0, 0], [float("inf"), 0, 0], gains
+    )
+    assert t[0] == 0.0 and f[0] == 0.0

@@ -104,3 +104,16 @@ def test_instantaneous_motors_when_time_constant_is_zero() -> None:
 def test_bad_geometry_is_rejected() -> None:
     with pytest.raises(ValueError, match="same"):
         ThrusterSet(positions=((0.0, 0.1, 0.1),), spin=(1.0, -1.0), curve=THR.curve)
+
+
+def test_scalar_allocation_equals_the_vectorised_one() -> None:
+    rng = np.random.default_rng(11)
+    for thr in (THR, ThrusterSet.from_vehicle(DUECKER_HIPPOCAMPUS)):
+        for _ in range(500):
+            torque = rng.uniform(-1.2, 1.2, 3) * rng.choice([0.1, 0.5, 1.0])
+            thrust = rng.uniform(-1.2, 1.2, 3)
+            np.testing.assert_allclose(
+                thr.allocate_scalar(torque.tolist(), thrust.tolist()),
+                thr.allocate(torque, thrust),
+                atol=1e-14,
+            )
