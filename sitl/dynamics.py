@@ -79,8 +79,8 @@ class VehicleState:
     @classmethod
     def at_rest(
         cls,
-        position: Sequence[float] = (0.0, 0.0, 0.0),
-        quaternion: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+        position: ArrayLike = (0.0, 0.0, 0.0),
+        quaternion: ArrayLike = (1.0, 0.0, 0.0, 0.0),
         *,
         time: float = 0.0,
         motor_count: int = 4,

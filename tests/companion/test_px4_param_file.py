@@ -110,8 +110,9 @@ def test_set_and_append_group() -> None:
     assert changed.type is MavParamType.REAL32 and pf.value("UUV_ROLL_P") == 5.0
     pf.set("NEW_INT", 3)
     pf.set("NEW_FLOAT", 0.25)
-    assert pf.get("NEW_INT").type is MavParamType.INT32  # type: ignore[union-attr]
-    assert pf.get("NEW_FLOAT").type is MavParamType.REAL32  # type: ignore[union-attr]
+    new_int, new_float = pf.get("NEW_INT"), pf.get("NEW_FLOAT")
+    assert new_int is not None and new_int.type is MavParamType.INT32
+    assert new_float is not None and new_float.type is MavParamType.REAL32
     pf.append_group(
         "Offboard loss handling\nsecond line",
         [Px4Param("COM_OF_LOSS_T", 1.0), Px4Param("COM_OBL_RC_ACT", 5, MavParamType.INT32)],

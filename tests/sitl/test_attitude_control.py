@@ -33,7 +33,7 @@ def _open_water(q0: np.ndarray) -> Simulation:
         environment=Environment(
             tank=Tank(lower=(-100.0, -100.0, 0.0), upper=(100.0, 100.0, 200.0))
         ),
-        start=InitialState(position=(0.0, 0.0, 100.0), quaternion=tuple(q0)),  # type: ignore[arg-type]
+        start=InitialState(position=(0.0, 0.0, 100.0), quaternion=tuple(q0)),
     )
     return Simulation(scenario)
 

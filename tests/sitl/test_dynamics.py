@@ -98,12 +98,12 @@ def test_buoyant_vehicle_rises_at_heave_terminal_speed() -> None:
 def test_restoring_moment_rights_a_pitched_vehicle() -> None:
     model = HydroModel.from_vehicle(HIPPO3.replace(buoyancy_compensation=1.0))
     nose_up = rotations.from_axis_angle([0.0, 1.0, 0.0], math.radians(30.0))
-    start = _state(q=tuple(nose_up))  # type: ignore[arg-type]
+    start = _state(q=tuple(nose_up))
     end = RigidBody(model).simulate(start, ZERO, 0.5)
     assert end.angular_velocity[1] < 0.0  # pitching back down
     assert float(rotations.rotation_angle(end.quaternion)) < math.radians(30.0)
     # and rolled vehicles roll back
-    rolled = _state(q=tuple(rotations.from_axis_angle([1.0, 0.0, 0.0], 0.5)))  # type: ignore[arg-type]
+    rolled = _state(q=tuple(rotations.from_axis_angle([1.0, 0.0, 0.0], 0.5)))
     assert RigidBody(model).simulate(rolled, ZERO, 0.2).angular_velocity[0] < 0.0
 
 
@@ -113,7 +113,7 @@ def test_thrust_moves_the_vehicle_along_its_nose_in_world_frame() -> None:
     dive = rotations.from_axis_angle([0.0, 1.0, 0.0], -math.pi / 2)
     for q, direction in ((yaw90, (0.0, 1.0, 0.0)), (dive, (0.0, 0.0, 1.0))):
         end = RigidBody(model).simulate(
-            _state(q=tuple(q)),  # type: ignore[arg-type]
+            _state(q=tuple(q)),
             (3.0, 0, 0, 0, 0, 0),
             1.0,
         )
@@ -124,7 +124,7 @@ def _tumbling_start() -> VehicleState:
     return _state(
         v_body=(0.6, -0.2, 0.3),
         w=(1.5, -0.8, 2.0),
-        q=tuple(rotations.from_axis_angle([0.3, -0.5, 0.8], 1.1)),  # type: ignore[arg-type]
+        q=tuple(rotations.from_axis_angle([0.3, -0.5, 0.8], 1.1)),
         p=(0.2, -0.1, 0.5),
     )
 

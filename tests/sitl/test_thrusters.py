@@ -15,7 +15,7 @@ THR = ThrusterSet.from_vehicle(HIPPO3)
 
 
 @pytest.mark.parametrize("vehicle", [HIPPO3, DUECKER_HIPPOCAMPUS])
-def test_allocation_is_the_scaled_plus_minus_quarter_mixer(vehicle) -> None:  # type: ignore[no-untyped-def]
+def test_allocation_is_the_scaled_plus_minus_quarter_mixer(vehicle) -> None:
     thr = ThrusterSet.from_vehicle(vehicle)
     a = thr.allocation  # (4, 6): roll, pitch, yaw, thrust x, y, z
     pos = np.asarray(vehicle.thruster_positions)

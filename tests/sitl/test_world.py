@@ -11,14 +11,17 @@ from companion.environment import CylinderObstacle, Environment, SphereObstacle
 from companion.params import ConfigError
 from companion.vehicle import HIPPO3
 from sitl import rotations
+from sitl.dynamics import VehicleState
 from sitl.scenario import InitialState, Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation
 from sitl.world import (
     CatchParams,
+    Event,
     ObstacleCollision,
     PassOutcome,
     RingMotion,
     RingParams,
+    RingPass,
     WallCollision,
     World,
     classify_pass,
@@ -27,11 +30,19 @@ from sitl.world import (
 C = (1.0, 2.5, 0.75)
 N = (0.0, 1.0, 0.0)
 MAX_ANGLE = math.radians(45.0)
-EAST = tuple(rotations.from_axis_angle([0, 0, 1], math.pi / 2))
-WEST = tuple(rotations.from_axis_angle([0, 0, 1], -math.pi / 2))
+Quat = tuple[float, float, float, float]
 
 
-def _cross(tip0, tip1, c0=C, c1=C, max_angle=MAX_ANGLE):  # type: ignore[no-untyped-def]
+def _yaw(angle: float) -> Quat:
+    w, x, y, z = rotations.from_axis_angle([0, 0, 1], angle).tolist()
+    return (w, x, y, z)
+
+
+EAST = _yaw(math.pi / 2)
+WEST = _yaw(-math.pi / 2)
+
+
+def _cross(tip0, tip1, c0=C, c1=C, max_angle=MAX_ANGLE):
     return classify_pass(tip0, tip1, c0, c1, N, 0.2, 0.25, max_angle, 10.0, 10.001)
 
 
@@ -69,7 +80,7 @@ def test_backwards_does_not_count() -> None:
 
 
 def test_approach_angle_limit() -> None:
-    def through(angle_deg: float):  # type: ignore[no-untyped-def]
+    def through(angle_deg: float):
         a = math.radians(angle_deg)
         d = (0.05 * math.sin(a), 0.05 * math.cos(a), 0.0)
         return _cross((1.0 - d[0], 2.5 - d[1], 0.75), (1.0 + d[0], 2.5 + d[1], 0.75))
@@ -94,18 +105,18 @@ def test_a_ring_moving_over_a_still_tip_is_relative_motion() -> None:
 
 
 # ---- catch test in the simulator ----
-def _swim(start: tuple[float, float, float], q: tuple[float, ...], seconds: float = 5.0):  # type: ignore[no-untyped-def]
+def _swim(start: tuple[float, float, float], q: Quat, seconds: float = 5.0):
     base = load_scenario("static")
     scenario = Scenario(
         name="t",
         environment=base.environment,
         ring=base.ring,
         catch=base.catch,
-        start=InitialState(position=start, quaternion=q),  # type: ignore[arg-type]
+        start=InitialState(position=start, quaternion=q),
     )
     sim = Simulation(scenario)
     sp = AttitudeSetpoint(np.asarray(q), np.array([0.3, 0.0, 0.0]))
-    passes = []
+    passes: list[RingPass] = []
     for _ in range(round(seconds / 0.02)):
         passes.extend(sim.step(sp, 0.02).ring_passes)
     return sim, passes
@@ -191,15 +202,16 @@ def test_world_ring_pose() -> None:
 
 
 # ---- walls ----
-def _run(sim: Simulation, sp: AttitudeSetpoint | None, seconds: float):  # type: ignore[no-untyped-def]
-    events, states = [], []
+def _run(sim: Simulation, sp: AttitudeSetpoint | None, seconds: float):
+    events: list[Event] = []
+    states: list[VehicleState] = []
     for _ in range(round(seconds / 0.01)):
         events.extend(sim.step(sp, 0.01).events)
         states.append(sim.state)
     return events, states
 
 
-def _hull_ends(state) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+def _hull_ends(state) -> tuple[np.ndarray, np.ndarray]:
     ex = state.rotation[:, 0]
     return (
         state.position + HIPPO3.tip_length * ex,
@@ -208,7 +220,7 @@ def _hull_ends(state) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyp
 
 
 def test_vehicle_is_stopped_at_the_wall_and_the_collision_reported_once() -> None:
-    sim = Simulation(Scenario(start=InitialState(position=(1.0, 2.5, 0.75), quaternion=EAST)))  # type: ignore[arg-type]
+    sim = Simulation(Scenario(start=InitialState(position=(1.0, 2.5, 0.75), quaternion=EAST)))
     sp = AttitudeSetpoint(np.asarray(EAST), np.array([0.6, 0.0, 0.0]))
     events, states = _run(sim, sp, 4.0)
     walls = [e for e in events if isinstance(e, WallCollision)]
@@ -237,7 +249,7 @@ def test_buoyant_vehicle_stops_at_the_surface() -> None:
 
 def test_diving_vehicle_stops_at_the_floor() -> None:
     down = rotations.from_axis_angle([0, 1, 0], -math.pi / 2)
-    sim = Simulation(Scenario(start=InitialState(position=(1.0, 2.0, 0.9), quaternion=tuple(down))))  # type: ignore[arg-type]
+    sim = Simulation(Scenario(start=InitialState(position=(1.0, 2.0, 0.9), quaternion=tuple(down))))
     events, states = _run(sim, AttitudeSetpoint(down, np.array([0.5, 0.0, 0.0])), 3.0)
     assert "floor" in [e.wall for e in events if isinstance(e, WallCollision)]
     for s in states:
@@ -245,7 +257,7 @@ def test_diving_vehicle_stops_at_the_floor() -> None:
 
 
 # ---- obstacles ----
-def _segment_distance(state, point: np.ndarray) -> float:  # type: ignore[no-untyped-def]
+def _segment_distance(state, point: np.ndarray) -> float:
     a, b = _hull_ends(state)
     ab = a - b
     s = np.clip(np.dot(point - b, ab) / np.dot(ab, ab), 0.0, 1.0)
@@ -256,7 +268,7 @@ def test_sphere_obstacle_stops_the_vehicle() -> None:
     env = Environment(spheres=(SphereObstacle(center=(1.0, 2.0, 0.75), radius=0.1),))
     sim = Simulation(
         Scenario(environment=env, start=InitialState(position=(1.0, 1.0, 0.75), quaternion=EAST))
-    )  # type: ignore[arg-type]
+    )
     events, states = _run(sim, AttitudeSetpoint(np.asarray(EAST), np.array([0.5, 0, 0])), 3.0)
     hits = [e for e in events if isinstance(e, ObstacleCollision)]
     assert [h.obstacle for h in hits] == ["sphere[0]"] and hits[0].normal_speed > 0.5
@@ -268,7 +280,7 @@ def test_cylinder_obstacle_stops_the_vehicle() -> None:
     env = Environment(cylinders=(CylinderObstacle(center=(1.0, 2.0), radius=0.08, name="post"),))
     sim = Simulation(
         Scenario(environment=env, start=InitialState(position=(1.0, 1.0, 0.75), quaternion=EAST))
-    )  # type: ignore[arg-type]
+    )
     events, states = _run(sim, AttitudeSetpoint(np.asarray(EAST), np.array([0.5, 0, 0])), 3.0)
     assert [e.obstacle for e in events if isinstance(e, ObstacleCollision)] == ["post[0]"]
     for s in states:
@@ -284,7 +296,7 @@ def test_moving_sphere_pushes_a_vehicle_at_rest() -> None:
     )
     sim = Simulation(
         Scenario(environment=env, start=InitialState(position=(1.0, 2.0, 0.75), quaternion=EAST))
-    )  # type: ignore[arg-type]
+    )
     events, states = _run(sim, None, 2.0)
     hits = [e for e in events if isinstance(e, ObstacleCollision)]
     assert len(hits) == 1 and hits[0].normal_speed == pytest.approx(0.2, abs=0.05)
