@@ -33,6 +33,18 @@ def float32(value: float) -> float:
     return float(struct.unpack("<f", struct.pack("<f", value))[0])
 
 
+def is_signalling_nan_pattern(value: int) -> bool:
+    """Whether the 32-bit pattern of integer ``value`` is a float32 *signalling* NaN.
+
+    Such patterns cannot travel bytewise through pymavlink's ``float`` field: converting the
+    float32 to a Python float sets the quiet bit, changing the integer. PX4 parameters never
+    take these values (int32 in [-8388607, -4194305] or [2139095041, 2143289343]).
+    """
+    bits = value & 0xFFFFFFFF
+    exponent, mantissa = (bits >> 23) & 0xFF, bits & 0x7FFFFF
+    return exponent == 0xFF and mantissa != 0 and not mantissa & 0x400000
+
+
 def encode_bytewise(value: int | float, param_type: int) -> float:
     """The float to put into PARAM_VALUE.param_value for ``value`` of ``param_type``."""
     if param_type == MAV_PARAM_TYPE_REAL32:
@@ -73,6 +85,11 @@ class ParamEntry:
                 raise ValueError(f"parameter {self.name} must be an integer, got {self.value!r}")
             if not low <= int(self.value) <= high:
                 raise ValueError(f"parameter {self.name} = {self.value} out of its type's range")
+            if is_signalling_nan_pattern(int(self.value)):
+                raise ValueError(
+                    f"parameter {self.name} = {self.value}: its bytes are a float32 signalling "
+                    "NaN, which MAVLink's float field cannot carry unchanged"
+                )
             object.__setattr__(self, "value", int(self.value))
         else:
             raise ValueError(f"parameter {self.name}: unsupported MAV_PARAM_TYPE {self.param_type}")

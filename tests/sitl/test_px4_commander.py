@@ -1,0 +1,149 @@
+"""PX4 commander state machine and SET_ATTITUDE_TARGET decoding (pure logic, no sockets)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sitl.px4_commander import (
+    HOLD,
+    MANUAL,
+    OFFBOARD,
+    POSCTL,
+    Commander,
+    FlightMode,
+    MavResult,
+    PreArmInputs,
+    SetpointError,
+    decode_attitude_target,
+)
+
+READY = PreArmInputs(estimator_ready=True, inside_tank=True)
+Q = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def _setpoint(t: float, mask: int = 0x07, thrust: float = 0.3):
+    return decode_attitude_target(mask, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), thrust, None, t)
+
+
+def test_custom_mode_encoding_round_trips():
+    assert OFFBOARD.custom_mode == 6 << 16
+    assert HOLD.custom_mode == (4 << 16) | (3 << 24)
+    assert FlightMode.from_custom_mode(HOLD.custom_mode) == HOLD
+    assert HOLD.name == "AUTO.LOITER" and OFFBOARD.name == "OFFBOARD"
+    assert FlightMode(99).name.startswith("UNKNOWN")
+
+
+def test_heartbeat_fields_follow_arming_and_mode():
+    c = Commander()
+    assert c.base_mode() & 1 and not c.base_mode() & 128
+    assert c.system_status() == 3
+    assert c.arm(1.0, 0.0, READY, 0.0, Q).result is MavResult.ACCEPTED
+    assert c.base_mode() & 128 and c.system_status() == 4
+    c.receive_setpoint(_setpoint(0.0))
+    assert c.set_mode(1, 6, 0, 0.0, Q).result is MavResult.ACCEPTED
+    assert c.base_mode() & (4 | 8 | 16) == 4 | 8 | 16
+
+
+@pytest.mark.parametrize(
+    ("prearm", "reason"),
+    [
+        (PreArmInputs(estimator_ready=False, inside_tank=True), "estimate"),
+        (PreArmInputs(estimator_ready=True, inside_tank=False), "outside the tank"),
+    ],
+)
+def test_prearm_failures_deny_arming_unless_forced(prearm, reason):
+    c = Commander()
+    outcome = c.arm(1.0, 0.0, prearm, 0.0, Q)
+    assert outcome.result is MavResult.DENIED and reason in outcome.reason
+    assert not c.armed
+    assert any("Arming denied" in e for e in c.events)
+    assert c.arm(1.0, 21196.0, prearm, 0.0, Q).result is MavResult.ACCEPTED
+    assert c.armed
+
+
+def test_arm_parameter_validation_and_idempotence():
+    c = Commander()
+    assert c.arm(math.nan, 0.0, READY, 0.0, Q).result is MavResult.DENIED
+    assert c.arm(2.0, 0.0, READY, 0.0, Q).result is MavResult.DENIED
+    assert c.arm(1.0, math.nan, READY, 0.0, Q).result is MavResult.ACCEPTED
+    assert c.arm(1.0, 0.0, READY, 0.0, Q).result is MavResult.ACCEPTED  # already armed
+    assert c.arm(0.0, 0.0, READY, 0.0, Q).result is MavResult.ACCEPTED
+    assert not c.armed
+
+
+def test_offboard_needs_a_recent_setpoint():
+    c = Commander(offboard_loss_timeout=0.5)
+    assert c.set_mode(1, 6, 0, 0.0, Q).result is MavResult.TEMPORARILY_REJECTED
+    c.receive_setpoint(_setpoint(1.0))
+    assert c.set_mode(1, 6, 0, 1.6, Q).result is MavResult.TEMPORARILY_REJECTED  # stale
+    assert c.set_mode(1, 6, 0, 1.4, Q).result is MavResult.ACCEPTED
+    assert c.mode == OFFBOARD
+
+
+def test_modes_unsupported_and_nan_parameters():
+    c = Commander()
+    assert c.set_mode(0, 4, 3, 0.0, Q).result is MavResult.UNSUPPORTED  # not custom
+    assert c.set_mode(1, 42, 0, 0.0, Q).result is MavResult.UNSUPPORTED
+    assert c.set_mode(1, 1, math.nan, 0.0, Q).result is MavResult.ACCEPTED  # MAVSDK's NaN
+    assert c.mode == MANUAL
+    assert c.set_mode(1, 4, 3, 0.0, Q).result is MavResult.ACCEPTED and c.mode == HOLD
+
+
+@pytest.mark.parametrize(
+    ("action", "mode", "armed", "terminated"),
+    [
+        (0, POSCTL, True, False),
+        (5, HOLD, True, False),
+        (7, HOLD, False, False),
+        (6, HOLD, False, True),
+        (99, HOLD, True, False),  # unknown action: PX4 falls back to hold
+    ],
+)
+def test_offboard_loss_applies_the_action_once(action, mode, armed, terminated):
+    c = Commander(offboard_loss_timeout=0.5, offboard_loss_action=action)
+    c.arm(1.0, 0.0, READY, 0.0, Q)
+    c.receive_setpoint(_setpoint(0.0))
+    c.set_mode(1, 6, 0, 0.0, Q)
+    c.tick(0.5, Q)
+    assert c.mode == OFFBOARD  # exactly COM_OF_LOSS_T old: still present
+    hold_q = np.array([0.0, 1.0, 0.0, 0.0])
+    c.tick(0.51, hold_q)
+    assert (c.mode, c.armed, c.terminated) == (mode, armed, terminated)
+    assert c.offboard_losses == 1
+    np.testing.assert_array_equal(c.hold_quaternion, hold_q)
+    c.tick(5.0, Q)
+    assert c.offboard_losses == 1
+    if terminated:
+        assert c.system_status() == 7
+        assert c.arm(1.0, 0.0, READY, 5.0, Q).result is MavResult.DENIED
+
+
+def test_disarmed_offboard_has_no_failsafe():
+    c = Commander(offboard_loss_timeout=0.5)
+    c.receive_setpoint(_setpoint(0.0))
+    c.set_mode(1, 6, 0, 0.0, Q)
+    c.tick(10.0, Q)
+    assert c.mode == OFFBOARD and c.offboard_losses == 0
+
+
+def test_decode_attitude_target_like_px4_for_a_submarine():
+    sp = decode_attitude_target(0x07, (2.0, 0.0, 0.0, 0.0), (9.0, 9.0, 9.0), 0.4, None, 1.0)
+    np.testing.assert_allclose(sp.quaternion, [1, 0, 0, 0])
+    np.testing.assert_allclose(sp.thrust_body, [0.4, 0.0, 0.0])  # scalar thrust = forward
+    assert sp.body_rates is None and sp.received_at == 1.0
+    rates = decode_attitude_target(0x04, (1.0, 0, 0, 0), (0.1, 0.2, 0.3), 2.0, None, 0.0)
+    np.testing.assert_allclose(rates.body_rates, [0.1, 0.2, 0.0])
+    np.testing.assert_allclose(rates.thrust_body, [1.0, 0.0, 0.0])  # clipped
+    body = decode_attitude_target(0x07 | 32, (1.0, 0, 0, 0), (0, 0, 0), 0.9, (0.1, 0.2, -3), 0)
+    np.testing.assert_allclose(body.thrust_body, [0.1, 0.2, -1.0])
+    rate_only = decode_attitude_target(128, (0.0, 0, 0, 0), (0.5, 0, 0), 0.1, None, 0.0)
+    assert rate_only.quaternion is None
+    no_throttle = decode_attitude_target(0x07 | 64, (1.0, 0, 0, 0), (0, 0, 0), 0.9, None, 0)
+    np.testing.assert_allclose(no_throttle.thrust_body, 0.0)
+    with pytest.raises(SetpointError):
+        decode_attitude_target(0x07, (math.nan, 0, 0, 0), (0, 0, 0), 0.1, None, 0.0)
+    with pytest.raises(SetpointError):
+        decode_attitude_target(0x07, (0.0, 0, 0, 0), (0, 0, 0), 0.1, None, 0.0)
