@@ -546,8 +546,12 @@ class World:
         span = self.tip_length - tail
         for name, c0, vel, radius in self._spheres:
             c = (c0[0] + vel[0] * t, c0[1] + vel[1] * t, c0[2] + vel[2] * t)
-            # closest point of the hull axis segment to the centre
             rel = (c[0] - x[0], c[1] - x[1], c[2] - x[2])
+            far = self._reach + radius + CONTACT_HYSTERESIS
+            if rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] > far * far:  # cheap reject
+                self._obstacle_contacts.discard(name)
+                continue
+            # closest point of the hull axis segment to the centre
             s = rel[0] * ex[0] + rel[1] * ex[1] + rel[2] * ex[2]
             s = min(max(s, tail), tail + span)
             p = (x[0] + s * ex[0], x[1] + s * ex[1], x[2] + s * ex[2])
@@ -559,17 +563,17 @@ class World:
                 speed = self._push_out(x, n, depth, vel)
                 if name not in self._obstacle_contacts:
                     self._obstacle_contacts.add(name)
-                    point = (
-                        p[0] + n[0] * depth - n[0] * r_h,
-                        p[1] + n[1] * depth - n[1] * r_h,
-                        p[2] + n[2] * depth - n[2] * r_h,
-                    )
+                    point = (c[0] + n[0] * radius, c[1] + n[1] * radius, c[2] + n[2] * radius)
                     events.append(ObstacleCollision(t, name, point, speed))
             elif depth < -CONTACT_HYSTERESIS:
                 self._obstacle_contacts.discard(name)
         for name, cxy, zr, vel, radius in self._cylinders:
             cx, cy = cxy[0] + vel[0] * t, cxy[1] + vel[1] * t
             z_top, z_bot = zr[0] + vel[2] * t, zr[1] + vel[2] * t
+            far = self._reach + radius + CONTACT_HYSTERESIS
+            if (x[0] - cx) ** 2 + (x[1] - cy) ** 2 > far * far:  # cheap reject
+                self._obstacle_contacts.discard(name)
+                continue
             # closest point of the hull axis to the vertical axis, in the horizontal plane
             hx, hy = ex[0], ex[1]
             h2 = hx * hx + hy * hy

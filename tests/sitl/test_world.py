@@ -272,6 +272,7 @@ def test_sphere_obstacle_stops_the_vehicle() -> None:
     events, states = _run(sim, AttitudeSetpoint(np.asarray(EAST), np.array([0.5, 0, 0])), 3.0)
     hits = [e for e in events if isinstance(e, ObstacleCollision)]
     assert [h.obstacle for h in hits] == ["sphere[0]"] and hits[0].normal_speed > 0.5
+    assert np.linalg.norm(np.array(hits[0].point) - (1.0, 2.0, 0.75)) == pytest.approx(0.1)
     for s in states:
         assert _segment_distance(s, np.array([1.0, 2.0, 0.75])) >= 0.1 + HIPPO3.hull_radius - 1e-9
 
