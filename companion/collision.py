@@ -61,6 +61,7 @@ from companion.primitive import Primitive
 
 _ABS_TOL = 1e-9  # [m] slack against rounding for proofs and witnesses of position bounds
 _CHUNK = 2048  # candidates per block in the dense stages
+_CLEARANCE_REFINEMENT = 16  # clearance sections may get this much shorter than the decision's
 
 
 # ---------------------------------------------------------------------------------------------
@@ -194,8 +195,8 @@ class ObstacleResult(CheckResult):
     min_clearance: FloatArray
     """(N,) lower bound [m] of the minimum over t and obstacles of the clearance (module
     docstring). For candidates not rejected the true minimum lies at most
-    ``clearance_tolerance`` above it (unless a section reached the minimum section time);
-    for rejected ones it is only a lower bound. +inf without obstacles."""
+    ``clearance_tolerance`` above it (sections are refined for this down to 1/16 of the
+    minimum section time); for rejected ones it is only a lower bound. +inf without obstacles."""
 
 
 @dataclass(frozen=True)
@@ -341,6 +342,7 @@ def _obstacle_branch_and_bound(
     n = duration.shape[0]
     margin = limits.obstacle_margin
     tol = limits.clearance_tolerance
+    floor = limits.min_section_time / _CLEARANCE_REFINEMENT
     upper = np.full(n, np.inf)  # smallest clearance attained at an evaluated time
     dropped = np.full(n, np.inf)  # smallest lower bound of sections no longer refined
     rl, rr = halving_matrices(_RAD_DEG)
@@ -358,13 +360,16 @@ def _obstacle_branch_and_bound(
             first = hit & np.isnan(witness[cand])
             witness[cand[first]] = t0[first] + np.where(e0[first] <= e1[first], 0.0, h[first])
         u = upper[cand]
-        # refine where the bound is loose or undecided; rejected candidates are done
-        keep = ((lower < u - tol) | (lower < margin)) & (u >= margin - _ABS_TOL)
-        too_short = keep & (0.5 * h < limits.min_section_time)
-        stop = ~keep | too_short
+        alive = u >= margin - _ABS_TOL
+        # split to decide (down to the minimum section time) or to resolve the clearance to
+        # the tolerance (down to a finer floor); rejected candidates are done
+        undecided = alive & (lower < margin) & (0.5 * h >= limits.min_section_time)
+        loose = alive & (lower < u - tol) & (0.5 * h >= floor)
+        keep = undecided | loose
+        stop = ~keep
         if stop.any():
             np.minimum.at(dropped, cand[stop], lower[stop])
-        split = np.flatnonzero(keep & ~too_short)
+        split = np.flatnonzero(keep)
         if split.size == 0:
             break
         cand = np.concatenate([cand[split], cand[split]])
