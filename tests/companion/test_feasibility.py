@@ -348,7 +348,8 @@ def test_limits_set_just_beside_the_true_extremum(data, which):
     fmax = np.array([e[0] for e in ext])
     fmin = np.array([e[1] for e in ext])
     wmax = np.array([e[2] for e in ext])
-    ok_rows = np.isfinite(wmax) & (fmin > 1e-3) & (wmax > 1e-3)
+    # keep candidates the reference itself resolves well (its rounding grows with |F|)
+    ok_rows = np.isfinite(wmax) & (fmin > 1e-3 * fmax) & (wmax > 1e-3) & (fmax < 1e3)
     if not ok_rows.any():
         return
     prim = prim.take(np.flatnonzero(ok_rows))
