@@ -827,7 +827,8 @@ class MavlinkVehicle:
             if sender is not None:
                 sender()
             # Keep the phase, but never try to catch up on missed sends.
-            stream.next_due = max(stream.next_due + stream.interval, now)
+            following = stream.next_due + stream.interval
+            stream.next_due = following if following > now else now + stream.interval
             if math.isinf(stream.interval):
                 stream.next_due = math.inf
 
