@@ -158,6 +158,8 @@ class Simulation:
         self.scenario = scenario if scenario is not None else load_scenario("default")
         self.vehicle = vehicle
         self.gains = gains if gains is not None else AttitudeGains.load()
+        """PX4 attitude gains (default: ``px4_params/hippocampus.params``); may be replaced at
+        any time (e.g. after a PARAM_SET), effective at the next controller update."""
         self.physics_dt = float(physics_dt)
         self.control_interval = max(1, round(1.0 / (control_rate * self.physics_dt)))
         """Physics steps per controller update."""
