@@ -2,7 +2,7 @@
 
 MAVSDK (or any MAVLink client) talks to this exactly as to a PX4 HippoCampus (DESIGN.md §8):
 
-- HEARTBEAT (type SUBMARINE, autopilot PX4, PX4 custom modes), SYS_STATUS and
+- HEARTBEAT (type SUBMARINE, autopilot PX4, PX4 custom modes), SYS_STATUS, SYSTEM_TIME and
   EXTENDED_SYS_STATE at 1 Hz (HEARTBEAT also at once on every arming/mode change);
   ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and ODOMETRY (local NED, body FRD velocity
   and rates) at ``telemetry_rate`` (default 50 Hz), each changeable with
@@ -19,7 +19,7 @@ MAVSDK (or any MAVLink client) talks to this exactly as to a PX4 HippoCampus (DE
   the :class:`~sitl.param_table.ParamTable` built from ``px4_params/``; values set persist for
   the run and are read live (offboard loss settings here, attitude gains by the model through
   ``on_params_changed``).
-- PING requests are answered.
+- PING and TIMESYNC requests are answered; SYSTEM_TIME goes out at 1 Hz.
 
 The endpoint runs in one dedicated thread: it steps the vehicle model in real time against the
 wall clock (vehicle time advances ``speed`` times faster than the wall clock) in control steps
@@ -70,6 +70,7 @@ MAV_AUTOPILOT_PX4 = 12
 
 MSG_HEARTBEAT = 0
 MSG_SYS_STATUS = 1
+MSG_SYSTEM_TIME = 2
 MSG_ATTITUDE = 30
 MSG_ATTITUDE_QUATERNION = 31
 MSG_LOCAL_POSITION_NED = 32
@@ -114,7 +115,7 @@ _SENSORS = (
 )
 
 _STREAMED = (MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED, MSG_ODOMETRY)
-_SLOW = (MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_EXTENDED_SYS_STATE)
+_SLOW = (MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_SYSTEM_TIME, MSG_EXTENDED_SYS_STATE)
 _THRUST_BODY_OFFSET = 39
 """Byte offset of SET_ATTITUDE_TARGET's ``thrust_body`` extension in the payload."""
 _MAX_DATAGRAMS_PER_CYCLE = 256
@@ -161,7 +162,7 @@ class MavlinkVehicleConfig:
     telemetry_rate: float = 50.0
     """Rate [Hz] of ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and ODOMETRY."""
     heartbeat_rate: float = 1.0
-    """Rate [Hz] of HEARTBEAT, SYS_STATUS and EXTENDED_SYS_STATE."""
+    """Rate [Hz] of HEARTBEAT, SYS_STATUS, SYSTEM_TIME and EXTENDED_SYS_STATE."""
     control_rate: float = 250.0
     """Rate [Hz, vehicle time] of commander + attitude setpoint updates (PX4: 250 Hz)."""
     speed: float = 1.0
@@ -576,13 +577,13 @@ class MavlinkVehicle:
         msg_id = msg.get_msgId()
         if msg_id == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
             if self._for_us(msg.target_system, msg.target_component):
-                params = (msg.param1, msg.param2, msg.param3, msg.param4)
+                params: tuple[float, ...] = (msg.param1, msg.param2, msg.param3, msg.param4)
                 params += (msg.param5, msg.param6, msg.param7)
                 self._handle_command(msg, msg.command, params)
         elif msg_id == mavlink2.MAVLINK_MSG_ID_COMMAND_INT:
             if self._for_us(msg.target_system, msg.target_component):
                 params = (msg.param1, msg.param2, msg.param3, msg.param4)
-                params += (float(msg.x), float(msg.y), msg.z)
+                params += (float(msg.x), float(msg.y), float(msg.z))
                 self._handle_command(msg, msg.command, params)
         elif msg_id == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
             if self._for_us(msg.target_system, msg.target_component):
@@ -596,6 +597,10 @@ class MavlinkVehicle:
         elif msg_id == mavlink2.MAVLINK_MSG_ID_PARAM_SET:
             if self._for_us(msg.target_system, msg.target_component):
                 self._handle_param_set(msg)
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_TIMESYNC:
+            if msg.tc1 == 0:  # a request: answer with our clock (ns), echo theirs
+                now_ns = max(1, int(self._vehicle_time() * 1e9))  # tc1 = 0 would be a request
+                self._mav.timesync_send(now_ns, msg.ts1)
         elif msg_id == mavlink2.MAVLINK_MSG_ID_PING:
             if msg.target_system == 0 and msg.target_component == 0:
                 self._mav.ping_send(
@@ -683,6 +688,7 @@ class MavlinkVehicle:
             MSG_PROTOCOL_VERSION: self._send_protocol_version,
             MSG_HEARTBEAT: self._send_heartbeat,
             MSG_SYS_STATUS: self._send_sys_status,
+            MSG_SYSTEM_TIME: self._send_system_time,
             MSG_EXTENDED_SYS_STATE: self._send_extended_sys_state,
             MSG_ATTITUDE: self._send_attitude_euler,
             MSG_ATTITUDE_QUATERNION: self._send_attitude,
@@ -852,6 +858,9 @@ class MavlinkVehicle:
             else _SENSORS & ~(mavlink2.MAV_SYS_STATUS_AHRS | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
         )
         self._mav.sys_status_send(_SENSORS, _SENSORS, health, 0, 16000, -1, -1, 0, 0, 0, 0, 0, 0)
+
+    def _send_system_time(self) -> None:
+        self._mav.system_time_send(int(time.time() * 1e6), self._time_boot_ms())
 
     def _send_extended_sys_state(self) -> None:
         landed = (

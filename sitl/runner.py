@@ -212,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
-    previous: dict[int, Any] = {}
+    previous: dict[signal.Signals, Any] = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, on_signal)
     out = None if args.quiet else sys.stdout
@@ -230,8 +230,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"hippo sitl: {exc}", file=sys.stderr)
         return 1
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     if out is not None:
         print("hippo sitl: stopped", file=out, flush=True)
     return 0

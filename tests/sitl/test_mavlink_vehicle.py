@@ -542,6 +542,19 @@ def test_malformed_unknown_wrong_target_and_a_flood_leave_it_running(udpin_stand
     assert client.receive(lambda m: m.get_type() == "HEARTBEAT", 1.5) is not None
 
 
+def test_ping_timesync_and_system_time_are_answered(udpin_stand_in):
+    _, client = udpin_stand_in
+    client.send(client.mav.ping_encode(123456, 9, 0, 0))
+    pong = client.receive(lambda m: m.get_type() == "PING")
+    assert pong is not None and (pong.time_usec, pong.seq) == (123456, 9)
+    assert (pong.target_system, pong.target_component) == (245, 190)
+    client.send(client.mav.timesync_encode(0, 987654321))
+    sync = client.receive(lambda m: m.get_type() == "TIMESYNC")
+    assert sync is not None and sync.ts1 == 987654321 and sync.tc1 > 0
+    system_time = client.receive(lambda m: m.get_type() == "SYSTEM_TIME", 1.5)
+    assert system_time is not None and abs(system_time.time_unix_usec / 1e6 - time.time()) < 1.0
+
+
 def test_param_protocol_list_and_read_by_index(udpin_stand_in):
     _, client = udpin_stand_in
     client.send(client.mav.param_request_list_encode(1, 1))
