@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 # numerical core checked by mypy (pure numpy modules, no I/O)
-MYPY_CORE := companion/vehicle.py companion/params.py companion/primitive.py companion/bernstein.py companion/feasibility.py companion/collision.py companion/environment.py companion/detection_format.py companion/config.py companion/toml_writer.py companion/ring_estimator.py companion/thruster_model.py companion/px4_param_file.py sitl/rotations.py sitl/dynamics.py sitl/thrusters.py sitl/attitude_control.py sitl/world.py sitl/scenario.py sitl/sim.py
+MYPY_CORE := companion/vehicle.py companion/params.py companion/primitive.py companion/bernstein.py companion/feasibility.py companion/collision.py companion/environment.py companion/detection_format.py companion/config.py companion/toml_writer.py companion/ring_estimator.py companion/thruster_model.py companion/px4_param_file.py sitl/rotations.py sitl/dynamics.py sitl/thrusters.py sitl/attitude_control.py sitl/world.py sitl/scenario.py sitl/sim.py sitl/px4_commander.py sitl/param_table.py sitl/camera.py
 
 .PHONY: venv demo test lint format typecheck bench clean
 
