@@ -56,6 +56,7 @@ from companion.params import (
 )
 from sitl.param_table import MAV_PARAM_TYPE_REAL32, ParamTable, encode_bytewise
 from sitl.px4_commander import (
+    OFFBOARD,
     Commander,
     CommandOutcome,
     MavResult,
@@ -63,6 +64,7 @@ from sitl.px4_commander import (
     SetpointError,
     decode_attitude_target,
 )
+from sitl.rotations import to_rotation_matrix
 
 # ----------------------------------------------------------------------------- constants
 MAV_TYPE_SUBMARINE = 12
@@ -254,19 +256,6 @@ class VehicleStatus:
 
 
 # ----------------------------------------------------------------------------- helpers
-def _rotate_to_body(q: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Express world vector ``v`` (3,) in the body frame for attitude ``q`` (w, x, y, z)."""
-    w, x, y, z = q
-    r = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    return r.T @ v
-
-
 def _thrust_body_extension(msg: Any) -> tuple[float, float, float] | None:
     """The ``thrust_body`` extension of a MAVLink 2 SET_ATTITUDE_TARGET, if present.
 
@@ -392,10 +381,14 @@ class MavlinkVehicle:
         except OSError:
             sock.close()
             raise
+        try:
+            self._state = self._model.state
+            if self._on_params_changed is not None:
+                self._on_params_changed(self._params)
+        except BaseException:
+            sock.close()
+            raise
         self._sock = sock
-        self._state = self._model.state
-        if self._on_params_changed is not None:
-            self._on_params_changed(self._params)
         self._update_status()
         self._thread = threading.Thread(target=self._run, name="mavlink-vehicle", daemon=True)
         self._thread.start()
@@ -504,7 +497,7 @@ class MavlinkVehicle:
         if not commander.armed:
             return None
         sp = commander.setpoint
-        if commander.mode.main == 6 and sp is not None:
+        if commander.mode == OFFBOARD and sp is not None:
             quat = sp.quaternion if sp.quaternion is not None else np.asarray(state.quaternion)
             return self._make_setpoint(quat, sp.thrust_body, sp.body_rates)
         hold = commander.hold_quaternion
@@ -898,7 +891,7 @@ class MavlinkVehicle:
             return
         state = self._state
         q = np.asarray(state.quaternion, dtype=np.float64)
-        v_body = _rotate_to_body(q, np.asarray(state.velocity, dtype=np.float64))
+        v_body = to_rotation_matrix(q).T @ np.asarray(state.velocity, dtype=np.float64)
         w = [float(x) for x in state.angular_velocity]
         unknown = [math.nan] + [0.0] * 20
         self._mav.odometry_send(
