@@ -141,8 +141,11 @@ def scaled_coefficients(coeffs: list[FloatArray], duration: FloatArray) -> Float
     return out
 
 
-ClassifyFn = Callable[[FloatArray], tuple[CodeArray, CodeArray, FloatArray]]
-"""``classify(B) -> (verdict, reason, witness_s)`` for section coefficients ``B`` (..., n+1, M).
+ClassifyFn = Callable[[FloatArray, FloatArray | None], tuple[CodeArray, CodeArray, FloatArray]]
+"""``classify(B, values) -> (verdict, reason, witness_s)`` for section coefficients ``B``.
+
+``B`` is (..., n+1, M); ``values`` is None or the exact values at :func:`interpolation_nodes`
+in the same layout (known on the first level, where they were used to build ``B``).
 
 ``verdict`` (M,) holds SECTION_OK / SECTION_VIOLATED / SECTION_UNDECIDED; ``reason`` (M,) the
 outcome code to record for a violated or undecided section (ignored for OK); ``witness_s`` (M,)
@@ -155,6 +158,7 @@ def bisect_sections(
     duration: FloatArray,
     min_section_time: float,
     classify: ClassifyFn,
+    node_values: FloatArray | None = None,
 ) -> tuple[CodeArray, FloatArray]:
     """Decide every candidate by recursive halving of its undecided sections.
 
@@ -164,7 +168,8 @@ def bisect_sections(
     section's reason code and a witness time, undecided ones are halved (only those, and only
     for candidates not already rejected) while the halves stay ≥ ``min_section_time`` [s],
     otherwise their reason code is recorded. Codes combine by maximum, so the numbering must
-    rank rejections above indeterminable above feasible (0).
+    rank rejections above indeterminable above feasible (0). ``node_values`` (same shape as
+    ``coeffs``), if given, are the polynomials' values at the nodes on [0, T].
 
     Returns ``(codes (N,) int8, witness_time (N,) [s], NaN where no violation was found)``.
     """
@@ -181,8 +186,10 @@ def bisect_sections(
     t0 = np.zeros(n)
     h = np.asarray(duration, dtype=np.float64)
     B = coeffs
+    values = node_values
     while True:
-        verdict, reason, wit_s = classify(B)
+        verdict, reason, wit_s = classify(B, values)
+        values = None
         bad = verdict == SECTION_VIOLATED
         if bad.any():
             bc = cand[bad]

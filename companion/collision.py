@@ -118,8 +118,11 @@ def _wall_classifier(normals: FloatArray, offsets: FloatArray) -> ClassifyFn:
     at_nodes = bernstein_at_nodes(5)  # (6, 6)
     nodes = interpolation_nodes(5)
 
-    def classify(B: FloatArray) -> tuple[CodeArray, CodeArray, FloatArray]:
+    def classify(
+        B: FloatArray, node_values: FloatArray | None
+    ) -> tuple[CodeArray, CodeArray, FloatArray]:
         # B: (3, 6, M) Bernstein coefficients of the position; n·p − offset ≤ 0 wanted
+        # (node_values are not used: positions at the nodes are one product away)
         m = B.shape[-1]
         worst = np.full(m, -np.inf)
         if a_row.size:

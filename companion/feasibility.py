@@ -359,11 +359,14 @@ _CHUNK = 2048  # candidates per block in the dense stages (keeps temporaries in 
 _DEG = 8  # degree of ‖F‖² and of ω²‖F‖² − ‖Ḟ‖²
 
 
-def input_bernstein(primitive: Primitive, limits: FeasibilityLimits) -> FloatArray:
-    """Bernstein coefficients on [0, T] of ‖F‖² [N²] and ω_max²‖F‖² − ‖Ḟ‖² [N²/s²]: (2, 9, N).
+def input_bernstein(
+    primitive: Primitive, limits: FeasibilityLimits
+) -> tuple[FloatArray, FloatArray]:
+    """‖F‖² [N²] and ω_max²‖F‖² − ‖Ḟ‖² [N²/s²] on [0, T]: (Bernstein coefficients, node values).
 
-    Both are degree-8 polynomials; F and dF/ds are evaluated at 9 nodes (one matrix product),
-    squared and converted exactly. Works in cache-sized chunks of the batch.
+    Both are degree-8 polynomials; F and dF/ds are evaluated at the 9 nodes (one matrix
+    product), squared and converted exactly. Both arrays are (2, 9, N). Works in cache-sized
+    chunks of the batch.
     """
     T = primitive.duration
     n = T.shape[0]
@@ -373,7 +376,8 @@ def input_bernstein(primitive: Primitive, limits: FeasibilityLimits) -> FloatArr
     )  # (18, 5): F and dF/ds at the nodes
     to_bernstein = values_to_bernstein(_DEG)
     w2 = limits.omega_max**2
-    out = np.empty((2, _DEG + 1, n))
+    coeffs = np.empty((2, _DEG + 1, n))
+    values = np.empty((2, _DEG + 1, n))
     for lo in range(0, n, _CHUNK):
         hi = min(lo + _CHUNK, n)
         k = hi - lo
@@ -384,8 +388,15 @@ def input_bernstein(primitive: Primitive, limits: FeasibilityLimits) -> FloatArr
         G = S[_DEG + 1 :]
         G /= -(T[lo:hi] ** 2)
         G += w2 * P  # ω²‖F‖² − ‖Ḟ‖²
-        out[:, :, lo:hi] = to_bernstein @ S.reshape(2, _DEG + 1, k)
-    return out
+        V = S.reshape(2, _DEG + 1, k)
+        values[:, :, lo:hi] = V
+        coeffs[:, :, lo:hi] = to_bernstein @ V
+    return coeffs, values
+
+
+# reason arithmetic below relies on these being adjacent
+assert Outcome.INDETERMINABLE_RATES == Outcome.INDETERMINABLE_THRUST + 1
+assert SECTION_OK == 0 and SECTION_UNDECIDED == 2
 
 
 def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
@@ -396,44 +407,45 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
     hi_bad = fmax2 * (1.0 + _REL_TOL)
     lo_ok = fmin2 * (1.0 + _REL_TOL)
     lo_bad = fmin2 * (1.0 - _REL_TOL)
-
+    if limits.f_min == 0.0:  # no lower limit (rounding must not invent one)
+        lo_ok = lo_bad = -np.inf
     at_nodes = bernstein_at_nodes(_DEG)  # (9, 9)
     nodes = interpolation_nodes(_DEG)  # (9,)
 
-    def classify(B: FloatArray) -> tuple[CodeArray, CodeArray, FloatArray]:
+    def classify(
+        B: FloatArray, node_values: FloatArray | None
+    ) -> tuple[CodeArray, CodeArray, FloatArray]:
         P = B[0]  # (9, M) Bernstein coefficients of ‖F‖²
         G = B[1]  # (9, M) of ω²‖F‖² − ‖Ḟ‖²
         p_max = P.max(axis=0)
         g_min = G.min(axis=0)
         # rounding slack of G, from the magnitudes it is made of (|Ḟ|² ≤ |G| + ω²|F|²)
-        g_tol = _REL_TOL * (2.0 * w2 * np.abs(p_max) + np.abs(G).max(axis=0))  # (M,)
+        g_tol = _REL_TOL * (2.0 * w2 * np.abs(p_max) + np.maximum(G.max(axis=0), -g_min))
         thrust_ok = (p_max <= hi_ok) & (P.min(axis=0) >= lo_ok)
-        verdict = np.where(thrust_ok & (g_min >= g_tol), SECTION_OK, SECTION_UNDECIDED).astype(
-            np.int8
-        )
-        reason = np.where(
-            thrust_ok, Outcome.INDETERMINABLE_RATES, Outcome.INDETERMINABLE_THRUST
-        ).astype(np.int8)
+        open_ = ~(thrust_ok & (g_min >= g_tol))
+        verdict = open_.astype(np.int8) * np.int8(SECTION_UNDECIDED)
+        reason = thrust_ok.astype(np.int8) + np.int8(Outcome.INDETERMINABLE_THRUST)
         wit = np.zeros(P.shape[1])
-        open_ = verdict != SECTION_OK
-        if not open_.any():
-            return verdict, reason, wit
-        # exact values at the 9 nodes of the undecided sections: witnesses of violations
         idx = np.flatnonzero(open_)
-        values = at_nodes @ B[:, :, idx]  # (2, 9, K)
+        if idx.size == 0:
+            return verdict, reason, wit
+        # exact values at the 9 nodes (ends included) of the open sections: witnesses
+        if node_values is not None:
+            values = node_values[:, :, idx]
+        else:
+            values = at_nodes @ B[:, :, idx]  # (2, 9, K)
         Pv, Gv = values[0], values[1]
         # lowest precedence first so that the highest applies
-        for mask, code in (
-            (Gv < -g_tol[idx], Outcome.INFEASIBLE_RATES),
-            (Pv < lo_bad, Outcome.INFEASIBLE_THRUST_LOW),
-            (Pv > hi_bad, Outcome.INFEASIBLE_THRUST_HIGH),
+        for bad, code, pick in (
+            (Gv.min(axis=0) < -g_tol[idx], Outcome.INFEASIBLE_RATES, lambda r: Gv[:, r].argmin(0)),
+            (Pv.min(axis=0) < lo_bad, Outcome.INFEASIBLE_THRUST_LOW, lambda r: Pv[:, r].argmin(0)),
+            (Pv.max(axis=0) > hi_bad, Outcome.INFEASIBLE_THRUST_HIGH, lambda r: Pv[:, r].argmax(0)),
         ):
-            bad = mask.any(axis=0)  # (K,)
             if bad.any():
                 rows = idx[bad]
                 verdict[rows] = SECTION_VIOLATED
                 reason[rows] = code
-                wit[rows] = nodes[mask[:, bad].argmax(axis=0)]
+                wit[rows] = nodes[pick(bad)]
         return verdict, reason, wit
 
     return classify
@@ -446,8 +458,8 @@ def check_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult
     INFEASIBLE_THRUST_HIGH / _LOW / _RATES and the witness time of each violation.
     """
     validate_primitive(primitive)
-    B = input_bernstein(primitive, limits)
+    B, values = input_bernstein(primitive, limits)
     codes, witness = bisect_sections(
-        B, primitive.duration, limits.min_section_time, _input_classifier(limits)
+        B, primitive.duration, limits.min_section_time, _input_classifier(limits), values
     )
     return CheckResult(outcome=codes, witness_time=witness)
