@@ -85,8 +85,11 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--detections", default=None, help="udp://HOST:PORT for ring detections (off if omitted)"
     )
-    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument(
+        "--speed", type=float, default=None, help="simulated seconds per wall second (1)"
+    )
     p.add_argument("--params", default=None, help="PX4 .params file (default: px4_params/)")
+    p.add_argument("--config", default=None, help="TOML with [mavlink] and [camera] tables")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--quiet", action="store_true", help="no status lines")
     p.set_defaults(func=_sitl_command)

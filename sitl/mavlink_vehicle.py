@@ -424,6 +424,11 @@ class MavlinkVehicle:
         return str(host), int(port)
 
     @property
+    def config(self) -> MavlinkVehicleConfig:
+        """The endpoint's configuration."""
+        return self._config
+
+    @property
     def running(self) -> bool:
         """Whether the vehicle thread is alive."""
         return self._thread is not None and self._thread.is_alive()

@@ -21,7 +21,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
@@ -29,7 +29,7 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.params import ConfigError
+from companion.params import ConfigError, load_toml, section_from_mapping
 from sitl.attitude_control import PX4_NAMES, AttitudeGains
 from sitl.camera import CameraParams, SimulatedCamera, parse_detection_url
 from sitl.mavlink_vehicle import MavlinkVehicle, MavlinkVehicleConfig
@@ -39,6 +39,22 @@ from sitl.sim import AttitudeSetpoint, Simulation
 
 DEFAULT_PARAM_FILE = Path(__file__).resolve().parent.parent / "px4_params" / "hippocampus.params"
 """The HippoCampus parameter set the stand-in serves by default."""
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    """``hippo sitl --config FILE``: optional tables ``[mavlink]`` and ``[camera]``."""
+
+    mavlink: MavlinkVehicleConfig = field(default_factory=MavlinkVehicleConfig)
+    camera: CameraParams = field(default_factory=CameraParams)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> SitlConfig:
+        """Load and validate; ConfigError names the file and ``sitl.<table>.<key>``."""
+        try:
+            return section_from_mapping(cls, load_toml(path), "sitl")
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from exc
 
 
 def gains_from_params(table: ParamTable) -> AttitudeGains:
@@ -92,7 +108,7 @@ def create_stand_in(
     mavlink_url: str = "udpout://127.0.0.1:14540",
     *,
     detections_url: str | None = None,
-    speed: float = 1.0,
+    speed: float | None = None,
     param_file: str | Path | None = None,
     config: MavlinkVehicleConfig | None = None,
     camera_params: CameraParams | None = None,
@@ -103,8 +119,8 @@ def create_stand_in(
         scenario = load_scenario(scenario)
     table = load_param_table(param_file if param_file is not None else DEFAULT_PARAM_FILE)
     base = config or MavlinkVehicleConfig()
-    if speed != base.speed:
-        base = MavlinkVehicleConfig(**{**base.__dict__, "speed": speed})
+    if speed is not None:  # an explicit speed wins over the config's
+        base = replace(base, speed=speed)
     simulation = Simulation(
         scenario,
         gains=gains_from_params(table),
@@ -196,16 +212,19 @@ def serve(
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``hippo sitl`` (arguments from ``companion.cli``)."""
-    if not (math.isfinite(args.speed) and args.speed > 0):
+    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
         raise ConfigError(f"--speed must be > 0, got {args.speed}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration must be > 0, got {args.duration}")
+    config = SitlConfig.from_toml(args.config) if args.config else SitlConfig()
     stand_in = create_stand_in(
         args.scenario,
         args.mavlink,
         detections_url=args.detections,
         speed=args.speed,
         param_file=args.params,
+        config=config.mavlink,
+        camera_params=config.camera,
     )
     stop = threading.Event()
 
@@ -221,7 +240,8 @@ def run(args: argparse.Namespace) -> int:
             scenario = stand_in.simulation.scenario
             print(
                 f"hippo sitl: scenario {scenario.name!r}, MAVLink {args.mavlink}, "
-                f"detections {args.detections or 'off'}, speed {args.speed:g}; Ctrl-C stops",
+                f"detections {args.detections or 'off'}, "
+                f"speed {stand_in.vehicle.config.speed:g}; Ctrl-C stops",
                 file=out,
                 flush=True,
             )

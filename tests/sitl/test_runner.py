@@ -15,8 +15,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.detection_format import decode
+from companion.params import ConfigError
 from sitl.camera import CameraParams
-from sitl.runner import create_stand_in
+from sitl.runner import SitlConfig, create_stand_in
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
@@ -169,3 +170,26 @@ def test_camera_inside_the_stand_in_uses_vehicle_time_and_wall_clock_stamps():
         assert all(b - a > 0.04 for a, b in itertools.pairwise(stamps))
     finally:
         receiver.close()
+
+
+def test_sitl_config_file_sets_mavlink_and_camera_tables(tmp_path):
+    path = tmp_path / "sitl.toml"
+    path.write_text("[mavlink]\ntelemetry_rate = 20.0\nspeed = 2.0\n\n[camera]\nrate = 5.0\n")
+    config = SitlConfig.from_toml(path)
+    assert config.mavlink.telemetry_rate == 20.0 and config.camera.rate == 5.0
+    stand_in = create_stand_in("static", "udpin://127.0.0.1:0", config=config.mavlink)
+    try:
+        assert stand_in.vehicle.config.speed == 2.0
+    finally:
+        stand_in.stop()
+    explicit = create_stand_in("static", "udpin://127.0.0.1:0", config=config.mavlink, speed=1.5)
+    try:
+        assert explicit.vehicle.config.speed == 1.5
+    finally:
+        explicit.stop()
+    path.write_text("[camera]\nrat = 5.0\n")
+    with pytest.raises(ConfigError, match=r"sitl\.camera\.rat.*did you mean 'rate'"):
+        SitlConfig.from_toml(path)
+    path.write_text("[mavlink]\nspeed = -1.0\n")
+    with pytest.raises(ConfigError, match=r"sitl\.mavlink\.speed"):
+        SitlConfig.from_toml(path)
