@@ -435,17 +435,23 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
         else:
             values = at_nodes @ B[:, :, idx]  # (2, 9, K)
         Pv, Gv = values[0], values[1]
-        # lowest precedence first so that the highest applies
-        for bad, code, pick in (
-            (Gv.min(axis=0) < -g_tol[idx], Outcome.INFEASIBLE_RATES, lambda r: Gv[:, r].argmin(0)),
-            (Pv.min(axis=0) < lo_bad, Outcome.INFEASIBLE_THRUST_LOW, lambda r: Pv[:, r].argmin(0)),
-            (Pv.max(axis=0) > hi_bad, Outcome.INFEASIBLE_THRUST_HIGH, lambda r: Pv[:, r].argmax(0)),
+        column = nodes[:, None]
+        # lowest precedence first so that the highest applies; the witness is the last
+        # violating node (any violating node will do)
+        for bad, code, node_bad in (
+            (
+                Gv.min(axis=0) < -g_tol[idx],
+                Outcome.INFEASIBLE_RATES,
+                lambda r: Gv[:, r] < -g_tol[idx[r]],
+            ),
+            (Pv.min(axis=0) < lo_bad, Outcome.INFEASIBLE_THRUST_LOW, lambda r: Pv[:, r] < lo_bad),
+            (Pv.max(axis=0) > hi_bad, Outcome.INFEASIBLE_THRUST_HIGH, lambda r: Pv[:, r] > hi_bad),
         ):
             if bad.any():
                 rows = idx[bad]
                 verdict[rows] = SECTION_VIOLATED
                 reason[rows] = code
-                wit[rows] = nodes[pick(bad)]
+                wit[rows] = (node_bad(bad) * column).max(axis=0)
         return verdict, reason, wit
 
     return classify

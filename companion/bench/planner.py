@@ -10,6 +10,9 @@ along the approach), horizons 0.5–5 s.
 from __future__ import annotations
 
 import argparse
+import ctypes
+import glob
+import os
 import time
 from typing import Any
 
@@ -27,6 +30,29 @@ from companion.feasibility import (
 )
 from companion.primitive import FloatArray, generate
 from companion.vehicle import HIPPO3, VehicleParams
+
+
+def limit_blas_threads(count: int = 1) -> int | None:
+    """Best effort: limit numpy's bundled OpenBLAS to ``count`` threads; returns the new count.
+
+    The figures are meant for one core. A threaded BLAS call for the small products here
+    gains little and, on a loaded machine, can stall for a whole scheduler slice waiting for
+    a descheduled worker thread. Returns None if no OpenBLAS control was found.
+    """
+    libdir = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
+    for path in sorted(glob.glob(os.path.join(libdir, "lib*openblas*.so*"))):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for suffix in ("64_", "_64_", ""):
+            for prefix in ("scipy_openblas", "openblas"):
+                setter = getattr(lib, f"{prefix}_set_num_threads{suffix}", None)
+                getter = getattr(lib, f"{prefix}_get_num_threads{suffix}", None)
+                if setter is not None and getter is not None:
+                    setter(ctypes.c_int(count))
+                    return int(getter())
+    return None
 
 
 def _cone(rng: np.random.Generator, axis: FloatArray, half_angle: float) -> FloatArray:
@@ -142,6 +168,7 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
         raise ValueError("--obstacles must be >= 0")
     if args.repeats < 1:
         raise ValueError("--repeats must be >= 1")
+    blas_threads = limit_blas_threads(1)
     rng = np.random.default_rng(args.seed)
     limits = FeasibilityLimits.from_vehicle(vehicle)
     batch = realistic_candidates(rng, n, limits)
@@ -189,5 +216,6 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
     figures["indeterminable_fraction"] = float(np.mean(is_indeterminable(codes)))
     figures["feasible_fraction"] = float(np.mean(codes == 0))
     figures["counts"] = count_by_reason(codes)
+    figures["blas_threads"] = blas_threads
     figures.update(machine_info())
     return figures

@@ -169,8 +169,10 @@ def test_start_at_rest_without_thrust_is_infeasible():
     prim = generate(
         [1, 2, 0.7], np.zeros(3), np.zeros(3), [1.5, 2, 0.7], [0.3, 0, 0], np.zeros(3), 3.0
     )
-    assert check_inputs(prim, LIMITS).outcome.tolist() == [Outcome.INFEASIBLE_THRUST_LOW]
-    assert check_inputs(prim, LIMITS).witness_time.tolist() == [0.0]
+    res = check_inputs(prim, LIMITS)
+    assert res.outcome.tolist() == [Outcome.INFEASIBLE_THRUST_LOW]
+    f_witness = np.linalg.norm(force(prim, res.witness_time, LIMITS.mass, LIMITS.damping))
+    assert f_witness < LIMITS.f_min  # F(0) = 0: the planner must seed a0 with some thrust
 
 
 # ---------------------------------------------------------------------------------------------
