@@ -213,6 +213,6 @@ def bisect_sections(
         half = 0.5 * h[split]
         t0 = np.concatenate([t0[split], t0[split] + half])
         h = np.concatenate([half, half])
-        Bs = B[..., split]
+        Bs = np.take(B, split, axis=-1)  # (contiguous, unlike B[..., split])
         B = np.concatenate([left_t @ Bs, right_t @ Bs], axis=-1)
     return codes, witness

@@ -31,7 +31,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.bernstein import (
-    SECTION_OK,
     SECTION_UNDECIDED,
     SECTION_VIOLATED,
     ClassifyFn,
@@ -84,70 +83,76 @@ def wall_planes(environment: Environment, distance: float) -> tuple[FloatArray, 
     return normals, offsets
 
 
-def position_bernstein(primitive: Primitive) -> FloatArray:
-    """Bernstein coefficients of p(t) on [0, T] per axis [m]: (3, 6, N)."""
+def position_bernstein(primitive: Primitive) -> tuple[FloatArray, FloatArray]:
+    """p(t) on [0, T] per axis [m]: (Bernstein coefficients, values at the nodes), (3, 6, N)."""
     C = scaled_coefficients(primitive.coefficients(0), primitive.duration)  # (6, 3, N)
-    return monomial_to_bernstein(5).T @ C.transpose(1, 0, 2)
+    values = monomial_at_nodes(5, 5) @ C.transpose(1, 0, 2)  # (3, 6, N)
+    return values_to_bernstein(5) @ values, values
 
 
-def _plane_values(
-    X: FloatArray, normals: FloatArray, offsets: FloatArray, aligned: NDArray[np.bool_]
-) -> tuple[FloatArray, FloatArray]:
-    """``n·X − offset`` for positions X (3, D, M): (axis-aligned (Ha, D, M), general (Hg, D, M)).
-
-    Axis-aligned planes (normal ±e_k, the tank walls) are a selection and a sign, not a product.
-    """
-    na = normals[aligned]
-    axis = np.abs(na).argmax(axis=1)
-    sign = np.sign(na[np.arange(na.shape[0]), axis])
-    va = sign[:, None, None] * X[axis] - offsets[aligned][:, None, None]
-    ng = normals[~aligned]
-    d, m = X.shape[1], X.shape[2]
-    vg = (ng @ X.reshape(3, -1)).reshape(ng.shape[0], d, m) - offsets[~aligned][:, None, None]
-    return va, vg
+def _axis_bounds(
+    normals: FloatArray, offsets: FloatArray
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Axis-aligned planes (normal ±e_k) as per-axis bounds: (lower (3,), upper (3,), mask)."""
+    aligned = (np.count_nonzero(normals, axis=1) == 1) & (np.abs(normals).max(axis=1) == 1.0)
+    lower = np.full(3, -np.inf)
+    upper = np.full(3, np.inf)
+    for nrm, off in zip(normals[aligned], offsets[aligned]):
+        k = int(np.abs(nrm).argmax())
+        if nrm[k] > 0:  # p_k ≤ off
+            upper[k] = min(upper[k], off)
+        else:  # −p_k ≤ off
+            lower[k] = max(lower[k], -off)
+    return lower, upper, aligned
 
 
 def _wall_classifier(normals: FloatArray, offsets: FloatArray) -> ClassifyFn:
-    aligned = (np.count_nonzero(normals, axis=1) == 1) & (np.abs(normals).max(axis=1) == 1.0)
-    a_norm = normals[aligned]
-    a_axis = np.abs(a_norm).argmax(axis=1)  # (Ha,)
-    a_row = a_axis + 3 * (a_norm[np.arange(a_norm.shape[0]), a_axis] < 0)  # row in (max; −min)
-    a_off = offsets[aligned][:, None]  # (Ha, 1)
-    g_norm = normals[~aligned]
+    lower, upper, aligned = _axis_bounds(normals, offsets)
+    lo_ok = (lower + _ABS_TOL)[:, None]  # (3, 1)
+    hi_ok = (upper - _ABS_TOL)[:, None]
+    lo_bad = (lower - _ABS_TOL)[:, None]
+    hi_bad = (upper + _ABS_TOL)[:, None]
+    g_norm = normals[~aligned]  # (Hg, 3) general planes
     g_off = offsets[~aligned][:, None, None]
     at_nodes = bernstein_at_nodes(5)  # (6, 6)
-    nodes = interpolation_nodes(5)
+    column = interpolation_nodes(5)[:, None]
+
+    def general(X: FloatArray) -> FloatArray:
+        """n·X − offset of the general planes, worst plane: (6, M)."""
+        d, m = X.shape[1], X.shape[2]
+        V = (g_norm @ X.reshape(3, -1)).reshape(g_norm.shape[0], d, m) - g_off
+        return V.max(axis=0)
 
     def classify(
         B: FloatArray, node_values: FloatArray | None
     ) -> tuple[CodeArray, CodeArray, FloatArray]:
-        # B: (3, 6, M) Bernstein coefficients of the position; n·p − offset ≤ 0 wanted
-        # (node_values are not used: positions at the nodes are one product away)
+        # B: (3, 6, M) Bernstein coefficients of the position; node_values: p at the nodes
         m = B.shape[-1]
-        worst = np.full(m, -np.inf)
-        if a_row.size:
-            ext = np.concatenate([B.max(axis=1), -B.min(axis=1)])  # (6, M)
-            worst = (ext[a_row] - a_off).max(axis=0)
+        ok = ((B.max(axis=1) <= hi_ok) & (B.min(axis=1) >= lo_ok)).all(axis=0)  # (M,)
         if g_norm.shape[0]:
-            V = (g_norm @ B.reshape(3, -1)).reshape(g_norm.shape[0], 6, m) - g_off
-            worst = np.maximum(worst, V.max(axis=(0, 1)))
-        ok = worst <= -_ABS_TOL  # (M,)
-        verdict = np.where(ok, SECTION_OK, SECTION_UNDECIDED).astype(np.int8)
+            ok &= general(B).max(axis=0) <= -_ABS_TOL
+        verdict = (~ok).astype(np.int8) * np.int8(SECTION_UNDECIDED)
         reason = np.full(m, Outcome.INDETERMINABLE_WALLS, dtype=np.int8)
         wit = np.zeros(m)
         idx = np.flatnonzero(~ok)
         if idx.size:
             # exact positions at the 6 nodes (ends included) of the open sections: witnesses
-            X = at_nodes @ B[:, :, idx]  # (3, 6, K)
-            va, vg = _plane_values(X, normals, offsets, aligned)
-            values = np.concatenate([va, vg]).max(axis=0)  # (6, K) worst plane per node
-            hit = values > _ABS_TOL
-            bad = hit.any(axis=0)
+            if node_values is not None:
+                X = np.take(node_values, idx, axis=-1)  # (3, 6, K)
+            else:
+                X = at_nodes @ np.take(B, idx, axis=-1)
+            bad = ((X.max(axis=1) > hi_bad) | (X.min(axis=1) < lo_bad)).any(axis=0)  # (K,)
+            if g_norm.shape[0]:
+                bad |= general(X).max(axis=0) > _ABS_TOL
             if bad.any():
                 rows = idx[bad]
+                Xb = np.compress(bad, X, axis=-1)
+                hit = ((Xb > hi_bad[:, :, None]) | (Xb < lo_bad[:, :, None])).any(axis=0)
+                if g_norm.shape[0]:
+                    hit |= general(Xb) > _ABS_TOL
                 verdict[rows] = SECTION_VIOLATED
                 reason[rows] = Outcome.INFEASIBLE_WALLS
-                wit[rows] = nodes[hit[:, bad].argmax(axis=0)]
+                wit[rows] = (hit * column).max(axis=0)  # a violating node
         return verdict, reason, wit
 
     return classify
@@ -179,9 +184,9 @@ def check_walls(
     n = len(primitive)
     if nrm.shape[0] == 0 or n == 0:
         return CheckResult(np.zeros(n, dtype=np.int8), np.full(n, np.nan))
-    B = position_bernstein(primitive)  # (3, 6, N)
+    B, values = position_bernstein(primitive)  # (3, 6, N) each
     codes, witness = bisect_sections(
-        B, primitive.duration, min_section_time, _wall_classifier(nrm, off)
+        B, primitive.duration, min_section_time, _wall_classifier(nrm, off), values
     )
     return CheckResult(outcome=codes, witness_time=witness)
 
@@ -379,8 +384,8 @@ def _obstacle_branch_and_bound(
         half = 0.5 * h[split]
         t0 = np.concatenate([t0[split], t0[split] + half])
         h = np.concatenate([half, half])
-        rs = radial[..., split]
-        zs = z_b[..., split]
+        rs = np.take(radial, split, axis=-1)
+        zs = np.take(z_b, split, axis=-1)
         radial = np.concatenate([rl.T @ rs, rr.T @ rs], axis=-1)
         z_b = np.concatenate([zl.T @ zs, zr.T @ zs], axis=-1)
     clearance = np.minimum(upper, dropped)

@@ -431,9 +431,9 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
             return verdict, reason, wit
         # exact values at the 9 nodes (ends included) of the open sections: witnesses
         if node_values is not None:
-            values = node_values[:, :, idx]
+            values = np.take(node_values, idx, axis=-1)
         else:
-            values = at_nodes @ B[:, :, idx]  # (2, 9, K)
+            values = at_nodes @ np.take(B, idx, axis=-1)  # (2, 9, K)
         Pv, Gv = values[0], values[1]
         column = nodes[:, None]
         # lowest precedence first so that the highest applies; the witness is the last
@@ -442,10 +442,18 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
             (
                 Gv.min(axis=0) < -g_tol[idx],
                 Outcome.INFEASIBLE_RATES,
-                lambda r: Gv[:, r] < -g_tol[idx[r]],
+                lambda r: np.compress(r, Gv, axis=1) < -g_tol[idx[r]],
             ),
-            (Pv.min(axis=0) < lo_bad, Outcome.INFEASIBLE_THRUST_LOW, lambda r: Pv[:, r] < lo_bad),
-            (Pv.max(axis=0) > hi_bad, Outcome.INFEASIBLE_THRUST_HIGH, lambda r: Pv[:, r] > hi_bad),
+            (
+                Pv.min(axis=0) < lo_bad,
+                Outcome.INFEASIBLE_THRUST_LOW,
+                lambda r: np.compress(r, Pv, axis=1) < lo_bad,
+            ),
+            (
+                Pv.max(axis=0) > hi_bad,
+                Outcome.INFEASIBLE_THRUST_HIGH,
+                lambda r: np.compress(r, Pv, axis=1) > hi_bad,
+            ),
         ):
             if bad.any():
                 rows = idx[bad]
