@@ -313,7 +313,9 @@ class MavlinkVehicle:
     :meth:`stop`. ``setpoint_factory`` turns the commander's attitude/thrust/rates into the
     model's setpoint type; ``on_params_changed`` is called (in the vehicle thread) with the
     table after every successful PARAM_SET and once at start, so the model can use the live
-    values. ``sensors`` are updated after every control step.
+    values. ``sensors`` are updated after every control step; ``on_step`` receives what the
+    model's ``step`` returned (the simulation's StepReport), ``inside_tank`` is the pre-arm
+    position check. Callbacks run in the vehicle thread and must be quick.
     """
 
     def __init__(
@@ -327,6 +329,7 @@ class MavlinkVehicle:
         sensors: Sequence[Sensor] = (),
         on_params_changed: Callable[[ParamTable], None] | None = None,
         inside_tank: Callable[[NDArray[np.float64]], bool] | None = None,
+        on_step: Callable[[Any], None] | None = None,
     ) -> None:
         self._model = model
         self._params = params
@@ -336,6 +339,7 @@ class MavlinkVehicle:
         self._sensors = tuple(sensors)
         self._on_params_changed = on_params_changed
         self._inside_tank = inside_tank
+        self._on_step = on_step
         self.system_id = int(params.value("MAV_SYS_ID", 1))
         self.component_id = int(params.value("MAV_COMP_ID", 1))
         if not (1 <= self.system_id <= 255 and 1 <= self.component_id <= 255):
@@ -492,7 +496,9 @@ class MavlinkVehicle:
         commander.tick(self._model.time, np.asarray(state.quaternion))
         self._flush_events()
         setpoint = self._physics_setpoint(state)
-        self._model.step(setpoint, dt)
+        report = self._model.step(setpoint, dt)
+        if self._on_step is not None:
+            self._on_step(report)
         self._state = self._model.state
         for sensor in self._sensors:
             sensor.update(self._model.time, self._state, self._model.world)

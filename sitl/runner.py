@@ -35,7 +35,7 @@ from sitl.camera import CameraParams, SimulatedCamera, parse_detection_url
 from sitl.mavlink_vehicle import MavlinkVehicle, MavlinkVehicleConfig
 from sitl.param_table import ParamTable, load_param_table
 from sitl.scenario import Scenario, load_scenario
-from sitl.sim import AttitudeSetpoint, Simulation
+from sitl.sim import AttitudeSetpoint, Simulation, StepReport
 
 DEFAULT_PARAM_FILE = Path(__file__).resolve().parent.parent / "px4_params" / "hippocampus.params"
 """The HippoCampus parameter set the stand-in serves by default."""
@@ -76,12 +76,32 @@ def make_setpoint(
 
 
 @dataclass
+class EventCounts:
+    """What happened in the simulated world so far (updated by the vehicle thread)."""
+
+    catches: int = 0
+    ring_passes: int = 0
+    wall_collisions: int = 0
+    obstacle_collisions: int = 0
+
+    def add(self, report: StepReport) -> None:
+        """Count the events of one simulation step."""
+        if report.events:
+            passes = report.ring_passes
+            self.ring_passes += len(passes)
+            self.catches += sum(1 for p in passes if p.caught)
+            self.wall_collisions += len(report.wall_collisions)
+            self.obstacle_collisions += len(report.obstacle_collisions)
+
+
+@dataclass
 class StandIn:
     """A running (after :meth:`start`) simulated PX4 HippoCampus."""
 
     simulation: Simulation
     vehicle: MavlinkVehicle
     camera: SimulatedCamera | None
+    events: EventCounts = field(default_factory=EventCounts)
 
     def start(self) -> None:
         """Start the vehicle thread."""
@@ -144,6 +164,7 @@ def create_stand_in(
     def inside_tank(position: NDArray[np.float64]) -> bool:
         return tank.contains((float(position[0]), float(position[1]), float(position[2])))
 
+    events = EventCounts()
     try:
         vehicle = MavlinkVehicle(
             simulation,
@@ -154,16 +175,18 @@ def create_stand_in(
             sensors=(camera,) if camera is not None else (),
             on_params_changed=apply_params,
             inside_tank=inside_tank,
+            on_step=events.add,
         )
     except BaseException:
         if camera is not None:
             camera.close()
         raise
-    return StandIn(simulation, vehicle, camera)
+    return StandIn(simulation, vehicle, camera, events)
 
 
 def format_status(stand_in: StandIn) -> str:
-    """One status line: time, real-time factor, arming, mode, position, catches, traffic."""
+    """One status line: time, real-time factor, arming, mode, position, nose direction,
+    catches/ring passes, collisions (walls + obstacles) and traffic."""
     s = stand_in.vehicle.status()
     w, x, y, z = s.quaternion
     # the nose direction is enough to see what the vehicle does (no Euler angles)
@@ -176,7 +199,9 @@ def format_status(stand_in: StandIn) -> str:
         f"{'ARMED   ' if s.armed else 'disarmed'} {s.mode:<11} "
         f"pos=({s.position[0]:5.2f},{s.position[1]:5.2f},{s.position[2]:5.2f}) "
         f"nose=({nose[0]:+.2f},{nose[1]:+.2f},{nose[2]:+.2f}) "
-        f"caught={stand_in.simulation.catches} rx={s.counters.received} "
+        f"caught={stand_in.events.catches}/{stand_in.events.ring_passes} "
+        f"hits={stand_in.events.wall_collisions + stand_in.events.obstacle_collisions} "
+        f"rx={s.counters.received} "
         f"bad={s.counters.malformed} peers={s.peers}{det}"
     )
 

@@ -17,7 +17,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.detection_format import decode
 from companion.params import ConfigError
 from sitl.camera import CameraParams
-from sitl.runner import SitlConfig, create_stand_in
+from sitl.runner import SitlConfig, create_stand_in, format_status
+from tests.sitl.mavlink_peer import RawClient
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
@@ -193,3 +194,32 @@ def test_sitl_config_file_sets_mavlink_and_camera_tables(tmp_path):
     path.write_text("[mavlink]\nspeed = -1.0\n")
     with pytest.raises(ConfigError, match=r"sitl\.mavlink\.speed"):
         SitlConfig.from_toml(path)
+
+
+def test_offboard_straight_ahead_catches_the_static_ring_then_hits_the_wall():
+    """End to end over MAVLink: arm, offboard, hold heading with thrust 0.5 towards the ring."""
+    stand_in = create_stand_in("static", "udpin://127.0.0.1:0", speed=3.0)
+    with stand_in:
+        client = RawClient(stand_in.vehicle.local_address)
+        try:
+            client.send(client.mav.heartbeat_encode(6, 8, 0, 0, 0))
+            time.sleep(0.3)  # 0.9 s vehicle time: the estimate is ready
+            assert client.command(400, 1).result == mavlink2.MAV_RESULT_ACCEPTED
+            q = list(stand_in.vehicle.status().quaternion)  # nose towards the ring (+y)
+
+            def setpoint() -> None:
+                client.send(client.mav.set_attitude_target_encode(0, 1, 1, 7, q, 0, 0, 0, 0.5))
+
+            setpoint()
+            assert client.command(176, 1, 6, 0).result == mavlink2.MAV_RESULT_ACCEPTED
+            deadline = time.monotonic() + 6.0
+            while stand_in.events.wall_collisions == 0 and time.monotonic() < deadline:
+                setpoint()  # 50 Hz wall = 17 Hz vehicle time: well inside COM_OF_LOSS_T
+                client.drain()
+                time.sleep(0.02)
+            line = format_status(stand_in)
+        finally:
+            client.close()
+    assert stand_in.events.catches == 1 and stand_in.events.ring_passes == 1
+    assert stand_in.events.wall_collisions >= 1
+    assert "caught=1/1" in line and "OFFBOARD" in line
