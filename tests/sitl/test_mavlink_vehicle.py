@@ -37,7 +37,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.px4_param_file import ParamFile
 from sitl import rotations
 from sitl.dynamics import VehicleState
-from sitl.mavlink_vehicle import MavlinkVehicleConfig, parse_mavlink_url
+from sitl.mavlink_vehicle import MavlinkVehicle, MavlinkVehicleConfig, parse_mavlink_url
+from sitl.param_table import load_param_table
 from sitl.runner import DEFAULT_PARAM_FILE, StandIn, create_stand_in, make_setpoint
 from sitl.sim import Simulation
 from tests.sitl.mavlink_peer import RawClient, free_udp_port
@@ -521,3 +522,30 @@ def test_mavlink_url_parsing():
     for bad in ("udp://:14540", "tcp://1.2.3.4:5", "udpout://127.0.0.1", "udpout://h:99999"):
         with pytest.raises(ValueError, match="MAVLink URL"):
             parse_mavlink_url(bad)
+
+
+def test_a_failing_model_stops_the_loop_and_stop_reports_it():
+    """Unit test with a fake model: an exception in the physics must not vanish silently."""
+
+    class Exploding:
+        def __init__(self) -> None:
+            self.time = 0.0
+            self.world = None
+            self.state = VehicleState.at_rest((1.0, 1.0, 1.0))
+
+        def step(self, setpoint: Any, dt: float) -> None:
+            self.time += dt
+            if self.time > 0.1:
+                raise FloatingPointError("diverged")
+
+    vehicle = MavlinkVehicle(
+        Exploding(), load_param_table(DEFAULT_PARAM_FILE), make_setpoint, "udpin://127.0.0.1:0"
+    )
+    vehicle.start()
+    deadline = time.monotonic() + 2.0
+    while vehicle.running and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not vehicle.running
+    assert "diverged" in (vehicle.status().error or "")
+    with pytest.raises(RuntimeError, match="diverged"):
+        vehicle.stop()
