@@ -26,6 +26,7 @@ from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehi
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
 from mavsdk.asyncio.plugins.offboard import (
     Attitude,
+    AttitudeRate,
     OffboardAsync,
     OffboardError,
     OffboardResult,
@@ -215,6 +216,21 @@ async def test_discovery_arm_offboard_and_45_degree_pitch():
         await wait_for(lambda: link.status.mode == "AUTO.LOITER", 1.0)
         await action.disarm()
         await wait_for(lambda: not link.status.armed, 1.0)
+
+
+@pytest.mark.asyncio
+async def test_attitude_rate_setpoints_are_rate_control():
+    """MAVSDK set_attitude_rate: attitude ignored (type_mask 128), body rates followed."""
+    async with connected() as link:
+        offboard, telemetry = OffboardAsync(link.system), TelemetryAsync(link.system)
+        await ActionAsync(link.system).arm()
+        await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, 0.0))
+        await offboard.start()
+        await asyncio.sleep(1.0)
+        rates = await telemetry.attitude_angular_velocity_body()
+        assert rates.yaw_rad_s == pytest.approx(math.radians(30.0), rel=0.1)
+        assert abs(rates.roll_rad_s) < 0.05 and abs(rates.pitch_rad_s) < 0.05
+        assert link.status.mode == "OFFBOARD"
 
 
 @pytest.mark.asyncio
