@@ -224,7 +224,9 @@ async def test_attitude_rate_setpoints_are_rate_control():
     async with connected() as link:
         offboard, telemetry = OffboardAsync(link.system), TelemetryAsync(link.system)
         await ActionAsync(link.system).arm()
-        await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, 0.0))
+        # some forward thrust keeps the motors out of the thrust curve's dead band, where
+        # differential thrust (the yaw torque) is weak; D-only rate control then tracks
+        await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, 0.2))
         await offboard.start()
         await asyncio.sleep(1.0)
         rates = await telemetry.attitude_angular_velocity_body()
