@@ -101,15 +101,23 @@ def values_to_bernstein(degree: int) -> FloatArray:
     return _frozen(np.asarray(np.linalg.inv(bernstein_at_nodes(degree)), dtype=np.float64))
 
 
-@cache
-def bernstein_at_nodes(degree: int) -> FloatArray:
-    """(n+1, n+1) matrix ``E`` with ``y = E @ b``: values at :func:`interpolation_nodes`."""
+def bernstein_basis(degree: int, points: FloatArray) -> FloatArray:
+    """(P, n+1) matrix of the degree-n Bernstein basis at ``points`` s ∈ [0, 1]: ``y = E @ b``."""
     n = degree
-    s = interpolation_nodes(n)
-    basis = np.array(
-        [[comb(n, j) * s_i**j * (1.0 - s_i) ** (n - j) for j in range(n + 1)] for s_i in s]
-    )
-    return _frozen(basis)
+    s = np.asarray(points, dtype=np.float64)[:, None]
+    j = np.arange(n + 1)[None, :]
+    binom = np.array([comb(n, k) for k in range(n + 1)], dtype=np.float64)[None, :]
+    return np.asarray(binom * s**j * (1.0 - s) ** (n - j), dtype=np.float64)
+
+
+@cache
+def bernstein_at_nodes(degree: int, nodes_degree: int | None = None) -> FloatArray:
+    """Values at the :func:`interpolation_nodes` of ``nodes_degree`` (default: ``degree``).
+
+    (k+1, n+1) matrix ``E`` with ``y = E @ b`` for degree-n Bernstein coefficients b.
+    """
+    k = degree if nodes_degree is None else nodes_degree
+    return _frozen(bernstein_basis(degree, interpolation_nodes(k)))
 
 
 @cache

@@ -201,10 +201,12 @@ class ObstacleResult(CheckResult):
     """Outcome of the obstacle check, with the minimum clearance per candidate."""
 
     min_clearance: FloatArray
-    """(N,) lower bound [m] of the minimum over t and obstacles of the clearance (module
-    docstring). For candidates not rejected the true minimum lies at most
-    ``clearance_tolerance`` above it (sections are refined for this down to 1/16 of the
-    minimum section time); for rejected ones it is only a lower bound. +inf without obstacles."""
+    """(N,) lower bound [m] of the minimum over t and obstacles of the clearance c* (module
+    docstring). For candidates not rejected, c* exceeds it by at most
+    ``clearance_tolerance + clearance_relative_tolerance · (c* − obstacle_margin)`` (sections
+    are refined for this down to 1/16 of the minimum section time): exact near the margin,
+    coarser far from every obstacle. For rejected candidates it is only a lower bound. +inf
+    without obstacles."""
 
 
 @dataclass(frozen=True)
@@ -350,6 +352,7 @@ def _obstacle_branch_and_bound(
     n = duration.shape[0]
     margin = limits.obstacle_margin
     tol = limits.clearance_tolerance
+    rel_tol = limits.clearance_relative_tolerance
     floor = limits.min_section_time / _CLEARANCE_REFINEMENT
     upper = np.full(n, np.inf)  # smallest clearance attained at an evaluated time
     dropped = np.full(n, np.inf)  # smallest lower bound of sections no longer refined
@@ -372,7 +375,7 @@ def _obstacle_branch_and_bound(
         # split to decide (down to the minimum section time) or to resolve the clearance to
         # the tolerance (down to a finer floor); rejected candidates are done
         undecided = alive & (lower < margin) & (0.5 * h >= limits.min_section_time)
-        loose = alive & (lower < u - tol) & (0.5 * h >= floor)
+        loose = alive & (lower < u - tol - rel_tol * (u - margin)) & (0.5 * h >= floor)
         keep = undecided | loose
         stop = ~keep
         if stop.any():

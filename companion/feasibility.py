@@ -169,7 +169,10 @@ class FeasibilityConfig:
     tip_length: float | None = None
     """CoG to nose tip along +x_B [m]. Default: the vehicle's tip_length."""
     clearance_tolerance: float = 0.01
-    """Accuracy [m] to which the minimum obstacle clearance is resolved."""
+    """Accuracy [m] to which the minimum obstacle clearance is resolved near the margin."""
+    clearance_relative_tolerance: float = 0.1
+    """Extra accuracy slack per metre of clearance beyond the margin [-] (far from every
+    obstacle the clearance matters less; resolving it coarsely saves time)."""
 
     def __post_init__(self) -> None:
         for name in ("f_min", "vehicle_radius", "tip_length"):
@@ -183,6 +186,9 @@ class FeasibilityConfig:
         require_nonnegative("feasibility.wall_margin", self.wall_margin)
         require_nonnegative("feasibility.obstacle_margin", self.obstacle_margin)
         require_positive("feasibility.clearance_tolerance", self.clearance_tolerance)
+        require_nonnegative(
+            "feasibility.clearance_relative_tolerance", self.clearance_relative_tolerance
+        )
 
     @classmethod
     def from_mapping(
@@ -208,6 +214,7 @@ class FeasibilityConfig:
             obstacle_margin=self.obstacle_margin,
             tip_length=vehicle.tip_length if self.tip_length is None else self.tip_length,
             clearance_tolerance=self.clearance_tolerance,
+            clearance_relative_tolerance=self.clearance_relative_tolerance,
         )
 
 
@@ -241,6 +248,8 @@ class FeasibilityLimits:
     """[m]"""
     clearance_tolerance: float
     """[m]"""
+    clearance_relative_tolerance: float = 0.1
+    """[-]"""
 
     def __post_init__(self) -> None:
         require_positive("feasibility.mass", self.mass)
@@ -259,6 +268,9 @@ class FeasibilityLimits:
         require_nonnegative("feasibility.obstacle_margin", self.obstacle_margin)
         require_nonnegative("feasibility.tip_length", self.tip_length)
         require_positive("feasibility.clearance_tolerance", self.clearance_tolerance)
+        require_nonnegative(
+            "feasibility.clearance_relative_tolerance", self.clearance_relative_tolerance
+        )
 
     @classmethod
     def from_vehicle(
@@ -355,7 +367,7 @@ def tip_position(
 # Input check
 # ---------------------------------------------------------------------------------------------
 
-_CHUNK = 2048  # candidates per block in the dense stages (keeps temporaries in cache)
+_CHUNK = 1024  # candidates per block in the dense stages (keeps temporaries in cache)
 _DEG = 8  # degree of ‖F‖² and of ω²‖F‖² − ‖Ḟ‖²
 
 
@@ -378,12 +390,12 @@ def input_bernstein(
     w2 = limits.omega_max**2
     coeffs = np.empty((2, _DEG + 1, n))
     values = np.empty((2, _DEG + 1, n))
+    by_axis = C.transpose(1, 0, 2)  # (3, 5, N) view
     for lo in range(0, n, _CHUNK):
         hi = min(lo + _CHUNK, n)
         k = hi - lo
-        X = (at_nodes @ C[:, :, lo:hi].reshape(5, 3 * k)).reshape(2 * (_DEG + 1), 3, k)
-        X *= X
-        S = X[:, 0] + X[:, 1] + X[:, 2]  # (18, k): ‖F‖², ‖dF/ds‖² at the nodes
+        X = at_nodes @ by_axis[:, :, lo:hi]  # (3, 18, k): F, dF/ds per axis at the nodes
+        S = np.einsum("aik,aik->ik", X, X)  # (18, k): ‖F‖², ‖dF/ds‖² at the nodes
         P = S[: _DEG + 1]
         G = S[_DEG + 1 :]
         G /= -(T[lo:hi] ** 2)

@@ -296,9 +296,15 @@ def test_clearance_is_resolved_to_the_tolerance():
     assert kept.sum() > 50
     gap = sampled[kept] - res.min_clearance[kept]
     assert gap.min() >= -1e-9
-    assert gap.max() <= LIMITS.clearance_tolerance + 2e-3  # + sampling resolution
-    tighter = FeasibilityConfig(clearance_tolerance=0.001).resolve(HIPPO3)
-    fine = check_obstacles(prim, env.spheres, env.cylinders, tighter)
+    allowed = (
+        LIMITS.clearance_tolerance
+        + LIMITS.clearance_relative_tolerance * (sampled[kept] - LIMITS.obstacle_margin)
+        + 2e-3  # sampling resolution
+    )
+    assert np.all(gap <= allowed)
+    exact = FeasibilityConfig(clearance_tolerance=0.001, clearance_relative_tolerance=0.0)
+    fine = check_obstacles(prim, env.spheres, env.cylinders, exact.resolve(HIPPO3))
+    assert np.array_equal(is_feasible(fine.outcome), is_feasible(res.outcome))
     assert (sampled[kept] - fine.min_clearance[kept]).max() <= 0.001 + 2e-3
 
 
