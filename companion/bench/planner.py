@@ -1,5 +1,10 @@
 """``hippo bench planner``: generation + thrust + body-rate + wall (+ obstacle) checks per second.
 
+``candidates_per_second`` runs every check on every candidate of the batch;
+``cascade_candidates_per_second`` checks walls only for candidates not already rejected by the
+input check (the order a planner uses; same verdicts). ``obstacle_ns`` is per obstacle and
+candidate, on the same batch.
+
 The batch is a realistic candidate distribution (:func:`realistic_candidates`): hippo3 in the
 2 × 4 × 1.5 m tank, moving at up to 1 m/s with a thrust consistent with its start
 acceleration, end states that put the nose through a ring (tip on a small disc in the ring,
@@ -26,7 +31,9 @@ from companion.feasibility import (
     check_inputs,
     combine,
     count_by_reason,
+    is_feasible,
     is_indeterminable,
+    is_infeasible,
 )
 from companion.primitive import FloatArray, generate
 from companion.vehicle import HIPPO3, VehicleParams
@@ -182,18 +189,31 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
         walls = check_walls(prim, normals, offsets, limits.min_section_time)
         return combine(inputs.outcome, walls.outcome)
 
+    def cascade() -> np.ndarray:
+        # what a planner does: walls only for candidates that survive the input check
+        prim = generate(**batch)
+        codes = check_inputs(prim, limits).outcome
+        alive = np.flatnonzero(~is_infeasible(codes))
+        walls = check_walls(prim.take(alive), normals, offsets, limits.min_section_time)
+        codes[alive] = np.maximum(codes[alive], walls.outcome)
+        return codes
+
     t_generate = best_time(lambda: generate(**batch), args.repeats)
     t_inputs = best_time(lambda: check_inputs(primitive, limits), args.repeats)
     t_walls = best_time(
         lambda: check_walls(primitive, normals, offsets, limits.min_section_time), args.repeats
     )
     t_pipeline = best_time(pipeline, args.repeats)
+    t_cascade = best_time(cascade, args.repeats)
     codes = pipeline()
+    if not np.array_equal(is_feasible(codes), is_feasible(cascade())):
+        raise RuntimeError("cascade and full pipeline disagree")  # pragma: no cover
     figures: dict[str, Any] = {
         "benchmark": "planner",
         "batch": n,
         "candidates_per_second": n / t_pipeline,
         "pipeline_ns": t_pipeline / n * 1e9,
+        "cascade_candidates_per_second": n / t_cascade,
         "generate_ns": t_generate / n * 1e9,
         "input_ns": t_inputs / n * 1e9,
         "walls_ns": t_walls / n * 1e9,
