@@ -8,8 +8,11 @@ section length. The feasibility and collision checks map each section ``t ∈ [t
 primitive to ``s = (t − t0)/h`` and use these facts: a bound proven on every section is proven
 on [0, T] (sound), an end coefficient that violates a bound is a witness (a real violation).
 
-Everything works on batches: coefficient arrays are ``(M, ..., n + 1)`` with the coefficient
-index last and ``M`` sections first. The matrices here are small constants (cached).
+Everything works on batches: coefficient arrays are ``(..., n + 1, M)`` with the ``M``
+sections last (contiguous, so the reductions over the coefficient axis and the selection of
+sections stay fast); the matrices here are small cached constants that act from the left.
+Coefficients are made from exact values at Chebyshev–Lobatto nodes
+(:func:`values_to_bernstein`), which also serve as witnesses of violations.
 """
 
 from __future__ import annotations

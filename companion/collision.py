@@ -374,7 +374,7 @@ def _obstacle_branch_and_bound(
         alive = u >= margin - _ABS_TOL
         # split to decide (down to the minimum section time) or to resolve the clearance to
         # the tolerance (down to a finer floor); rejected candidates are done
-        undecided = alive & (lower < margin) & (0.5 * h >= limits.min_section_time)
+        undecided = alive & (lower < margin + _ABS_TOL) & (0.5 * h >= limits.min_section_time)
         loose = alive & (lower < u - tol - rel_tol * (u - margin)) & (0.5 * h >= floor)
         keep = undecided | loose
         stop = ~keep
@@ -396,7 +396,9 @@ def _obstacle_branch_and_bound(
     codes[:] = np.where(
         infeasible,
         Outcome.INFEASIBLE_OBSTACLES,
-        np.where(clearance >= margin, Outcome.FEASIBLE, Outcome.INDETERMINABLE_OBSTACLES),
+        np.where(
+            clearance >= margin + _ABS_TOL, Outcome.FEASIBLE, Outcome.INDETERMINABLE_OBSTACLES
+        ),
     )
     witness[~infeasible] = np.nan
     return ObstacleResult(outcome=codes, witness_time=witness, min_clearance=clearance)

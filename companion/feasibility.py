@@ -415,12 +415,7 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
     fmax2 = limits.f_max**2
     fmin2 = limits.f_min**2
     w2 = limits.omega_max**2
-    hi_ok = fmax2 * (1.0 - _REL_TOL)
-    hi_bad = fmax2 * (1.0 + _REL_TOL)
-    lo_ok = fmin2 * (1.0 + _REL_TOL)
-    lo_bad = fmin2 * (1.0 - _REL_TOL)
-    if limits.f_min == 0.0:  # no lower limit (rounding must not invent one)
-        lo_ok = lo_bad = -np.inf
+    has_lower = limits.f_min > 0.0  # f_min = 0: no lower limit (rounding must not invent one)
     at_nodes = bernstein_at_nodes(_DEG)  # (9, 9)
     nodes = interpolation_nodes(_DEG)  # (9,)
 
@@ -430,10 +425,15 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
         P = B[0]  # (9, M) Bernstein coefficients of ‖F‖²
         G = B[1]  # (9, M) of ω²‖F‖² − ‖Ḟ‖²
         p_max = P.max(axis=0)
+        p_min = P.min(axis=0)
         g_min = G.min(axis=0)
-        # rounding slack of G, from the magnitudes it is made of (|Ḟ|² ≤ |G| + ω²|F|²)
-        g_tol = _REL_TOL * (2.0 * w2 * np.abs(p_max) + np.maximum(G.max(axis=0), -g_min))
-        thrust_ok = (p_max <= hi_ok) & (P.min(axis=0) >= lo_ok)
+        # rounding slack [N²] and [N²/s²] from the magnitudes involved (|Ḟ|² ≤ |G| + ω²|F|²)
+        p_abs = np.maximum(p_max, -p_min)  # (M,)
+        p_tol = _REL_TOL * np.maximum(fmax2, p_abs)
+        g_tol = _REL_TOL * (2.0 * w2 * p_abs + np.maximum(G.max(axis=0), -g_min))
+        thrust_ok = p_max <= fmax2 - p_tol
+        if has_lower:
+            thrust_ok &= p_min >= fmin2 + p_tol
         open_ = ~(thrust_ok & (g_min >= g_tol))
         verdict = open_.astype(np.int8) * np.int8(SECTION_UNDECIDED)
         reason = thrust_ok.astype(np.int8) + np.int8(Outcome.INDETERMINABLE_THRUST)
@@ -441,6 +441,8 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
         idx = np.flatnonzero(open_)
         if idx.size == 0:
             return verdict, reason, wit
+        hi_bad = fmax2 + p_tol[idx]  # (K,)
+        lo_bad = fmin2 - p_tol[idx] if has_lower else np.full(idx.size, -np.inf)
         # exact values at the 9 nodes (ends included) of the open sections: witnesses
         if node_values is not None:
             values = np.take(node_values, idx, axis=-1)
@@ -459,12 +461,12 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
             (
                 Pv.min(axis=0) < lo_bad,
                 Outcome.INFEASIBLE_THRUST_LOW,
-                lambda r: np.compress(r, Pv, axis=1) < lo_bad,
+                lambda r: np.compress(r, Pv, axis=1) < lo_bad[r],
             ),
             (
                 Pv.max(axis=0) > hi_bad,
                 Outcome.INFEASIBLE_THRUST_HIGH,
-                lambda r: np.compress(r, Pv, axis=1) > hi_bad,
+                lambda r: np.compress(r, Pv, axis=1) > hi_bad[r],
             ),
         ):
             if bad.any():
