@@ -6,7 +6,7 @@ coefficients are exact values, ``b_0 = q(0)``, ``b_n = q(1)``. Halving a section
 at s = 1/2) gives the coefficients of both halves and tightens the hull quadratically in the
 section length. The feasibility and collision checks map each section ``t ∈ [t0, t0 + h]`` of a
 primitive to ``s = (t − t0)/h`` and use these facts: a bound proven on every section is proven
-on [0, T] (sound), an end coefficient that violates a bound is a witness (a real violation).
+on [0, T] (sound), a value at a point that violates a bound is a witness (a real violation).
 
 Everything works on batches: coefficient arrays are ``(..., n + 1, M)`` with the ``M``
 sections last (contiguous, so the reductions over the coefficient axis and the selection of
@@ -32,7 +32,7 @@ CodeArray = NDArray[np.int8]
 SECTION_OK = 0
 """The constraint is proven on the whole section."""
 SECTION_VIOLATED = 1
-"""An end point of the section violates the constraint (a witness)."""
+"""A point of the section (an end or a node) violates the constraint: a witness."""
 SECTION_UNDECIDED = 2
 """Neither: split the section (or give up below the minimum section time)."""
 
@@ -72,19 +72,6 @@ def halving_matrices(degree: int) -> tuple[FloatArray, FloatArray]:
         for i in range(j, n + 1):
             right[i, j] = comb(n - j, i - j) / 2.0 ** (n - j)
     return _frozen(left), _frozen(right)
-
-
-@cache
-def elevation_matrix(degree: int, target: int) -> FloatArray:
-    """(m+1, n+1) matrix raising Bernstein coefficients from degree m to degree n ≥ m."""
-    m, n = degree, target
-    if n < m:
-        raise ValueError(f"cannot elevate degree {m} to lower degree {n}")
-    e = np.zeros((m + 1, n + 1))
-    for i in range(m + 1):
-        for j in range(i, i + n - m + 1):
-            e[i, j] = comb(m, i) * comb(n - m, j - i) / comb(n, j)
-    return _frozen(e)
 
 
 @cache
