@@ -37,6 +37,12 @@ SECTION_UNDECIDED = 2
 """Neither: split the section (or give up below the minimum section time)."""
 
 
+SECTION_BUDGET = 32
+"""Live sections allowed per candidate (on average over the batch) before the remaining
+undecided ones are given up as undecided: bounds time and memory on pathological batches
+(e.g. a thrust that equals its limit for the whole horizon)."""
+
+
 def _frozen(a: FloatArray) -> FloatArray:
     a.setflags(write=False)
     return a
@@ -165,7 +171,8 @@ def bisect_sections(
     axis. Each level classifies all live sections; violated ones mark their candidate with the
     section's reason code and a witness time, undecided ones are halved (only those, and only
     for candidates not already rejected) while the halves stay ≥ ``min_section_time`` [s],
-    otherwise their reason code is recorded. Codes combine by maximum, so the numbering must
+    otherwise (or when the batch would exceed :data:`SECTION_BUDGET` live sections per
+    candidate) their reason code is recorded. Codes combine by maximum, so the numbering must
     rank rejections above indeterminable above feasible (0). ``node_values`` (same shape as
     ``coeffs``), if given, are the polynomials' values at the nodes on [0, T].
 
@@ -177,6 +184,7 @@ def bisect_sections(
     if n == 0:
         return codes, witness
     rejected = np.zeros(n, dtype=bool)
+    budget = SECTION_BUDGET * n + 1024
     degree = coeffs.shape[-2] - 1
     left, right = halving_matrices(degree)
     left_t, right_t = left.T, right.T
@@ -207,6 +215,9 @@ def bisect_sections(
             if not undecided.any():
                 break
         split = np.flatnonzero(undecided)
+        if 2 * split.size > budget:  # pathological batch: give up rather than run out of memory
+            np.maximum.at(codes, cand[split], reason[split])
+            break
         cand = np.concatenate([cand[split], cand[split]])
         half = 0.5 * h[split]
         t0 = np.concatenate([t0[split], t0[split] + half])

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.bernstein import (
+    SECTION_BUDGET,
     SECTION_UNDECIDED,
     SECTION_VIOLATED,
     ClassifyFn,
@@ -354,6 +355,7 @@ def _obstacle_branch_and_bound(
     tol = limits.clearance_tolerance
     rel_tol = limits.clearance_relative_tolerance
     floor = limits.min_section_time / _CLEARANCE_REFINEMENT
+    budget = SECTION_BUDGET * n + 1024
     upper = np.full(n, np.inf)  # smallest clearance attained at an evaluated time
     dropped = np.full(n, np.inf)  # smallest lower bound of sections no longer refined
     rl, rr = halving_matrices(_RAD_DEG)
@@ -382,6 +384,9 @@ def _obstacle_branch_and_bound(
             np.minimum.at(dropped, cand[stop], lower[stop])
         split = np.flatnonzero(keep)
         if split.size == 0:
+            break
+        if 2 * split.size > budget:  # pathological batch: keep the bounds found so far
+            np.minimum.at(dropped, cand[split], lower[split])
             break
         cand = np.concatenate([cand[split], cand[split]])
         half = 0.5 * h[split]

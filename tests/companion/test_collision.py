@@ -341,3 +341,52 @@ def test_all_checks_on_realistic_candidates():
     counts = res.counts()
     assert sum(counts.values()) == 3000
     assert counts["INFEASIBLE_WALLS"] > 0 and counts["INFEASIBLE_OBSTACLES"] > 0
+
+
+def test_pathological_batches_stay_indeterminable_and_bounded():
+    n = 1000
+    clear = MOVING_SPHERE.radius + LIMITS.vehicle_radius + LIMITS.obstacle_margin
+    static = SphereObstacle(center=(1.0, 2.0, 0.75), radius=MOVING_SPHERE.radius)
+    at_margin = generate(
+        [1.0 + clear, 2.0, 0.75],
+        np.zeros(3),
+        np.zeros(3),
+        [1.0 + clear, 2.0, 0.75],
+        np.zeros(3),
+        np.zeros(3),
+        np.full(n, 5.0),
+    )
+    res = check_obstacles(at_margin, (static,), (), LIMITS)
+    assert set(res.outcome.tolist()) <= {Outcome.INDETERMINABLE_OBSTACLES, Outcome.FEASIBLE}
+    np.testing.assert_allclose(res.min_clearance, LIMITS.obstacle_margin, atol=1e-6)
+    normals, offsets = wall_planes(Environment(), 0.0)
+    on_wall = generate(
+        [0.0, 2.0, 0.75],
+        np.zeros(3),
+        np.zeros(3),
+        [0.0, 2.0, 0.75],
+        np.zeros(3),
+        np.zeros(3),
+        np.full(n, 5.0),
+    )
+    walls = check_walls(on_wall, normals, offsets, MST)
+    assert set(walls.outcome.tolist()) == {Outcome.INDETERMINABLE_WALLS}
+
+
+def test_non_finite_primitives_and_empty_batches():
+    prim = _line([1, 2, 0.7], [0.1, 0, 0], 1.0)
+    fields = {
+        k: np.array(getattr(prim, k))
+        for k in ("p0", "v0", "a0", "alpha", "beta", "gamma", "duration", "cost")
+    }
+    fields["p0"][0, 1] = np.nan
+    bad = type(prim)(**fields)
+    normals, offsets = wall_planes(Environment(), 0.2)
+    with pytest.raises(ValueError, match=r"primitive\.p0 has non-finite values at candidate 0"):
+        check_walls(bad, normals, offsets, MST)
+    with pytest.raises(ValueError, match=r"primitive\.p0 has non-finite values"):
+        check_obstacles(bad, (MOVING_SPHERE,), (), LIMITS)
+    empty = prim.take(np.zeros(0, dtype=int))
+    assert check_walls(empty, normals, offsets, MST).outcome.shape == (0,)
+    both = check_candidates(empty, Environment(spheres=(MOVING_SPHERE,)), LIMITS)
+    assert both.outcome.shape == (0,) and both.obstacles.min_clearance.shape == (0,)

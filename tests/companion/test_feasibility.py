@@ -375,3 +375,21 @@ def test_limits_set_just_beside_the_true_extremum(data, which):
             assert not is_infeasible(codes).any(), (which, codes)
         else:
             assert not is_feasible(codes).any(), (which, codes)
+
+
+def test_a_thrust_exactly_at_its_limit_stays_indeterminable_and_bounded():
+    """Pathological batch (‖F‖ = f_max for the whole horizon): undecided, within budget."""
+    n = 2000
+    speed = LIMITS.f_max / LIMITS.damping
+    v = np.array([speed, 0.0, 0.0])
+    p0 = np.array([0.5, 2.0, 0.7])
+    prim = generate(p0, v, np.zeros(3), p0 + 5.0 * v, v, np.zeros(3), np.full(n, 5.0))
+    res = check_inputs(prim, LIMITS)
+    assert set(res.outcome.tolist()) == {Outcome.INDETERMINABLE_THRUST}
+
+
+def test_non_finite_limits_are_rejected():
+    with pytest.raises(ConfigError, match=r"feasibility\.omega_max"):
+        FeasibilityConfig(omega_max=math.nan)
+    with pytest.raises(ConfigError, match=r"feasibility\.f_max"):
+        FeasibilityConfig(f_max=math.inf)
