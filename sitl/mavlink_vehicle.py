@@ -18,7 +18,9 @@ MAVSDK (or any MAVLink client) talks to this exactly as to a PX4 HippoCampus (DE
 - The PARAM protocol (PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE) over
   the :class:`~sitl.param_table.ParamTable` built from ``px4_params/``; values set persist for
   the run and are read live (offboard loss settings here, attitude gains by the model through
-  ``on_params_changed``).
+  ``on_params_changed``). A PARAM_SET with the wrong type, a non-finite float or a value the
+  model refuses (e.g. a negative gain) keeps the old value and answers with it (MAVSDK then
+  reports WRONG_TYPE or TIMEOUT); an unknown name gets only a STATUSTEXT, as in PX4.
 - PING and TIMESYNC requests are answered; SYSTEM_TIME goes out at 1 Hz.
 
 The endpoint runs in one dedicated thread: it steps the vehicle model in real time against the

@@ -11,6 +11,11 @@
 
 :func:`run` is the command: it prints one status line a second and stops cleanly on Ctrl-C,
 SIGTERM or after ``--duration`` seconds.
+
+``--speed`` scales vehicle time only. The offboard watchdog (``COM_OF_LOSS_T``) runs on vehicle
+time, so a companion must stream setpoints faster than ``speed / COM_OF_LOSS_T`` per wall
+second (MAVSDK's own 20 Hz resend alone keeps offboard alive up to ``speed`` ≈ 10 with the
+shipped 0.5 s).
 """
 
 from __future__ import annotations
