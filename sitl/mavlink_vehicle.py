@@ -380,11 +380,14 @@ class MavlinkVehicle:
             if self._endpoint.mode == "udpin":
                 sock.bind((self._endpoint.host, self._endpoint.port))
             else:
-                local = "127.0.0.1" if self._endpoint.host.startswith("127.") else "0.0.0.0"
-                sock.bind((local, 0))
-                self._remote = (self._endpoint.host, self._endpoint.port)
+                try:  # resolve once: sendto() with a host name would resolve every time
+                    remote_ip = socket.gethostbyname(self._endpoint.host)
+                except OSError as exc:
+                    raise ConfigError(f"cannot resolve {self._endpoint.host!r}: {exc}") from exc
+                sock.bind(("127.0.0.1" if remote_ip.startswith("127.") else "0.0.0.0", 0))
+                self._remote = (remote_ip, self._endpoint.port)
             sock.setblocking(False)
-        except OSError:
+        except (OSError, ConfigError):
             sock.close()
             raise
         try:

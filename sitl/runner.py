@@ -220,8 +220,8 @@ def serve(
 ) -> None:
     """Run ``stand_in`` until ``stop`` is set, ``duration`` [s, wall] elapses or it fails."""
     start = time.monotonic()
-    stand_in.start()
     try:
+        stand_in.start()
         next_line = start
         while not stop.is_set():
             now = time.monotonic()
