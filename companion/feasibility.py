@@ -19,7 +19,11 @@ The polynomials are bounded by their Bernstein coefficients on sections; undecid
 halved (only those, only for the candidates that need it) down to ``min_section_time``
 (:func:`companion.bernstein.bisect_sections`). FEASIBLE is therefore sound, every INFEASIBLE
 comes with a witness time where the limit is violated, and INDETERMINABLE is left when a section
-would get shorter than the minimum section time.
+would get shorter than the minimum section time (or a pathological batch exceeds the section
+budget, :data:`companion.bernstein.SECTION_BUDGET`).
+
+Callers should seed a0 with the thrust actually applied (DESIGN.md §7): a start at rest with
+a0 = 0 has F(0) = 0 and is rejected as INFEASIBLE_THRUST_LOW (the attitude is undefined there).
 
 Also here: :class:`Outcome` (the per-candidate reason codes shared with
 :mod:`companion.collision`), the limit parameters and the nose-tip helper.
