@@ -233,6 +233,8 @@ class LinkCounters:
     """Messages sent (per destination)."""
     send_errors: int = 0
     """sendto() failures (e.g. nobody listening on the remote port)."""
+    handler_errors: int = 0
+    """Messages whose handler raised unexpectedly (a bug; see VehicleStatus.last_handler_error)."""
 
 
 @dataclass(frozen=True)
@@ -255,6 +257,8 @@ class VehicleStatus:
     peers: int
     error: str | None = None
     """Set when the loop stopped because the model raised."""
+    last_handler_error: str | None = None
+    """The latest unexpected handler exception (message type and repr), if any."""
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -302,6 +306,7 @@ class _Counters:
     commands: int = 0
     sent: int = 0
     send_errors: int = 0
+    handler_errors: int = 0
 
     def freeze(self) -> LinkCounters:
         return LinkCounters(**self.__dict__)
@@ -366,6 +371,7 @@ class MavlinkVehicle:
         self._error: BaseException | None = None
         self._boot_time = model.time
         self._realtime_factor = 0.0
+        self._last_handler_error: str | None = None
         self._wall_anchor = 0.0
         self._sim_anchor = 0.0
 
@@ -539,6 +545,7 @@ class MavlinkVehicle:
             offboard_losses=self._commander.offboard_losses,
             counters=self._counters.freeze(),
             peers=len(peers),
+            last_handler_error=self._last_handler_error,
         )
         with self._lock:
             self._status = status
@@ -574,7 +581,10 @@ class MavlinkVehicle:
                 try:
                     self._dispatch(msg)
                 except (ValueError, TypeError, KeyError, IndexError, struct.error):
-                    self._counters.malformed += 1
+                    self._counters.malformed += 1  # fields that do not make sense
+                except Exception as exc:  # a bug in a handler must not stop the vehicle
+                    self._counters.handler_errors += 1
+                    self._last_handler_error = f"{msg.get_type()}: {exc!r}"
 
     def _for_us(self, target_system: int, target_component: int) -> bool:
         ok = target_system == self.system_id and target_component in (0, self.component_id)

@@ -483,6 +483,7 @@ def test_malformed_unknown_wrong_target_and_a_flood_leave_it_running(udpin_stand
     time.sleep(0.3)
     status = stand_in.vehicle.status()
     assert stand_in.vehicle.running and status.error is None
+    assert status.counters.handler_errors == 0, status.last_handler_error
     assert status.counters.malformed >= 7
     assert status.counters.ignored >= 1000  # the wrong-target commands (some UDP may drop)
     assert not status.armed
