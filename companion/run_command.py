@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from companion.blas_threads import limit_blas_threads
 from companion.config import CompanionConfig, load_config
 
 EXIT_CAUGHT = 0
@@ -56,6 +57,7 @@ def _add_log_level(parser: argparse.ArgumentParser) -> None:
 
 
 def _setup_logging(level: str) -> None:
+    limit_blas_threads(1)  # one BLAS thread: no stalls on a busy core (see blas_threads)
     logging.basicConfig(
         level=getattr(logging, level),
         stream=sys.stderr,

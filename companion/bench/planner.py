@@ -15,15 +15,13 @@ along the approach), horizons 0.5–5 s.
 from __future__ import annotations
 
 import argparse
-import ctypes
-import glob
-import os
 import time
 from typing import Any
 
 import numpy as np
 
 from companion.bench.timing import best_time, machine_info
+from companion.blas_threads import limit_blas_threads
 from companion.collision import check_obstacles, check_walls, wall_planes
 from companion.environment import CylinderObstacle, Environment, SphereObstacle, Tank
 from companion.feasibility import (
@@ -39,29 +37,6 @@ from companion.primitive import FloatArray, generate
 from companion.vehicle import HIPPO3, VehicleParams
 
 
-def limit_blas_threads(count: int = 1) -> int | None:
-    """Best effort: limit numpy's bundled OpenBLAS to ``count`` threads; returns the new count.
-
-    The figures are meant for one core. A threaded BLAS call for the small products here
-    gains little and, on a loaded machine, can stall for a whole scheduler slice waiting for
-    a descheduled worker thread. Returns None if no OpenBLAS control was found.
-    """
-    libdir = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
-    for path in sorted(glob.glob(os.path.join(libdir, "lib*openblas*.so*"))):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for suffix in ("64_", "_64_", ""):
-            for prefix in ("scipy_openblas", "openblas"):
-                setter = getattr(lib, f"{prefix}_set_num_threads{suffix}", None)
-                getter = getattr(lib, f"{prefix}_get_num_threads{suffix}", None)
-                if setter is not None and getter is not None:
-                    setter(ctypes.c_int(count))
-                    return int(getter())
-    return None
-
-
 def _cone(rng: np.random.Generator, axis: FloatArray, half_angle: float) -> FloatArray:
     """Unit vectors uniform in cones of ``half_angle`` [rad] about ``axis``: (N, 3)."""
     n = axis.shape[0]
@@ -70,8 +45,8 @@ def _cone(rng: np.random.Generator, axis: FloatArray, half_angle: float) -> Floa
     u = np.cross(c, helper)
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     w = np.cross(c, u)
-    cos_a = rng.uniform(np.cos(half_angle), 1.0, size=n)[:, None]
-    phi = rng.uniform(0.0, 2.0 * np.pi, size=n)[:, None]
+    cos_a = np.asarray(rng.uniform(np.cos(half_angle), 1.0, size=n))[:, None]
+    phi = np.asarray(rng.uniform(0.0, 2.0 * np.pi, size=n))[:, None]
     sin_a = np.sqrt(1.0 - cos_a**2)
     return cos_a * c + sin_a * (np.cos(phi) * u + np.sin(phi) * w)
 
