@@ -9,10 +9,11 @@ MAVSDK (or any MAVLink client) talks to this exactly as to a PX4 HippoCampus (DE
   MAV_CMD_SET_MESSAGE_INTERVAL.
 - COMMAND_LONG / COMMAND_INT addressed to us (our sysid; our compid or 0) always get a
   COMMAND_ACK: arm/disarm (400, pre-arm checks, 21196 forces), DO_SET_MODE (176),
-  REQUEST_MESSAGE (512: AUTOPILOT_VERSION, HOME_POSITION, PROTOCOL_VERSION, streamed messages),
+  REQUEST_MESSAGE (512: AUTOPILOT_VERSION, HOME_POSITION, the streamed messages),
   REQUEST_AUTOPILOT_CAPABILITIES (520), GET_HOME_POSITION (410), SET/GET_MESSAGE_INTERVAL
-  (511/510), REQUEST_PROTOCOL_VERSION (519), DO_FLIGHTTERMINATION (185); anything else is
-  answered MAV_RESULT_UNSUPPORTED.
+  (511/510), DO_FLIGHTTERMINATION (185); anything else is answered MAV_RESULT_UNSUPPORTED —
+  among them REQUEST_PROTOCOL_VERSION (519): pymavlink 2.4.50's dialects lack PROTOCOL_VERSION,
+  and MAVSDK does not need it.
 - SET_ATTITUDE_TARGET feeds offboard control (:mod:`sitl.px4_commander`); offboard loss after
   ``COM_OF_LOSS_T`` applies ``COM_OBL_RC_ACT``.
 - The PARAM protocol (PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE) over
@@ -81,7 +82,6 @@ MSG_LOCAL_POSITION_NED = 32
 MSG_AUTOPILOT_VERSION = 148
 MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
-MSG_PROTOCOL_VERSION = 300
 MSG_ODOMETRY = 331
 
 CMD_DO_SET_MODE = 176
@@ -91,7 +91,6 @@ CMD_GET_HOME_POSITION = 410
 CMD_GET_MESSAGE_INTERVAL = 510
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
-CMD_REQUEST_PROTOCOL_VERSION = 519
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
 PX4_VERSION = (1, 15, 0)
@@ -670,13 +669,11 @@ class MavlinkVehicle:
             CMD_REQUEST_MESSAGE,
             CMD_REQUEST_AUTOPILOT_CAPABILITIES,
             CMD_GET_HOME_POSITION,
-            CMD_REQUEST_PROTOCOL_VERSION,
         ):
             requested = {
                 CMD_REQUEST_MESSAGE: int(p[0]) if math.isfinite(p[0]) else -1,
                 CMD_REQUEST_AUTOPILOT_CAPABILITIES: MSG_AUTOPILOT_VERSION,
                 CMD_GET_HOME_POSITION: MSG_HOME_POSITION,
-                CMD_REQUEST_PROTOCOL_VERSION: MSG_PROTOCOL_VERSION,
             }[command]
             sender = self._message_sender(requested)
             if sender is None:
@@ -704,7 +701,6 @@ class MavlinkVehicle:
         senders: dict[int, Callable[[], None]] = {
             MSG_AUTOPILOT_VERSION: self._send_autopilot_version,
             MSG_HOME_POSITION: self._send_home_position,
-            MSG_PROTOCOL_VERSION: self._send_protocol_version,
             MSG_HEARTBEAT: self._send_heartbeat,
             MSG_SYS_STATUS: self._send_sys_status,
             MSG_SYSTEM_TIME: self._send_system_time,
@@ -966,9 +962,6 @@ class MavlinkVehicle:
             0,
             0x4849505053494D00 | self.system_id,  # "HIPPSIM" + sysid
         )
-
-    def _send_protocol_version(self) -> None:
-        self._mav.protocol_version_send(200, 100, 200, [0] * 8, [0] * 8)
 
 
 def _replace_error(status: VehicleStatus, error: str) -> VehicleStatus:

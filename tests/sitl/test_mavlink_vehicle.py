@@ -568,3 +568,72 @@ def test_a_failing_model_stops_the_loop_and_stop_reports_it():
     assert "diverged" in (vehicle.status().error or "")
     with pytest.raises(RuntimeError, match="diverged"):
         vehicle.stop()
+
+
+_NASTY_FLOATS = (math.nan, math.inf, -math.inf, 0.0, -0.0, 1e38, -1e38, 1.0, -1.0, 21196.0)
+_HANDLED = (
+    "COMMAND_LONG",
+    "COMMAND_INT",
+    "SET_ATTITUDE_TARGET",
+    "PARAM_SET",
+    "PARAM_REQUEST_READ",
+    "PARAM_REQUEST_LIST",
+    "PING",
+    "TIMESYNC",
+)
+
+
+def _random_message(rng: random.Random, cls: Any, param_names: list[str]) -> Any:
+    """An instance of pymavlink message class ``cls`` with hostile field values."""
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    values = []
+    for name, kind in zip(cls.fieldnames, cls.fieldtypes):
+        n = lengths[name]
+        if kind == "char":
+            text = rng.choice([*param_names, "", "X" * 16, "\x00BAD"])
+            values.append(text.encode("ascii")[: n or 1])
+            continue
+
+        def one(kind: str = kind, name: str = name) -> float | int:
+            if kind in ("float", "double"):
+                return rng.choice([*_NASTY_FLOATS, rng.uniform(-1e6, 1e6)])
+            if name == "target_system":
+                return rng.choice([1, 1, 1, 0, 42])
+            if name == "target_component":
+                return rng.choice([1, 0, 7])
+            if name == "command":
+                return rng.choice([400, 176, 512, 511, 510, 519, 520, 410, 185, 22, 0, 65535])
+            bits = {"uint8_t": 8, "int8_t": 8, "uint16_t": 16, "int16_t": 16}.get(kind, 32)
+            if kind.startswith("uint"):
+                return rng.randrange(2**bits) if kind != "uint64_t" else rng.randrange(2**63)
+            return rng.randrange(-(2 ** (bits - 1)), 2 ** (bits - 1))
+
+        values.append([one() for _ in range(n)] if n else one())
+    return cls(*values)
+
+
+def test_fuzzed_messages_with_hostile_fields_never_break_a_handler(udpin_stand_in):
+    stand_in, client = udpin_stand_in
+    rng = random.Random(11)
+    names = [p.name for p in FILE_PARAMS.params()]
+    classes = {cls.msgname: cls for cls in mavlink2.mavlink_map.values()}
+    handled = [classes[name] for name in _HANDLED]
+    others = [c for c in classes.values() if c.msgname not in _HANDLED]
+    for i in range(3000):
+        cls = rng.choice(handled) if i % 3 else rng.choice(others)
+        try:
+            msg = _random_message(rng, cls, names)
+            data = msg.pack(client.mav)
+        except Exception:  # pymavlink cannot pack some random combinations: skip those
+            continue
+        client.send_raw(data)
+        if i % 200 == 0:
+            time.sleep(0.005)
+    time.sleep(0.5)
+    status = stand_in.vehicle.status()
+    assert stand_in.vehicle.running and status.error is None
+    assert status.counters.handler_errors == 0, status.last_handler_error
+    assert status.counters.commands > 100  # hostile commands got their ACKs
+    client.drain()
+    client.send(client.mav.param_request_read_encode(1, 1, b"MAV_SYS_ID", -1))
+    assert client.receive(lambda m: m.get_type() == "PARAM_VALUE", 1.0) is not None
