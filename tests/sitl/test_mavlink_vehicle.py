@@ -501,6 +501,23 @@ def test_malformed_unknown_wrong_target_and_a_flood_leave_it_running(udpin_stand
     assert client.receive(lambda m: m.get_type() == "HEARTBEAT", 1.5) is not None
 
 
+def test_message_interval_query_and_flight_termination(udpin_stand_in):
+    stand_in, client = udpin_stand_in
+    ack = client.command(510, 331)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
+    interval = client.receive(lambda m: m.get_type() == "MESSAGE_INTERVAL")
+    assert interval is not None and (interval.message_id, interval.interval_us) == (331, 20000)
+    assert client.command(510, 4242).result == mavlink2.MAV_RESULT_UNSUPPORTED
+    time.sleep(0.5)  # estimate ready
+    assert client.command(400, 1).result == mavlink2.MAV_RESULT_ACCEPTED
+    assert client.command(185, 1).result == mavlink2.MAV_RESULT_ACCEPTED
+    hb = client.receive(lambda m: m.get_type() == "HEARTBEAT", 0.5)
+    assert hb is not None and hb.system_status == mavlink2.MAV_STATE_FLIGHT_TERMINATION
+    assert not hb.base_mode & 128 and not stand_in.vehicle.status().armed
+    ack = client.command(400, 1)  # no re-arming after termination (until a restart)
+    assert ack is not None and ack.result == mavlink2.MAV_RESULT_DENIED
+
+
 def test_ping_timesync_and_system_time_are_answered(udpin_stand_in):
     _, client = udpin_stand_in
     client.send(client.mav.ping_encode(123456, 9, 0, 0))

@@ -117,7 +117,7 @@ def test_offboard_loss_applies_the_action_once(action, mode, armed, terminated):
     c.tick(5.0, Q)
     assert c.offboard_losses == 1
     if terminated:
-        assert c.system_status() == 7
+        assert c.system_status() == 8  # MAV_STATE_FLIGHT_TERMINATION
         assert c.arm(1.0, 0.0, READY, 5.0, Q).result is MavResult.DENIED
 
 
@@ -147,3 +147,26 @@ def test_decode_attitude_target_like_px4_for_a_submarine():
         decode_attitude_target(0x07, (math.nan, 0, 0, 0), (0, 0, 0), 0.1, None, 0.0)
     with pytest.raises(SetpointError):
         decode_attitude_target(0x07, (0.0, 0, 0, 0), (0, 0, 0), 0.1, None, 0.0)
+
+
+def test_protocol_constants_agree_with_pymavlink():
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from sitl import px4_commander as c
+
+    for name in ("STANDBY", "ACTIVE", "CRITICAL", "FLIGHT_TERMINATION"):
+        assert getattr(c, f"MAV_STATE_{name}") == getattr(mavlink2, f"MAV_STATE_{name}")
+    for name in ("CUSTOM_MODE_ENABLED", "GUIDED_ENABLED", "STABILIZE_ENABLED", "AUTO_ENABLED"):
+        assert getattr(c, f"MODE_FLAG_{name}") == getattr(mavlink2, f"MAV_MODE_FLAG_{name}")
+    assert c.MODE_FLAG_SAFETY_ARMED == mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    assert c.MODE_FLAG_MANUAL_INPUT_ENABLED == mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    prefix = "ATTITUDE_TARGET_TYPEMASK_"
+    assert c.TYPEMASK_ROLL_RATE_IGNORE == getattr(mavlink2, prefix + "BODY_ROLL_RATE_IGNORE")
+    assert c.TYPEMASK_PITCH_RATE_IGNORE == getattr(mavlink2, prefix + "BODY_PITCH_RATE_IGNORE")
+    assert c.TYPEMASK_YAW_RATE_IGNORE == getattr(mavlink2, prefix + "BODY_YAW_RATE_IGNORE")
+    assert c.TYPEMASK_THROTTLE_IGNORE == getattr(mavlink2, prefix + "THROTTLE_IGNORE")
+    assert c.TYPEMASK_ATTITUDE_IGNORE == getattr(mavlink2, prefix + "ATTITUDE_IGNORE")
+    # THRUST_BODY_SET (32) is newer than pymavlink 2.4.50's common.xml: checked by value
+    assert c.TYPEMASK_THRUST_BODY_SET == 32
+    for result in c.MavResult:
+        assert result.value == getattr(mavlink2, f"MAV_RESULT_{result.name}")
