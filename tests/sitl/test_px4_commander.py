@@ -170,3 +170,13 @@ def test_protocol_constants_agree_with_pymavlink():
     assert c.TYPEMASK_THRUST_BODY_SET == 32
     for result in c.MavResult:
         assert result.value == getattr(mavlink2, f"MAV_RESULT_{result.name}")
+
+
+def test_custom_modes_decode_with_pymavlinks_px4_table():
+    from pymavlink import mavutil
+
+    from sitl.px4_commander import SUPPORTED_MODES
+
+    for mode in SUPPORTED_MODES:
+        decoded = mavutil.interpret_px4_mode(1, mode.custom_mode)
+        assert decoded == mode.name.removeprefix("AUTO."), mode
