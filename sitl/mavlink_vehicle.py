@@ -661,9 +661,7 @@ class MavlinkVehicle:
             outcome = self._commander.set_mode(p[0], p[1], p[2], now, attitude)
         elif command == CMD_DO_FLIGHTTERMINATION:
             if p[0] > 0.5:
-                self._commander.terminated = True
-                self._commander.arm(0.0, 0.0, PreArmInputs(True, True), now, attitude)
-                self._commander.events.append("Flight termination")
+                self._commander.terminate()
             outcome = CommandOutcome(MavResult.ACCEPTED)
         elif command in (
             CMD_REQUEST_MESSAGE,

@@ -337,6 +337,13 @@ class Commander:
         self._set_mode(target, attitude)
         return CommandOutcome(MavResult.ACCEPTED)
 
+    def terminate(self) -> None:
+        """MAV_CMD_DO_FLIGHTTERMINATION: outputs off (disarmed), no re-arming until restart."""
+        if not self.terminated:
+            self.terminated = True
+            self.events.append("Flight termination")
+        self._set_armed(False)
+
     def receive_setpoint(self, setpoint: OffboardSetpoint) -> None:
         """Store the latest offboard setpoint (resets the loss watchdog)."""
         self.setpoint = setpoint
@@ -358,8 +365,7 @@ class Commander:
             self._set_armed(False)
             self._set_mode(HOLD, attitude)
         elif action is OffboardLossAction.TERMINATE:
-            self.terminated = True
-            self._set_armed(False)
+            self.terminate()
             self._set_mode(HOLD, attitude)
         else:
             self._set_mode(_LOSS_MODE[action], attitude)
