@@ -80,7 +80,9 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sitl", help="run the SITL stand-in (simulated PX4 HippoCampus)")
     p.add_argument("--scenario", default="default", help="scenario NAME or TOML FILE")
     p.add_argument(
-        "--mavlink", default="udpout://127.0.0.1:14540", help="udpout://HOST:PORT or udpin://"
+        "--mavlink",
+        default="udpout://127.0.0.1:14540",
+        help="udpout://HOST:PORT (default 127.0.0.1:14540) or udpin://HOST:PORT",
     )
     p.add_argument(
         "--detections", default=None, help="udp://HOST:PORT for ring detections (off if omitted)"
@@ -88,7 +90,9 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--speed", type=float, default=None, help="simulated seconds per wall second (1)"
     )
-    p.add_argument("--params", default=None, help="PX4 .params file (default: px4_params/)")
+    p.add_argument(
+        "--params", default=None, help="PX4 .params file (px4_params/hippocampus.params)"
+    )
     p.add_argument("--config", default=None, help="TOML with [mavlink] and [camera] tables")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--quiet", action="store_true", help="no status lines")
