@@ -4,8 +4,8 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-# numerical core checked by mypy (pure numpy modules, no I/O)
-MYPY_CORE := companion/vehicle.py companion/params.py companion/primitive.py companion/bernstein.py companion/feasibility.py companion/collision.py companion/environment.py companion/detection_format.py companion/config.py companion/toml_writer.py companion/ring_estimator.py companion/thruster_model.py companion/px4_param_file.py sitl/rotations.py sitl/dynamics.py sitl/thrusters.py sitl/attitude_control.py sitl/world.py sitl/scenario.py sitl/sim.py sitl/px4_commander.py sitl/param_table.py sitl/camera.py
+# mypy checks both packages: the numerical core and the edges (all must stay clean)
+MYPY_TARGETS := companion sitl
 
 .PHONY: venv demo test lint format typecheck bench clean
 
@@ -26,7 +26,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 typecheck: $(STAMP)
-	$(BIN)/mypy $(MYPY_CORE)
+	$(BIN)/mypy $(MYPY_TARGETS)
 
 test: $(STAMP) lint typecheck
 	$(BIN)/python -m pytest

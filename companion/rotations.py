@@ -1,9 +1,10 @@
 """Unit quaternions and rotation matrices (w, x, y, z; body FRD → world NED), batched.
 
-A quaternion ``q`` maps body vectors to world vectors: ``v_world = R(q) v_body``. Every function
-accepts a single quaternion (4,) or a batch (N, 4) (any leading shape) and returns matching
-shapes. Euler angles appear only in :func:`quat_from_euler`, a convenience for tests and
-scenario files (an edge), never inside the simulator.
+Shared by the companion (controller, MAVSDK edge) and the simulator. A quaternion ``q`` maps
+body vectors to world vectors: ``v_world = R(q) v_body``. Every function accepts a single
+quaternion (4,) or a batch (N, 4) (any leading shape) and returns matching shapes. Euler angles
+appear only in :func:`quat_from_euler`, for the edges (MAVSDK's Euler setpoints, tests,
+scenario files), never inside the planner, controller or simulator.
 """
 
 from __future__ import annotations

@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from companion import rotations
 from companion.bench.timing import machine_info
 from companion.environment import Environment, Tank
-from sitl import rotations
 from sitl.scenario import InitialState, Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation
 

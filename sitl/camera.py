@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from companion.detection_format import RingDetection, encode
 from companion.params import ConfigError, require_nonnegative, require_positive, require_range
-from sitl.rotations import to_rotation_matrix
+from companion.rotations import to_rotation_matrix
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]

@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion import rotations
 from companion.vehicle import VehicleParams
-from sitl import rotations
 
 FloatArray = NDArray[np.float64]
 

@@ -57,6 +57,7 @@ from companion.params import (
     require_positive,
     require_range,
 )
+from companion.rotations import to_rotation_matrix
 from sitl.param_table import MAV_PARAM_TYPE_REAL32, ParamTable, encode_bytewise
 from sitl.px4_commander import (
     OFFBOARD,
@@ -67,7 +68,6 @@ from sitl.px4_commander import (
     SetpointError,
     decode_attitude_target,
 )
-from sitl.rotations import to_rotation_matrix
 
 # ----------------------------------------------------------------------------- constants
 MAV_TYPE_SUBMARINE = 12

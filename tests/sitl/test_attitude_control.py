@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion import rotations
 from companion.environment import Environment, Tank
 from companion.px4_param_file import ParamFile
-from sitl import rotations
 from sitl.attitude_control import (
     AttitudeGains,
     attitude_control,

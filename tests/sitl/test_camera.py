@@ -8,9 +8,9 @@ import socket
 import numpy as np
 import pytest
 
+from companion import rotations
 from companion.detection_format import decode
 from companion.params import ConfigError, section_from_mapping
-from sitl import rotations
 from sitl.camera import (
     CameraParams,
     SimulatedCamera,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl import rotations
+from companion import rotations
 
 
 def _random_quats(n: int, seed: int = 0) -> np.ndarray:
