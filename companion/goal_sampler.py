@@ -41,9 +41,9 @@ _GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 class RingGeometry:
     """Size of the ring to catch [m]."""
 
-    inner_radius: float = 0.15
+    inner_radius: float = 0.2
     """Radius of the free opening: the tip must pass inside it."""
-    outer_radius: float = 0.20
+    outer_radius: float = 0.25
     """Outer radius of the rim (for collision checks and plots)."""
 
     def __post_init__(self) -> None:

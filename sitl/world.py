@@ -45,11 +45,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.environment import Environment, Tank
+from companion.goal_sampler import RingGeometry
 from companion.params import (
     ConfigError,
     require_finite,
     require_nonnegative,
-    require_positive,
     require_range,
     section_from_mapping,
 )
@@ -189,21 +189,10 @@ class RingMotion:
 
 
 @dataclass(frozen=True)
-class RingParams:
-    """The ring: size [m] and motion; the ``[ring]`` table of a scenario."""
+class RingParams(RingGeometry):
+    """The ring: size [m] (the companion's :class:`RingGeometry`) and motion; ``[ring]``."""
 
-    inner_radius: float = 0.2
-    outer_radius: float = 0.25
     motion: RingMotion = field(default_factory=RingMotion)
-
-    def __post_init__(self) -> None:
-        require_positive("ring.inner_radius", self.inner_radius)
-        require_positive("ring.outer_radius", self.outer_radius)
-        if self.outer_radius < self.inner_radius:
-            raise ConfigError(
-                f"ring.outer_radius ({self.outer_radius}) must be >= ring.inner_radius "
-                f"({self.inner_radius})"
-            )
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], where: str = "ring") -> RingParams:
