@@ -11,11 +11,15 @@ from typing import Any
 
 from companion import __version__
 
-# benchmark name -> module implementing add_arguments(parser) and run(args) -> dict
+# benchmark name -> (module implementing add_arguments(parser) and run(args) -> dict, help).
+# Modules are imported only when their benchmark runs: the ``sitl`` ones are the simulator's,
+# and ``companion`` never imports ``sitl`` otherwise.
 BENCHMARKS = {
-    "primitive": "companion.bench.primitive",
-    "planner": "companion.bench.planner",
-    "estimator": "companion.bench.ring_estimator",
+    "primitive": ("companion.bench.primitive", "min-jerk primitive generation throughput"),
+    "planner": ("companion.bench.planner", "generation + thrust/rate/wall/obstacle checks"),
+    "estimator": ("companion.bench.ring_estimator", "ring Kalman filter and datagram parsing"),
+    "sitl": ("sitl.bench", "simulation speed and attitude step responses"),
+    "stand-in": ("sitl.bench_stand_in", "stand-in loop speed, MAVLink round trips, CPU"),
 }
 
 
@@ -29,15 +33,24 @@ def _print_figures(figures: dict[str, Any], as_json: bool) -> None:
         print(f"{key:<{width}}  {text}")
 
 
+def _run_benchmark(name: str, argv: list[str]) -> int:
+    module_name, description = BENCHMARKS[name]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog=f"hippo bench {name}", description=description)
+    module.add_arguments(parser)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    _print_figures(module.run(args), args.json)
+    return 0
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
-    bench = sub.add_parser("bench", help="measure the speed of the numerical core")
+    bench = sub.add_parser("bench", help="measure the speed of the numerical core and the stand-in")
     names = bench.add_subparsers(dest="benchmark", required=True, metavar="NAME")
-    for name, module_name in BENCHMARKS.items():
-        module = importlib.import_module(module_name)
-        p = names.add_parser(name, help=(module.__doc__ or "").strip().splitlines()[0])
-        module.add_arguments(p)
-        p.add_argument("--json", action="store_true", help="print one JSON object")
-        p.set_defaults(func=lambda a, m=module: _print_figures(m.run(a), a.json))
+    for name, (_, description) in BENCHMARKS.items():
+        # the benchmark's own options are parsed by _run_benchmark (see main)
+        p = names.add_parser(name, help=description, add_help=False)
+        p.set_defaults(func=None, bench_name=name)
 
 
 def _config_command(args: argparse.Namespace) -> int:
@@ -126,8 +139,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    # options after ``bench NAME`` belong to that benchmark, whose module (and parser) is only
+    # imported when it runs; every other command must consume all its arguments
+    args, extra = parser.parse_known_args(argv)
+    if extra and getattr(args, "bench_name", None) is None:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
+        if getattr(args, "bench_name", None) is not None:
+            return _run_benchmark(args.bench_name, extra)
         result = args.func(args)
     except ValueError as exc:  # includes ConfigError: a clear message, no traceback
         print(f"hippo: error: {exc}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""``python -m sitl.bench [--json]``: speed of the SITL stand-in and its attitude response.
+"""``hippo bench sitl [--json]``: speed of the SITL simulation and its attitude response.
 
 Speed: a closed-loop-like run of the default scenario (a fresh attitude setpoint every 20 ms,
 as the MAVLink endpoint feeds one per control step; physics 1 ms, attitude control 250 Hz) —
@@ -7,18 +7,14 @@ attitude law on the hippo3 model (90° pitch step into a vertical dive, 170° ya
 the time to 1/e of the initial error ("time constant"), to 10 %, and the residual after 4 s.
 
 The module exposes ``add_arguments(parser)`` and ``run(args) -> dict`` like the companion's
-benchmarks, so ``hippo bench`` could register it (importing it lazily: the companion must not
-import ``sitl`` at module import time).
+benchmarks; ``hippo bench`` imports it only when it runs (the companion never imports ``sitl``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import sys
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -109,29 +105,3 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 figures[f"{name}_{key}"] = value
     figures.update(machine_info())
     return figures
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m sitl.bench", description=__doc__.splitlines()[0]
-    )
-    add_arguments(parser)
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    args = parser.parse_args(argv)
-    try:
-        figures = run(args)
-    except ValueError as exc:
-        print(f"sitl.bench: error: {exc}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps(figures, sort_keys=True))
-    else:
-        width = max(len(k) for k in figures)
-        for key, value in figures.items():
-            text = f"{value:,.3f}" if isinstance(value, float) else str(value)
-            print(f"{key:<{width}}  {text}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -6,14 +6,17 @@ import json
 
 import pytest
 
-from sitl import benchmark
+from companion.cli import main
 
 pytestmark = pytest.mark.integration
 
 
 def test_benchmark_prints_all_figures_as_json(capsys):
-    assert benchmark.main(["--json", "--seconds", "0.3"]) == 0
+    assert main(["bench", "stand-in", "--json", "--seconds", "0.3"]) == 0
     figures = json.loads(capsys.readouterr().out)
+    figures.pop("benchmark")
+    for key in ("numpy", "python", "machine", "processor"):
+        assert figures.pop(key)
     assert set(figures) == {
         "sim_step_us",
         "physics_max_speed",

@@ -1,7 +1,7 @@
 """Speed of the SITL stand-in: physics cost, the fastest ``--speed`` it sustains, link latency.
 
-Run ``python -m sitl.benchmark [--json] [--seconds S]`` (not a ``hippo bench`` entry, because
-``companion`` must not import ``sitl``). Figures:
+Run ``hippo bench stand-in [--json] [--seconds S]`` (the CLI imports this module only when the
+benchmark runs: ``companion`` itself never imports ``sitl``). Figures:
 
 - ``sim_step_us``: one 4 ms control step of :class:`sitl.sim.Simulation` (4 physics steps of
   1 ms with the attitude controller), armed; ``physics_max_speed`` = 4 ms / that.
@@ -16,7 +16,6 @@ Run ``python -m sitl.benchmark [--json] [--seconds S]`` (not a ``hippo bench`` e
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import resource
 import socket
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.bench.timing import machine_info
 from sitl.runner import create_stand_in, make_setpoint
 from sitl.scenario import load_scenario
 from sitl.sim import Simulation
@@ -117,30 +117,22 @@ def _link_figures(seconds: float) -> dict[str, float]:
     }
 
 
-def run(seconds: float = 2.0) -> dict[str, float]:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seconds", type=float, default=2.0, help="duration of each run [s]")
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
     """All figures (see the module docstring)."""
+    seconds = args.seconds
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError("--seconds must be > 0")
     step_us = _sim_step_us()
-    figures = {"sim_step_us": step_us, "physics_max_speed": 4000.0 / step_us}
+    figures: dict[str, Any] = {
+        "benchmark": "stand-in",
+        "sim_step_us": step_us,
+        "physics_max_speed": 4000.0 / step_us,
+    }
     figures["loop_max_speed"] = _loop_max_speed(seconds)
     figures.update(_link_figures(seconds))
+    figures.update(machine_info())
     return figures
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sitl.benchmark", description=__doc__)
-    parser.add_argument("--seconds", type=float, default=2.0, help="duration of each run")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    args = parser.parse_args(argv)
-    if not (math.isfinite(args.seconds) and args.seconds > 0):
-        parser.error("--seconds must be > 0")
-    figures = run(args.seconds)
-    if args.json:
-        print(json.dumps(figures, sort_keys=True))
-    else:
-        for key, value in figures.items():
-            print(f"{key:<22} {value:10.2f}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
