@@ -60,3 +60,11 @@ def test_config_show_round_trips_and_check_reports_typos(tmp_path, capsys):
     assert "environment.tank.upper must have 3 elements" in capsys.readouterr().err
     assert main(["config", "check"]) == 2
     assert "needs a FILE" in capsys.readouterr().err
+
+
+def test_bench_estimator_json(capsys):
+    argv = ["bench", "estimator", "--detections", "40", "--flood", "200", "--repeats", "1"]
+    assert main([*argv, "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert figures["benchmark"] in ("estimator", "ring_estimator")
+    assert all(v > 0 for k, v in figures.items() if k.endswith("_us"))
