@@ -66,5 +66,5 @@ def test_bench_estimator_json(capsys):
     argv = ["bench", "estimator", "--detections", "40", "--flood", "200", "--repeats", "1"]
     assert main([*argv, "--json"]) == 0
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert figures["benchmark"] in ("estimator", "ring_estimator")
+    assert figures["benchmark"] == "estimator"
     assert all(v > 0 for k, v in figures.items() if k.endswith("_us"))
