@@ -226,35 +226,44 @@ class CameraCounters:
 
 
 class SimulatedCamera:
-    """Captures frames on the vehicle's clock and sends detections as UDP datagrams.
+    """Captures frames on the vehicle's clock and delivers the detections after the latency.
 
     A :class:`~sitl.mavlink_vehicle.Sensor`: call :meth:`update` after each simulation step
     (the vehicle thread does). ``ring_pose`` reads the true ring pose from the world;
-    ``clock_origin`` + vehicle time is the ``stamp`` written into each datagram.
+    ``clock_origin`` + vehicle time is the ``stamp`` written into each detection. Detections go
+    as UDP datagrams to ``destination``, or, with ``deliver``, to that callback instead (no
+    socket: the lock-step closed loop of the analysis tools feeds the estimator directly).
     """
 
     def __init__(
         self,
         params: CameraParams,
-        destination: tuple[str, int],
+        destination: tuple[str, int] | None,
         clock_origin: float,
         ring_pose: RingPoseFn = world_ring_pose,
+        deliver: Callable[[RingDetection], None] | None = None,
     ) -> None:
+        if (destination is None) == (deliver is None):
+            raise ValueError("SimulatedCamera needs exactly one of destination and deliver")
         self.params = params
         self._destination = destination
         self._ring_pose = ring_pose
         self._clock_origin = clock_origin
         self._rng = np.random.default_rng(params.seed)
         self._next_capture: float | None = None
-        self._queue: deque[tuple[float, bytes]] = deque()
+        self._queue: deque[tuple[float, RingDetection]] = deque()
         self._seq = 0
         self.counters = CameraCounters()
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setblocking(False)
+        self._deliver = deliver
+        self._sock: socket.socket | None = None
+        if deliver is None:
+            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._sock.setblocking(False)
 
     def close(self) -> None:
-        """Close the socket (pending datagrams are dropped)."""
-        self._sock.close()
+        """Close the socket, if any (pending detections are dropped)."""
+        if self._sock is not None:
+            self._sock.close()
         self._queue.clear()
 
     def __enter__(self) -> SimulatedCamera:
@@ -274,8 +283,8 @@ class SimulatedCamera:
             if self._next_capture <= time:  # fell behind (large steps): skip missed frames
                 self._next_capture = time + period
         while self._queue and self._queue[0][0] <= time + 1e-9:
-            _, datagram = self._queue.popleft()
-            self._send(datagram)
+            _, detection = self._queue.popleft()
+            self._send(detection)
 
     def _capture(self, time: float, state: Any, world: Any) -> None:
         rotation = to_rotation_matrix(np.asarray(state.quaternion, dtype=np.float64))
@@ -301,11 +310,16 @@ class SimulatedCamera:
             seq=self._seq,
         )
         self._seq += 1
-        self._queue.append((time + self.params.latency, encode(detection)))
+        self._queue.append((time + self.params.latency, detection))
 
-    def _send(self, datagram: bytes) -> None:
+    def _send(self, detection: RingDetection) -> None:
+        if self._deliver is not None:
+            self._deliver(detection)
+            self.counters.sent += 1
+            return
+        assert self._sock is not None and self._destination is not None
         try:
-            self._sock.sendto(datagram, self._destination)
+            self._sock.sendto(encode(detection), self._destination)
             self.counters.sent += 1
         except OSError:
             self.counters.send_errors += 1

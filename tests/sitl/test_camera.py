@@ -204,3 +204,22 @@ def test_camera_without_a_visible_ring_sends_nothing(receiver):
         camera.update(1.5, facing_away, no_ring)
         assert camera.counters.by_visibility["no_ring"] == 1
     assert _drain(receiver) == []
+
+
+def test_deliver_callback_gets_the_detections_after_the_latency_without_a_socket():
+    scenario = load_scenario("static")
+    world = World(scenario.environment, scenario.ring, scenario.catch)
+    state = VehicleState.at_rest(scenario.start.position, scenario.start.quaternion)
+    got: list[tuple[float, object]] = []
+    now = [0.0]
+    params = CameraParams(latency=0.08, dropout_probability=0.0, outlier_probability=0.0)
+    camera = SimulatedCamera(params, None, 100.0, deliver=lambda d: got.append((now[0], d)))
+    for k in range(1000):
+        now[0] = k * 0.001
+        camera.update(now[0], state, world)
+    camera.close()
+    assert camera.counters.frames == 15 and len(got) == camera.counters.sent > 0
+    for received, detection in got:
+        assert received - (detection.stamp - 100.0) == pytest.approx(0.08, abs=1.5e-3)
+    with pytest.raises(ValueError, match="exactly one of destination and deliver"):
+        SimulatedCamera(params, None, 0.0)
