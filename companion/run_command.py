@@ -158,7 +158,12 @@ def demo(args: argparse.Namespace) -> int:
         detections=f"127.0.0.1:{detection_port}",
         no_arm=False,
     )
-    config = configured(namespace)
+    # the demo is a simulator command: like ``hippo sitl`` it may import ``sitl`` (lazily) to
+    # tell the companion what an operator would configure for that tank (obstacles, ring size)
+    from sitl.lockstep import companion_config_for
+    from sitl.scenario import load_scenario
+
+    config = companion_config_for(load_scenario(args.scenario), configured(namespace))
     run_dir = Path(
         args.run_dir
         or Path(config.service.run_directory) / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"

@@ -241,7 +241,7 @@ class SimulatedCamera:
         destination: tuple[str, int] | None,
         clock_origin: float,
         ring_pose: RingPoseFn = world_ring_pose,
-        deliver: Callable[[RingDetection], None] | None = None,
+        deliver: Callable[[RingDetection], object] | None = None,
     ) -> None:
         if (destination is None) == (deliver is None):
             raise ValueError("SimulatedCamera needs exactly one of destination and deliver")

@@ -1,0 +1,44 @@
+"""The companion's mission closed around the 6-DOF simulator in simulated time."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.environment import Environment
+from sitl.lockstep import companion_config_for, run_closed_loop
+from sitl.scenario import load_scenario
+
+
+@pytest.mark.parametrize("scenario", ["default", "obstacles"])
+def test_the_ring_is_truly_caught_without_any_contact(scenario):
+    result = run_closed_loop(scenario, seed=3)
+    assert result.phase == "CAUGHT", result.summary()
+    assert result.caught and result.true_catch_time is not None  # simulator's ground truth
+    assert result.wall_collisions == 0 and result.obstacle_collisions == 0
+    assert len(result.time) == len(result.position) == result.steps
+    assert result.plan_times and all(t > 0 for t in result.plan_times)
+
+
+def test_obstacles_are_kept_clear_of_by_the_margin():
+    scenario = load_scenario("obstacles")
+    config = companion_config_for(scenario)
+    result = run_closed_loop(scenario, config, seed=5)
+    assert result.caught
+    limits = config.feasibility.resolve(config.vehicle)
+    path = np.array(result.position)
+    for sphere in scenario.environment.spheres:
+        centres = np.array([sphere.at(t).center for t in result.time])
+        clearance = np.linalg.norm(path - centres, axis=1) - sphere.radius
+        # the hull's bounding sphere never touches the obstacle (ground truth, 6-DOF model)
+        assert clearance.min() > limits.vehicle_radius
+
+
+def test_the_companion_is_told_the_tank_and_ring_size_not_the_motion():
+    scenario = load_scenario("obstacles")
+    config = companion_config_for(scenario)
+    assert config.environment == scenario.environment
+    assert config.ring.inner_radius == scenario.ring.inner_radius
+    default = companion_config_for(load_scenario("default")).environment
+    assert default.spheres == () and default.cylinders == ()
+    assert default.tank == Environment().tank
