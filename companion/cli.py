@@ -112,6 +112,40 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_sitl_command)
 
 
+ANALYSES = {
+    "body-rates": "attitude step responses under PX4 control (thesis 4.1)",
+    "timing": "planner computation time per stage (thesis 4.2)",
+    "open-loop": "one plan tracked without re-planning, model mismatch (thesis 4.3)",
+    "closed-loop": "ring catching with re-planning every step (thesis 4.4)",
+}
+
+
+def _run_analysis(name: str, argv: list[str]) -> int:
+    from sitl.analysis import EXPERIMENTS  # lazy: analyses run the simulator
+
+    module = importlib.import_module(EXPERIMENTS[name])
+    parser = argparse.ArgumentParser(prog=f"hippo analyse {name}", description=ANALYSES[name])
+    module.add_arguments(parser)
+    parser.add_argument("--out", default=None, help="output directory (runs/analysis/NAME)")
+    parser.add_argument("--quick", action="store_true", help="fewer cases (for a first look)")
+    args = parser.parse_args(argv)
+    report = module.run(args)
+    paths = report.write(args.out or f"runs/analysis/{name}")
+    print(report.markdown())
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
+def _add_analyse(sub: argparse._SubParsersAction) -> None:
+    analyse = sub.add_parser("analyse", help="reproduce the thesis experiments as tables + plots")
+    names = analyse.add_subparsers(dest="analysis", required=True, metavar="NAME")
+    for name, description in ANALYSES.items():
+        # the analysis' own options are parsed by _run_analysis (see main)
+        p = names.add_parser(name, help=description, add_help=False)
+        p.set_defaults(func=None, analysis_name=name)
+
+
 def _add_run_and_demo(sub: argparse._SubParsersAction) -> None:
     from companion import run_command
 
@@ -134,19 +168,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(sub)
     _add_sitl(sub)
     _add_run_and_demo(sub)
+    _add_analyse(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    # options after ``bench NAME`` belong to that benchmark, whose module (and parser) is only
-    # imported when it runs; every other command must consume all its arguments
+    # options after ``bench NAME`` / ``analyse NAME`` belong to that benchmark or analysis,
+    # whose module (and parser) is only imported when it runs; every other command must
+    # consume all its arguments
     args, extra = parser.parse_known_args(argv)
-    if extra and getattr(args, "bench_name", None) is None:
+    bench_name = getattr(args, "bench_name", None)
+    analysis_name = getattr(args, "analysis_name", None)
+    if extra and bench_name is None and analysis_name is None:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
-        if getattr(args, "bench_name", None) is not None:
-            return _run_benchmark(args.bench_name, extra)
+        if bench_name is not None:
+            return _run_benchmark(bench_name, extra)
+        if analysis_name is not None:
+            return _run_analysis(analysis_name, extra)
         result = args.func(args)
     except ValueError as exc:  # includes ConfigError: a clear message, no traceback
         print(f"hippo: error: {exc}", file=sys.stderr)

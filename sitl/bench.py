@@ -21,8 +21,8 @@ import numpy as np
 
 from companion import rotations
 from companion.bench.timing import machine_info
-from companion.environment import Environment, Tank
-from sitl.scenario import InitialState, Scenario, load_scenario
+from sitl.analysis.body_rates import step_response
+from sitl.scenario import Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation
 
 
@@ -63,26 +63,12 @@ def _speed(scenario: Scenario, duration: float) -> dict[str, Any]:
 
 
 def _response(q_sp: np.ndarray, thrust: float, duration: float = 4.0) -> dict[str, float]:
-    scenario = Scenario(
-        name="open water",
-        environment=Environment(
-            tank=Tank(lower=(-100.0, -100.0, 0.0), upper=(100.0, 100.0, 200.0))
-        ),
-        start=InitialState(position=(0.0, 0.0, 100.0)),
-    )
-    sim = Simulation(scenario)
-    sp = AttitudeSetpoint(q_sp, np.array([thrust, 0.0, 0.0]))
-    e0 = float(rotations.angle_between(sim.state.quaternion, q_sp))
-    t63 = t10 = float("nan")
-    err = e0
-    while sim.time < duration - 1e-9:
-        sim.step(sp, 0.005)
-        err = float(rotations.angle_between(sim.state.quaternion, q_sp))
-        if math.isnan(t63) and err <= e0 * math.exp(-1.0):
-            t63 = sim.time
-        if math.isnan(t10) and err <= 0.1 * e0:
-            t10 = sim.time
-    return {"time_constant_s": t63, "time_to_10pct_s": t10, "residual_deg": math.degrees(err)}
+    r = step_response(q_sp, thrust, duration)
+    return {
+        "time_constant_s": r.time_constant,
+        "time_to_10pct_s": r.time_to_fraction(0.1),
+        "residual_deg": math.degrees(float(r.error[-1])),
+    }
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

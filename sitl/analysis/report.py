@@ -1,0 +1,81 @@
+"""The output of an analysis: a table (Markdown and CSV), a summary and a figure."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class Report:
+    """Rows of one table plus scalar summary figures; ``figure`` draws onto a matplotlib figure."""
+
+    title: str
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any] = field(default_factory=dict)
+    figure: Any = None
+    """Callable ``draw(fig) -> None`` or None."""
+
+    def markdown(self) -> str:
+        """The table as GitHub Markdown."""
+        if not self.rows:
+            return f"# {self.title}\n\n(no rows)\n"
+        keys = list(self.rows[0])
+        lines = [f"# {self.title}", "", "| " + " | ".join(keys) + " |"]
+        lines.append("|" + "|".join("---" for _ in keys) + "|")
+        for row in self.rows:
+            lines.append("| " + " | ".join(_fmt(row.get(k)) for k in keys) + " |")
+        return "\n".join(lines) + "\n"
+
+    def write(self, directory: str | Path) -> list[Path]:
+        """Write table.md, table.csv, summary.json and (if any) figure.png; returns the paths."""
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = [out / "table.md", out / "table.csv", out / "summary.json"]
+        paths[0].write_text(self.markdown(), encoding="utf-8")
+        with paths[1].open("w", newline="", encoding="utf-8") as fh:
+            if self.rows:
+                writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
+                writer.writeheader()
+                writer.writerows(self.rows)
+        paths[2].write_text(
+            json.dumps(_plain({"title": self.title, **self.summary}), indent=2, sort_keys=True),
+            encoding="utf-8",
+        )
+        if self.figure is not None:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+
+            fig = plt.figure(figsize=(11, 7), dpi=100)
+            self.figure(fig)
+            fig.suptitle(self.title)
+            fig.tight_layout()
+            path = out / "figure.png"
+            fig.savefig(path)
+            plt.close(fig)
+            paths.append(path)
+        return paths
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "–"
+        return f"{value:.4g}"
+    return "–" if value is None else str(value)
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value

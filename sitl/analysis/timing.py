@@ -1,0 +1,142 @@
+"""Thesis 4.2 — computation times of the planner, stage by stage, on realistic planning steps.
+
+The planning steps are those of a lock-step ring-catching run (default: the ``obstacles``
+scenario): for every recorded control step the planner's inputs are rebuilt (the measured
+start state, the ring where it was) and each stage is timed on the whole candidate batch:
+goal sampling, primitive generation, wall check, thrust + body-rate check, obstacle check,
+and the planner as it runs on the vehicle (walls → inputs → obstacles on the survivors only).
+Reported per stage: median, 95th percentile and maximum per planning step [ms] and the median
+cost per candidate [ns]. The figure is a box plot per stage. Timings are wall time on this
+machine, with one BLAS thread (as the service runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from companion.blas_threads import limit_blas_threads
+from companion.collision import check_obstacles, check_walls, wall_planes
+from companion.controller import start_acceleration
+from companion.feasibility import check_inputs
+from companion.goal_sampler import sample_goals
+from companion.planner import StartState
+from companion.primitive import generate
+from companion.service import build_mission
+from sitl.analysis.report import Report
+from sitl.lockstep import companion_config_for, run_closed_loop
+from sitl.scenario import load_scenario
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default="obstacles", help="scenario of the recorded run")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def _timed(fn: Callable[..., Any], *args: Any) -> tuple[float, Any]:
+    """(wall time [s], result) of ``fn(*args)``."""
+    t0 = time.perf_counter()
+    out = fn(*args)
+    return time.perf_counter() - t0, out
+
+
+def run(args: argparse.Namespace) -> Report:
+    """Time every stage on the planning steps of one recorded closed-loop run."""
+    limit_blas_threads(1)
+    scenario = load_scenario(args.scenario)
+    config = companion_config_for(scenario)
+    recorded = run_closed_loop(scenario, config, seed=args.seed, max_time=20.0)
+    planner = build_mission(config).planner
+    limits = planner.limits
+    normals, offsets = wall_planes(planner.environment, limits.wall_distance)
+    horizons = planner.sampling.horizons()
+    steps = [r for r in recorded.records if "plan" in r and r.get("ring_position") is not None]
+    if args.quick:
+        steps = steps[:: max(1, len(steps) // 25)]
+    stages: dict[str, list[float]] = {
+        k: [] for k in ("sample", "generate", "walls", "inputs", "obstacles", "planner")
+    }
+    candidates = 0
+    for k, record in enumerate(steps):
+        q = np.asarray(record["quaternion"])
+        velocity = np.asarray(record["velocity"])
+        start = StartState(
+            np.asarray(record["position"]),
+            velocity,
+            start_acceleration(velocity, q, float(record["command_thrust"]), config.vehicle),
+        )
+        ring_p = np.tile(np.asarray(record["ring_position"]), (len(horizons), 1))
+        ring_n = np.tile(np.asarray(record["ring_normal"]), (len(horizons), 1))
+        dt, goals = _timed(
+            sample_goals,
+            ring_p,
+            ring_n,
+            horizons,
+            start.position,
+            planner.sampling,
+            planner.ring,
+            config.vehicle,
+            0.3 * k,
+        )
+        stages["sample"].append(dt)
+        dt, prim = _timed(
+            generate,
+            start.position,
+            start.velocity,
+            start.acceleration,
+            goals.position,
+            goals.velocity,
+            goals.acceleration,
+            goals.duration,
+        )
+        stages["generate"].append(dt)
+        candidates = len(prim)
+        env = planner.environment
+        stages["walls"].append(
+            _timed(check_walls, prim, normals, offsets, limits.min_section_time)[0]
+        )
+        stages["inputs"].append(_timed(check_inputs, prim, limits)[0])
+        stages["obstacles"].append(
+            _timed(check_obstacles, prim, env.spheres, env.cylinders, limits)[0]
+        )
+        stages["planner"].append(_timed(planner.plan, start, ring_p, ring_n, horizons, 0.3 * k)[0])
+    rows = []
+    for name, times in stages.items():
+        t = np.asarray(times)
+        rows.append(
+            {
+                "stage": name,
+                "steps": len(times),
+                "median_ms": float(np.median(t) * 1e3) if t.size else math.nan,
+                "p95_ms": float(np.percentile(t, 95) * 1e3) if t.size else math.nan,
+                "max_ms": float(t.max() * 1e3) if t.size else math.nan,
+                "per_candidate_ns": float(np.median(t) / max(candidates, 1) * 1e9)
+                if t.size
+                else math.nan,
+            }
+        )
+
+    def draw(fig: Any) -> None:
+        ax = fig.add_subplot(1, 1, 1)
+        ax.boxplot([np.asarray(stages[s]) * 1e3 for s in stages], tick_labels=list(stages))
+        ax.axhline(1e3 / config.mission.rate, color="r", linestyle="--", label="control period")
+        ax.set(ylabel="time per planning step [ms]", yscale="log")
+        ax.legend()
+        ax.grid(True, which="both", axis="y")
+
+    return Report(
+        title=f"Planner computation times ({candidates} candidates, scenario {scenario.name})",
+        rows=rows,
+        summary={
+            "candidates": candidates,
+            "planning_steps": len(steps),
+            "control_period_ms": 1e3 / config.mission.rate,
+            "planner_p95_ms": rows[-1]["p95_ms"],
+        },
+        figure=draw,
+    )
