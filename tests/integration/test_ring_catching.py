@@ -9,7 +9,12 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
+import signal
 import socket
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -125,3 +130,54 @@ async def test_no_autopilot_is_a_clear_link_error(tmp_path):
     summary = await asyncio.wait_for(run_service(config, run_directory=tmp_path), 20)
     assert summary.reason.startswith("link: no autopilot")
     assert summary.steps == 0 and "finished" in events(tmp_path)
+
+
+def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
+    stand_in_and_config, tmp_path
+):
+    """The systemd path: ``hippo run`` as a process, stopped with SIGTERM mid-mission."""
+    stand_in, config = stand_in_and_config
+    config_file = tmp_path / "companion.toml"
+    config_file.write_text(config.to_toml())
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "companion",
+            "run",
+            "--config",
+            str(config_file),
+            "--run-dir",
+            str(run_dir),
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not stand_in.vehicle.status().mode == "OFFBOARD":
+            time.sleep(0.1)
+        assert stand_in.vehicle.status().mode == "OFFBOARD"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 3, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["reason"] == "stopped (signal)"
+    time.sleep(0.3)
+    status = stand_in.vehicle.status()
+    assert not status.armed and status.mode != "OFFBOARD"
+    steps = read_jsonl(run_dir / "steps.jsonl")
+    assert len(steps) == summary["steps"] > 10
+    assert [e for e in events(run_dir) if e in ("stopped", "offboard_stopped", "disarmed")] == [
+        "stopped",
+        "offboard_stopped",
+        "disarmed",
+    ]
