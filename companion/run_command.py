@@ -18,6 +18,7 @@ import dataclasses
 import json
 import logging
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -111,8 +112,10 @@ def _exit_status(summary: Any) -> int:
     return EXIT_ABORTED
 
 
-def _report(summary: Any, as_json: bool) -> None:
+def _report(summary: Any, as_json: bool, simulator: dict[str, int] | None = None) -> None:
     figures = summary.as_dict()
+    if simulator is not None:
+        figures["simulator"] = simulator
     if as_json:
         print(json.dumps(figures, sort_keys=True))
         return
@@ -192,6 +195,7 @@ def demo(args: argparse.Namespace) -> int:
     )
     try:
         summary = asyncio.run(_serve(config, str(run_dir / "companion")))
+        time.sleep(1.0)  # the vehicle coasts on: let the simulator see the pass (or the miss)
     finally:
         stand_in.send_signal(signal.SIGTERM)
         try:
@@ -200,5 +204,18 @@ def demo(args: argparse.Namespace) -> int:
             stand_in.kill()
             stand_in.wait()
         sitl_out.close()
-    _report(summary, args.json)
+    truth = simulator_counts((run_dir / "sitl.log").read_text(encoding="utf-8"))
+    _report(summary, args.json, simulator=truth)
     return _exit_status(summary)
+
+
+_COUNTS = re.compile(r"caught=(\d+)/(\d+) hits=(\d+)")
+
+
+def simulator_counts(sitl_output: str) -> dict[str, int] | None:
+    """Catches, ring passes and contacts from the stand-in's last status line (ground truth)."""
+    found = _COUNTS.findall(sitl_output)
+    if not found:
+        return None
+    catches, passes, hits = (int(x) for x in found[-1])
+    return {"catches": catches, "ring_passes": passes, "contacts": hits}

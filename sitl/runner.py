@@ -283,5 +283,6 @@ def run(args: argparse.Namespace) -> int:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     if out is not None:
-        print("hippo sitl: stopped", file=out, flush=True)
+        # the final counts (catches/passes, contacts): ground truth for whoever ran us
+        print(f"hippo sitl: stopped; {format_status(stand_in)}", file=out, flush=True)
     return 0

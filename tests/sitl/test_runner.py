@@ -99,7 +99,8 @@ def test_hippo_sitl_streams_mavlink_and_detections_and_stops_on_signal(sig):
         assert proc.returncode == 0, err
         lines = out.splitlines()
         assert lines[0].startswith("hippo sitl: scenario 'static'")
-        assert lines[-1] == "hippo sitl: stopped"
+        assert lines[-1].startswith("hippo sitl: stopped; t=")  # with the final counts
+        assert "caught=0/0 hits=0" in lines[-1]
         status = [line for line in lines if line.startswith("t=")]
         assert len(status) >= 2 and "AUTO.LOITER" in status[-1] and "det=" in status[-1]
     finally:
