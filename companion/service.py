@@ -165,6 +165,10 @@ async def run_service(
             await link.arm()
             armed_by_us = True
             run_log.event("armed")
+        elif not await _wait_for_operator_arming(link, run_log, stop):
+            mission.reason = "stopped (signal) before the vehicle was armed"
+            return summary
+        estimate = link.latest_estimate()
         await link.start_offboard(mission.controller.neutral(estimate.quaternion))
         run_log.event("offboard_started")
         await _control_loop(config, mission, link, run_log, stop, clock, summary)
@@ -193,6 +197,20 @@ async def run_service(
         run_log.event("finished", **summary.as_dict())
         run_log.close()
     return summary
+
+
+async def _wait_for_operator_arming(link: MavsdkLink, run_log: RunLog, stop: asyncio.Event) -> bool:
+    """Wait until someone else arms the vehicle; False if ``stop`` came first."""
+    run_log.event("waiting_for_arming")
+    while not link.armed:
+        link.latest_estimate()  # raises LinkLost if the vehicle goes silent meanwhile
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), 0.1)
+        if stop.is_set():
+            run_log.event("stopped")
+            return False
+    run_log.event("armed_by_operator")
+    return True
 
 
 async def _control_loop(

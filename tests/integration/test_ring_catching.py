@@ -17,11 +17,13 @@ import sys
 import time
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.config import CompanionConfig
 from companion.service import run_service
 from companion.step_log import read_jsonl
 from sitl.runner import create_stand_in
+from tests.sitl.mavlink_peer import RawClient
 
 pytestmark = pytest.mark.integration
 
@@ -181,3 +183,42 @@ def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
         "offboard_stopped",
         "disarmed",
     ]
+
+
+@pytest.mark.asyncio
+async def test_without_arming_the_service_waits_for_the_operator(stand_in_and_config, tmp_path):
+    stand_in, config = stand_in_and_config
+    config = dataclasses.replace(config, service=dataclasses.replace(config.service, arm=False))
+    operator = RawClient(stand_in.vehicle.local_address)  # a ground station on its own socket
+
+    def arm() -> None:
+        operator.send(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+
+    loop = asyncio.get_running_loop()
+    loop.call_later(2.0, arm)
+    stop = asyncio.Event()
+    loop.call_later(5.0, stop.set)
+    try:
+        summary = await asyncio.wait_for(run_service(config, stop=stop, run_directory=tmp_path), 30)
+    finally:
+        operator.close()
+    names = events(tmp_path)
+    assert "armed" not in names  # the service never armed it
+    assert names.index("waiting_for_arming") < names.index("armed_by_operator")
+    assert names.index("armed_by_operator") < names.index("offboard_started")
+    assert summary.steps > 10 and summary.reason == "stopped (signal)"
+    await asyncio.sleep(0.3)
+    # the operator armed it, so the service does not disarm it: it only leaves offboard
+    assert stand_in.vehicle.status().armed and stand_in.vehicle.status().mode != "OFFBOARD"
+
+
+@pytest.mark.asyncio
+async def test_stop_while_waiting_for_the_operator(stand_in_and_config, tmp_path):
+    stand_in, config = stand_in_and_config
+    config = dataclasses.replace(config, service=dataclasses.replace(config.service, arm=False))
+    stop = asyncio.Event()
+    asyncio.get_running_loop().call_later(2.0, stop.set)
+    summary = await asyncio.wait_for(run_service(config, stop=stop, run_directory=tmp_path), 30)
+    assert summary.steps == 0 and "before the vehicle was armed" in summary.reason
+    assert not stand_in.vehicle.status().armed
+    assert "offboard_started" not in events(tmp_path) and "finished" in events(tmp_path)
