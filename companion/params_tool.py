@@ -22,9 +22,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion.link import LinkParams
 from companion.px4_param_file import MavParamType, ParamFile, Px4Param
 
-DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
+DEFAULT_CONNECT = LinkParams().url
+"""The companion's own link URL (loopback by default; pass --connect for another link)."""
 AUTOPILOT_COMPONENT = 1
 
 log = logging.getLogger(__name__)
