@@ -120,6 +120,11 @@ def _report(summary: Any, as_json: bool, simulator: dict[str, int] | None = None
         print(json.dumps(figures, sort_keys=True))
         return
     for key, value in figures.items():
+        if isinstance(value, dict):  # counters (of the input paths: only the non-zero ones)
+            shown = value if key == "simulator" else {k: v for k, v in value.items() if v}
+            value = ", ".join(f"{k}={v}" for k, v in shown.items()) or "none"
+        elif isinstance(value, float):
+            value = f"{value:.3f}"
         print(f"{key:<22} {value}")
 
 
