@@ -11,7 +11,8 @@
 * ``open-loop`` — one trajectory planned once and flown without re-planning, for the nominal
   vehicle and for model mismatch (4.3);
 * ``closed-loop`` — ring catching with re-planning every step (implicit feedback) over
-  scenarios and seeds (4.4).
+  scenarios and seeds (4.4);
+* ``run --log DIR`` — one recorded run (vehicle, demo) from its log alone.
 
 Each module exposes ``add_arguments(parser)`` and ``run(args) -> Report``.
 """
@@ -21,4 +22,5 @@ EXPERIMENTS = {
     "timing": "sitl.analysis.timing",
     "open-loop": "sitl.analysis.open_loop",
     "closed-loop": "sitl.analysis.closed_loop",
+    "run": "sitl.analysis.run_log",
 }

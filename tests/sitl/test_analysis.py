@@ -66,3 +66,26 @@ def test_timing_reports_every_stage(tmp_path):
 def test_unknown_option_is_an_error():
     with pytest.raises(SystemExit):
         main(["analyse", "timing", "--bogus"])
+
+
+def test_a_recorded_run_is_summarised_from_its_log_alone(tmp_path):
+    from companion.step_log import RunLog
+    from sitl.lockstep import run_closed_loop
+
+    result = run_closed_loop("static", seed=2)
+    log = RunLog(tmp_path / "run")
+    for record in result.records:
+        log.step(record)
+    log.event("finished", catch_time=result.catch_time, overruns=0)
+    log.close()
+    out = tmp_path / "report"
+    assert main(["analyse", "run", "--log", str(tmp_path / "run"), "--out", str(out)]) == 0
+    summary = check_outputs(out)
+    assert summary["steps"] == len(result.records) and summary["final_phase"] == "CAUGHT"
+    assert summary["planning_steps"] > 10 and summary["plan_median_ms"] > 0
+    assert summary["setpoints_from_plan"] > 0
+
+
+def test_a_directory_without_a_log_is_a_clear_error(tmp_path, capsys):
+    assert main(["analyse", "run", "--log", str(tmp_path)]) == 2
+    assert "holds no steps.jsonl" in capsys.readouterr().err
