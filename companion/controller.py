@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.feasibility import force as required_force
+from companion.feasibility import force_rate as required_force_rate
 from companion.params import require_nonnegative, require_positive
 from companion.primitive import Primitive
 from companion.rotations import from_rotation_matrix, to_rotation_matrix
@@ -61,18 +63,6 @@ class AttitudeThrustCommand:
     """(3,) desired world force F = m̃ a + d v of the trajectory [N], NED."""
     saturated: bool
     """Whether the desired thrust exceeded what the thrusters can give."""
-
-
-def required_force(prim: Primitive, t: FloatArray, vehicle: VehicleParams) -> FloatArray:
-    """World force F(t) = m̃ a(t) + d v(t) [N] of each primitive at times t: (N, 3)/(N, K, 3)."""
-    return vehicle.planning_mass * prim.acceleration(t) + vehicle.planning_damping * prim.velocity(
-        t
-    )
-
-
-def required_force_rate(prim: Primitive, t: FloatArray, vehicle: VehicleParams) -> FloatArray:
-    """Ḟ(t) = m̃ j(t) + d a(t) [N/s]: (N, 3) or (N, K, 3)."""
-    return vehicle.planning_mass * prim.jerk(t) + vehicle.planning_damping * prim.acceleration(t)
 
 
 def attitude_for_thrust_direction(direction: FloatArray, current: FloatArray) -> FloatArray:
@@ -129,7 +119,8 @@ class TrajectoryController:
             raise ValueError(f"command() needs exactly one primitive, got {len(prim)}")
         q_now = np.asarray(current_quaternion, dtype=np.float64)
         t = np.array([min(at + self.params.lookahead, float(prim.duration[0]))])
-        force = required_force(prim, t, self.vehicle)[0]
+        m, d = self.vehicle.planning_mass, self.vehicle.planning_damping
+        force = required_force(prim, t, m, d)[0]
         magnitude = float(np.linalg.norm(force))
         rates = np.zeros(3)
         if magnitude < self.params.min_force:
@@ -138,7 +129,7 @@ class TrajectoryController:
             quaternion = attitude_for_thrust_direction(force / magnitude, q_now)
             if self.params.rate_feedforward:
                 x = force / magnitude
-                force_dot = required_force_rate(prim, t, self.vehicle)[0]
+                force_dot = required_force_rate(prim, t, m, d)[0]
                 x_dot = (force_dot - np.dot(force_dot, x) * x) / magnitude
                 omega_world = np.cross(x, x_dot)
                 rates = to_rotation_matrix(quaternion).T @ omega_world

@@ -11,9 +11,9 @@ from companion.controller import (
     ControllerParams,
     TrajectoryController,
     attitude_for_thrust_direction,
-    required_force,
     start_acceleration,
 )
+from companion.feasibility import force as required_force
 from companion.primitive import generate
 from companion.rotations import from_axis_angle, multiply, to_rotation_matrix
 from companion.thruster_model import ThrustCurve
@@ -75,7 +75,7 @@ def test_command_thrust_inverts_the_thrust_curve():
     ctl = TrajectoryController(HIPPO3, ControllerParams(lookahead=0.3))
     prim = straight_line()
     cmd = ctl.command(prim, np.array([1.0, 0, 0, 0]))
-    force = required_force(prim, np.array([0.3]), HIPPO3)[0]
+    force = required_force(prim, np.array([0.3]), HIPPO3.planning_mass, HIPPO3.planning_damping)[0]
     assert cmd.thrust == pytest.approx(np.linalg.norm(force), rel=1e-9)
     np.testing.assert_allclose(
         to_rotation_matrix(cmd.quaternion)[:, 0], force / np.linalg.norm(force)
