@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.params import ConfigError, require_nonnegative, require_positive, require_range
+from companion.rotations import orthonormal_basis
 from companion.vehicle import VehicleParams
 
 FloatArray = NDArray[np.float64]
@@ -131,17 +132,6 @@ class GoalSet:
 
     def __len__(self) -> int:
         return int(self.duration.shape[0])
-
-
-def orthonormal_basis(normal: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Two unit vectors (K, 3) spanning the plane orthogonal to each unit ``normal`` (K, 3)."""
-    # pick the world axis least aligned with the normal as a helper (no singularity)
-    helper = np.zeros_like(normal)
-    helper[np.arange(normal.shape[0]), np.argmin(np.abs(normal), axis=1)] = 1.0
-    e1 = np.cross(normal, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(normal, e1)
-    return e1, e2
 
 
 def disc_pattern(count: int, rotation: float = 0.0) -> FloatArray:

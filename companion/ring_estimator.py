@@ -70,6 +70,7 @@ from companion.params import (
     require_range,
     section_from_mapping,
 )
+from companion.rotations import orthonormal_basis
 
 FloatArray = NDArray[np.float64]
 MotionModel = Literal["constant_velocity", "constant_acceleration", "circular"]
@@ -353,12 +354,7 @@ def circular_propagate(
 
 def tangent_basis(n: FloatArray) -> FloatArray:
     """An orthonormal basis (3, 2) of the plane tangent to the unit vector ``n`` (3,)."""
-    e = np.zeros(3)
-    e[int(np.argmin(np.abs(n)))] = 1.0
-    b1 = _cross(n, e)
-    b1 /= np.linalg.norm(b1)
-    b2 = _cross(n, b1)
-    return np.stack([b1, b2], axis=1)
+    return np.stack(orthonormal_basis(n), axis=1)
 
 
 def _transport(

@@ -169,3 +169,17 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> FloatArray:
             cr * cp * sy - sr * sp * cy,
         )
     )
+
+
+def orthonormal_basis(normal: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Unit e1, e2 (..., 3) with (e1, e2, n) right-handed, spanning the plane normal to ``n``.
+
+    ``normal`` (..., 3) must be unit length. e1 = n × a / ‖n × a‖ with ``a`` the world axis
+    least aligned with n (no singular direction), e2 = n × e1.
+    """
+    n = np.asarray(normal, dtype=np.float64)
+    helper = np.zeros_like(n)
+    np.put_along_axis(helper, np.argmin(np.abs(n), axis=-1)[..., None], 1.0, axis=-1)
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+    return e1, np.cross(n, e1)

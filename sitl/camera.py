@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from companion.detection_format import RingDetection, encode
 from companion.params import ConfigError, require_nonnegative, require_positive, require_range
-from companion.rotations import to_rotation_matrix
+from companion.rotations import orthonormal_basis, to_rotation_matrix
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]
@@ -124,14 +124,6 @@ class Observation:
     """Reported normal direction std. dev. [rad]."""
 
 
-def _tangent_basis(n: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Two unit vectors (3,) orthogonal to unit ``n`` (3,) and to each other."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    t1 = np.cross(n, helper)
-    t1 /= np.linalg.norm(t1)
-    return t1, np.cross(n, t1)
-
-
 def observe(
     params: CameraParams,
     camera_position: FloatArray,
@@ -171,7 +163,7 @@ def observe(
     if rng.random() < params.outlier_probability:
         measured = measured + params.outlier_std * rng.standard_normal(3)
         visibility = Visibility.OUTLIER
-    t1, t2 = _tangent_basis(normal)
+    t1, t2 = orthonormal_basis(normal)
     tilt = params.normal_noise_std * rng.standard_normal(2)
     measured_normal = normal + tilt[0] * t1 + tilt[1] * t2
     measured_normal /= np.linalg.norm(measured_normal)

@@ -12,7 +12,6 @@ from companion.goal_sampler import (
     RingGeometry,
     cap_pattern,
     disc_pattern,
-    orthonormal_basis,
     sample_goals,
 )
 from companion.params import ConfigError
@@ -91,15 +90,6 @@ def test_patterns():
     np.testing.assert_allclose(cap[0], [0, 0, 1])
     assert np.all(cap[:, 2] >= math.cos(math.radians(20)) - 1e-12)
     assert disc_pattern(1).shape == (1, 2) and cap_pattern(1, 0.1).shape == (1, 3)
-
-
-@pytest.mark.parametrize("normal", [(0, 0, 1), (1, 0, 0), (0, 1, 0), (0.6, 0.0, 0.8), (1e-9, 1, 0)])
-def test_orthonormal_basis_has_no_singular_direction(normal):
-    n = np.array([normal], dtype=float)
-    n /= np.linalg.norm(n)
-    e1, e2 = orthonormal_basis(n)
-    basis = np.stack([e1[0], e2[0], n[0]])
-    np.testing.assert_allclose(basis @ basis.T, np.eye(3), atol=1e-12)
 
 
 def test_inputs_are_validated():

@@ -75,3 +75,16 @@ def test_euler_edge_helper_including_vertical_pitch() -> None:
         ),
     )
     np.testing.assert_allclose(q, expected, atol=1e-15)
+
+
+@pytest.mark.parametrize("normal", [(0, 0, 1), (1, 0, 0), (0, 1, 0), (0.6, 0.0, 0.8), (1e-9, 1, 0)])
+def test_orthonormal_basis_has_no_singular_direction(normal):
+    n = np.array([normal], dtype=float)
+    n /= np.linalg.norm(n)
+    e1, e2 = rotations.orthonormal_basis(n)
+    basis = np.stack([e1[0], e2[0], n[0]])
+    np.testing.assert_allclose(basis @ basis.T, np.eye(3), atol=1e-12)
+    # right-handed, and the same for a single (3,) vector as for a batch row
+    np.testing.assert_allclose(np.cross(e1[0], e2[0]), n[0], atol=1e-12)
+    single = rotations.orthonormal_basis(n[0])
+    np.testing.assert_allclose(single[0], e1[0])
