@@ -44,11 +44,11 @@ FloatArray = NDArray[np.float64]
 class ThrustCurve:
     """One thruster's force/speed/command relation (forward +x_B positive; SI, rev/s)."""
 
-    coefficients: tuple[float, float, float] = (3.313e-3, 0.1086, -0.8576)
+    coefficients: tuple[float, float, float] = VehicleParams.thrust_coefficients
     """(c2, c1, c0) of ``F = c2 n² + c1 n + c0`` [N] for n [rev/s] ≥ 0."""
-    max_motor_speed: float = 50.0
+    max_motor_speed: float = VehicleParams.max_motor_speed
     """Saturation speed n_max [rev/s]; the command u = ±1 corresponds to ±n_max."""
-    reverse_thrust_ratio: float = 1.0
+    reverse_thrust_ratio: float = VehicleParams.reverse_thrust_ratio
     """Reverse thrust as a fraction of forward thrust at the same |n| (0 < r ≤ 1)."""
 
     def __post_init__(self) -> None:

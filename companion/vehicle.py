@@ -13,11 +13,12 @@ always deliberate (e.g. loading the older Duecker vehicle into the simulator onl
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.params import (
     ConfigError,
@@ -27,6 +28,9 @@ from companion.params import (
     require_positive,
     section_from_mapping,
 )
+
+if TYPE_CHECKING:
+    from companion.thruster_model import ThrustCurve
 
 Vec3 = tuple[float, float, float]
 
@@ -121,11 +125,10 @@ class VehicleParams:
         require_positive("vehicle.length", self.length)
         require_positive("vehicle.hull_radius", self.hull_radius)
         require_positive("vehicle.tip_length", self.tip_length)
-        if self.max_thrust_per_thruster <= 0:
-            raise ConfigError(
-                "vehicle: thrust curve gives no positive thrust at max_motor_speed "
-                f"({self.max_motor_speed} rev/s)"
-            )
+        try:
+            self.thrust_curve  # noqa: B018  (builds and validates the curve once)
+        except ConfigError as exc:
+            raise ConfigError(f"vehicle: {exc}") from exc
 
     # ---- derived planning-model quantities (thesis 3.2.2) ----
     @property
@@ -143,12 +146,17 @@ class VehicleParams:
         """Number of thrusters (all along +x_B)."""
         return len(self.thruster_positions)
 
+    @functools.cached_property
+    def thrust_curve(self) -> ThrustCurve:
+        """The thrusters' force/speed/command relation (:mod:`companion.thruster_model`)."""
+        from companion.thruster_model import ThrustCurve  # it imports this module
+
+        return ThrustCurve.from_vehicle(self)
+
     @property
     def max_thrust_per_thruster(self) -> float:
         """Forward thrust of one thruster at max_motor_speed [N]."""
-        c2, c1, c0 = self.thrust_coefficients
-        n = self.max_motor_speed
-        return c2 * n * n + c1 * n + c0
+        return self.thrust_curve.max_forward_thrust
 
     @property
     def max_total_thrust(self) -> float:
@@ -158,11 +166,7 @@ class VehicleParams:
     @property
     def deadband_speed(self) -> float:
         """Motor speed below which the thrust curve gives no thrust [rev/s]."""
-        c2, c1, c0 = self.thrust_coefficients
-        disc = c1 * c1 - 4.0 * c2 * c0
-        if c0 >= 0:
-            return 0.0
-        return (-c1 + math.sqrt(disc)) / (2.0 * c2)
+        return self.thrust_curve.deadband_speed
 
     @property
     def bounding_radius(self) -> float:
