@@ -90,6 +90,16 @@ class VehicleSnapshot:
     quaternion: FloatArray  # (4,) body → world
     angular_velocity: FloatArray  # (3,) [rad/s] body
 
+    @classmethod
+    def of(cls, state: Any) -> VehicleSnapshot:
+        """From anything with these four attributes (PX4's estimate, the simulator's state)."""
+        return cls(
+            position=np.asarray(state.position, dtype=np.float64),
+            velocity=np.asarray(state.velocity, dtype=np.float64),
+            quaternion=np.asarray(state.quaternion, dtype=np.float64),
+            angular_velocity=np.asarray(state.angular_velocity, dtype=np.float64),
+        )
+
 
 @dataclass(frozen=True)
 class StepResult:

@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.controller import TrajectoryController
 from companion.detections import DetectionListener, estimator_sink
-from companion.link import LinkError, LinkLost, MavsdkLink, VehicleEstimate
+from companion.link import LinkError, LinkLost, MavsdkLink
 from companion.mission import MissionPhase, RingCatchingMission, VehicleSnapshot
 from companion.params import section_from_mapping
 from companion.planner import Planner
@@ -90,16 +90,6 @@ class ServiceSummary:
             "detections": self.detection_counts,
             "estimator": self.estimator_counts,
         }
-
-
-def snapshot(estimate: VehicleEstimate) -> VehicleSnapshot:
-    """The mission's view of PX4's estimate."""
-    return VehicleSnapshot(
-        position=estimate.position,
-        velocity=estimate.velocity,
-        quaternion=estimate.quaternion,
-        angular_velocity=estimate.angular_velocity,
-    )
 
 
 def build_mission(config: CompanionConfig) -> RingCatchingMission:
@@ -229,7 +219,7 @@ async def _control_loop(
         estimate = link.latest_estimate()  # raises LinkLost when stale
         if link.flight_mode not in ("OFFBOARD", "UNKNOWN") and mission.steps > config.mission.rate:
             raise LinkError(f"PX4 left offboard (flight mode {link.flight_mode})")
-        result = mission.step(clock(), snapshot(estimate))
+        result = mission.step(clock(), VehicleSnapshot.of(estimate))
         await link.send(result.command)
         result.record["estimate_age"] = loop.time() - estimate.stamp
         run_log.step(result.record)

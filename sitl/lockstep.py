@@ -145,7 +145,7 @@ def run_closed_loop(
         while sim.time < max_time:
             state = sim.state
             cam.update(sim.time, state, sim.world)
-            step = mission.step(sim.time, _snapshot(state))
+            step = mission.step(sim.time, VehicleSnapshot.of(state))
             if step.plan is not None:
                 result.plan_times.append(step.plan.calculation_duration)
             if keep_records:
@@ -177,15 +177,6 @@ def run_closed_loop(
     if mission.catch_time is not None and mission.start_time is not None:
         result.catch_time = mission.catch_time
     return result
-
-
-def _snapshot(state: Any) -> VehicleSnapshot:
-    return VehicleSnapshot(
-        position=np.asarray(state.position, dtype=np.float64),
-        velocity=np.asarray(state.velocity, dtype=np.float64),
-        quaternion=np.asarray(state.quaternion, dtype=np.float64),
-        angular_velocity=np.asarray(state.angular_velocity, dtype=np.float64),
-    )
 
 
 def _record_truth(result: LockstepResult, sim: Simulation, position: FloatArray) -> None:
