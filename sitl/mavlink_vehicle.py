@@ -216,9 +216,10 @@ def parse_mavlink_url(url: str) -> UdpEndpoint:
     return UdpEndpoint(mode="udpin" if scheme == "udpin" else "udpout", host=host, port=port)
 
 
-@dataclass(frozen=True)
+@dataclass
 class LinkCounters:
-    """Traffic statistics of the endpoint."""
+    """Traffic statistics of the endpoint (the vehicle thread counts into its own instance;
+    :meth:`MavlinkVehicle.status` hands out copies)."""
 
     received: int = 0
     """Valid MAVLink messages received."""
@@ -297,20 +298,6 @@ class _Stream:
     next_due: float = 0.0
 
 
-@dataclass
-class _Counters:
-    received: int = 0
-    malformed: int = 0
-    ignored: int = 0
-    commands: int = 0
-    sent: int = 0
-    send_errors: int = 0
-    handler_errors: int = 0
-
-    def freeze(self) -> LinkCounters:
-        return LinkCounters(**self.__dict__)
-
-
 # --------------------------------------------------------------------------- the vehicle
 class MavlinkVehicle:
     """The stand-in: a vehicle model behind a PX4-like MAVLink endpoint, in its own thread.
@@ -355,7 +342,7 @@ class MavlinkVehicle:
         self._thread: threading.Thread | None = None
         self._stop_event = threading.Event()
         self._lock = threading.Lock()
-        self._counters = _Counters()
+        self._counters = LinkCounters()
         self._peers: dict[tuple[str, int], float] = {}
         self._remote: tuple[str, int] | None = None
         self._mav = mavlink2.MAVLink(_Writer(self), self.system_id, self.component_id)
@@ -542,7 +529,7 @@ class MavlinkVehicle:
             quaternion=tuple(float(x) for x in state.quaternion),  # type: ignore[arg-type]
             realtime_factor=self._realtime_factor,
             offboard_losses=self._commander.offboard_losses,
-            counters=self._counters.freeze(),
+            counters=replace(self._counters),
             peers=len(peers),
             last_handler_error=self._last_handler_error,
         )
