@@ -309,16 +309,12 @@ def test_evaluation_rejects_wrong_time_shapes():
 
 finite = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False, allow_infinity=False)
 vec3 = st.tuples(finite, finite, finite)
+STATES = {name: vec3 for name in ("p0", "v0", "a0", "pf", "vf", "af")}
 
 
 @settings(max_examples=300, deadline=None)
 @given(
-    p0=vec3,
-    v0=vec3,
-    a0=vec3,
-    pf=vec3,
-    vf=vec3,
-    af=vec3,
+    **STATES,
     T=st.floats(min_value=0.05, max_value=10.0),
     free=st.lists(st.booleans(), min_size=9, max_size=9),
 )
@@ -340,12 +336,7 @@ def test_property_boundary_conditions_and_cost(p0, v0, a0, pf, vf, af, T, free):
 
 @settings(max_examples=100, deadline=None)
 @given(
-    p0=vec3,
-    v0=vec3,
-    a0=vec3,
-    pf=vec3,
-    vf=vec3,
-    af=vec3,
+    **STATES,
     T=st.floats(min_value=0.05, max_value=10.0),
     t_frac=st.floats(min_value=0.0, max_value=1.0),
 )
