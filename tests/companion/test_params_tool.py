@@ -3,22 +3,16 @@
 from __future__ import annotations
 
 import json
-import socket
 
 import pytest
 
 from companion.cli import main
 from companion.params_tool import values_match
 from companion.px4_param_file import MavParamType, ParamFile, Px4Param
+from companion.run_command import free_udp_port
 from sitl.runner import DEFAULT_PARAM_FILE, create_stand_in
 
 pytestmark = pytest.mark.integration
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture

@@ -11,7 +11,6 @@ import asyncio
 import dataclasses
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.config import CompanionConfig
+from companion.run_command import free_udp_port
 from companion.service import run_service
 from companion.step_log import read_jsonl
 from sitl.runner import create_stand_in
@@ -28,15 +28,9 @@ from tests.sitl.mavlink_peer import RawClient
 pytestmark = pytest.mark.integration
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def stand_in_and_config():
-    mav_port, det_port = free_port(), free_port()
+    mav_port, det_port = free_udp_port(), free_udp_port()
     stand_in = create_stand_in(
         "default",
         f"udpout://127.0.0.1:{mav_port}",
@@ -125,7 +119,7 @@ async def test_no_autopilot_is_a_clear_link_error(tmp_path):
     config = dataclasses.replace(
         base,
         link=dataclasses.replace(
-            base.link, url=f"udpin://127.0.0.1:{free_port()}", connect_timeout=1.0
+            base.link, url=f"udpin://127.0.0.1:{free_udp_port()}", connect_timeout=1.0
         ),
         detections=dataclasses.replace(base.detections, port=0),
     )

@@ -1,4 +1,4 @@
-"""Test helpers: a raw pymavlink peer on its own loopback socket, free UDP ports."""
+"""Test helper: a raw pymavlink peer on its own loopback socket."""
 
 from __future__ import annotations
 
@@ -8,12 +8,6 @@ from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class RawClient:

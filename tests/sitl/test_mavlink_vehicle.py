@@ -37,12 +37,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import rotations
 from companion.px4_param_file import ParamFile
+from companion.run_command import free_udp_port
 from sitl.dynamics import VehicleState
 from sitl.mavlink_vehicle import MavlinkVehicle, MavlinkVehicleConfig, parse_mavlink_url
 from sitl.param_table import load_param_table
 from sitl.runner import DEFAULT_PARAM_FILE, StandIn, create_stand_in, make_setpoint
 from sitl.sim import Simulation
-from tests.sitl.mavlink_peer import RawClient, free_udp_port
+from tests.sitl.mavlink_peer import RawClient
 
 pytestmark = pytest.mark.integration
 
