@@ -30,12 +30,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.controller import AttitudeThrustCommand, TrajectoryController, start_acceleration
+from companion.control.controller import (
+    AttitudeThrustCommand,
+    TrajectoryController,
+    start_acceleration,
+)
+from companion.estimation.ring_estimator import RingEstimator, TrackState
+from companion.model.rotations import to_rotation_matrix
 from companion.params import require_nonnegative, require_positive, section_from_mapping
-from companion.planner import Plan, Planner, PlanStatus, StartState
-from companion.primitive import Primitive
-from companion.ring_estimator import RingEstimator, TrackState
-from companion.rotations import to_rotation_matrix
+from companion.planning.planner import Plan, Planner, PlanStatus, StartState
+from companion.planning.primitive import Primitive
 
 FloatArray = NDArray[np.float64]
 

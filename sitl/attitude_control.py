@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion import rotations
+from companion.model import rotations
 from companion.params import require_nonnegative, require_range
-from companion.px4_param_file import ParamFile
+from companion.runtime.px4_param_file import ParamFile
 
 FloatArray = NDArray[np.float64]
 

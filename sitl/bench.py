@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from companion import rotations
-from companion.bench.timing import machine_info
+from companion.model import rotations
+from companion.tools.bench.timing import machine_info
 from sitl.analysis.body_rates import step_response
 from sitl.scenario import Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion.bench.timing import machine_info
+from companion.tools.bench.timing import machine_info
 from sitl.runner import create_stand_in, make_setpoint
 from sitl.scenario import load_scenario
 from sitl.sim import Simulation

@@ -11,8 +11,8 @@ with probability ``outlier_probability``. Position noise grows with range:
 ``σ² I``; the normal is tilted by ``normal_noise_std`` (radians, per tangent axis) and its
 sign chosen pointing away from the camera (the side the vehicle approaches from).
 
-The datagram (``companion.detection_format``, version 1) is sent ``latency`` seconds of vehicle
-time after the capture, stamped with the capture time on the shared clock
+The datagram (``companion.estimation.detection_format``, version 1) is sent ``latency`` seconds
+of vehicle time after the capture, stamped with the capture time on the shared clock
 ``clock_origin + t`` (at speed 1 this is the wall clock ``time.time()``).
 
 :func:`observe` is the pure numpy core (no I/O, deterministic given the RNG);
@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.detection_format import RingDetection, encode
+from companion.estimation.detection_format import RingDetection, encode
+from companion.model.rotations import orthonormal_basis, to_rotation_matrix
 from companion.params import ConfigError, require_nonnegative, require_positive, require_range
-from companion.rotations import orthonormal_basis, to_rotation_matrix
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]

@@ -2,7 +2,7 @@
 
 Equations of motion in the body frame FRD about the centre of gravity (CoG at the origin, so
 ``M_RB = diag(m, m, m, Jx, Jy, Jz)``; added mass diagonal, ``M_A = diag(X_u̇, …, N_ṙ)``, all
-positive magnitudes as in :class:`~companion.vehicle.VehicleParams`):
+positive magnitudes as in :class:`~companion.model.vehicle.VehicleParams`):
 
     (M_RB + M_A) ν̇ + C_RB(ν) ν + C_A(ν) ν + D(ν) ν + g(η) = τ
 
@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion import rotations
-from companion.vehicle import VehicleParams
+from companion.model import rotations
+from companion.model.vehicle import VehicleParams
 
 FloatArray = NDArray[np.float64]
 

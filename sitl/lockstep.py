@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.config import CompanionConfig
-from companion.goal_sampler import RingGeometry
 from companion.mission import VehicleSnapshot
-from companion.service import build_mission
-from companion.vehicle import VehicleParams
+from companion.model.vehicle import VehicleParams
+from companion.planning.goal_sampler import RingGeometry
+from companion.runtime.config import CompanionConfig
+from companion.runtime.service import build_mission
 from sitl.camera import CameraParams, SimulatedCamera
 from sitl.scenario import Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation

@@ -52,12 +52,12 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.model.rotations import to_rotation_matrix
 from companion.params import (
     ConfigError,
     require_positive,
     require_range,
 )
-from companion.rotations import to_rotation_matrix
 from sitl.param_table import MAV_PARAM_TYPE_REAL32, ParamTable, encode_bytewise
 from sitl.px4_commander import (
     OFFBOARD,

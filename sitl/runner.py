@@ -241,7 +241,7 @@ def serve(
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``hippo sitl`` (arguments from ``companion.cli``)."""
+    """Entry point of ``hippo sitl`` (arguments from ``companion.tools.cli``)."""
     if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
         raise ConfigError(f"--speed must be > 0, got {args.speed}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):

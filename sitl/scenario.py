@@ -5,7 +5,7 @@ A scenario is a TOML file (units SI, NED, radians; attitude as a quaternion w, x
     name = "default"
     description = "..."
 
-    [environment.tank]            # companion.environment.Environment: tank and obstacles
+    [environment.tank]            # companion.model.environment.Environment: tank and obstacles
     lower = [0.0, 0.0, 0.0]
     upper = [2.0, 4.0, 1.5]
     [[environment.spheres]]       # optional obstacles
@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.environment import Environment
+from companion.model.environment import Environment
 from companion.params import (
     ConfigError,
     load_toml,

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion import rotations
-from companion.vehicle import HIPPO3, VehicleParams
+from companion.model import rotations
+from companion.model.vehicle import HIPPO3, VehicleParams
 from sitl.attitude_control import AttitudeGains, attitude_control_scalar
 from sitl.dynamics import (
     BODY_STATE_SIZE,

@@ -1,8 +1,8 @@
 """The vehicle's thrusters: geometry, motor lag, wrench, and control allocation.
 
 Every thruster of the HippoCampus pushes along +x_B from its position ``r_i`` (body FRD). A
-thruster force ``F_i`` [N] (from :class:`companion.thruster_model.ThrustCurve`, the one place of
-the thrust curve) gives the body wrench
+thruster force ``F_i`` [N] (from :class:`companion.model.thruster_model.ThrustCurve`, the one
+place of the thrust curve) gives the body wrench
 
     force = (F_i, 0, 0),
     moment = r_i × (F_i, 0, 0) + s_i k F_i e_x = (s_i k F_i, z_i F_i, −y_i F_i)
@@ -38,9 +38,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.model.thruster_model import ThrustCurve
+from companion.model.vehicle import VehicleParams
 from companion.params import require_nonnegative
-from companion.thruster_model import ThrustCurve
-from companion.vehicle import VehicleParams
 
 FloatArray = NDArray[np.float64]
 

@@ -1,7 +1,7 @@
 """The simulated world: tank walls, obstacles, the moving ring and the catch test.
 
 Frames and units: world NED [m] (z down, z = 0 at the surface), seconds, radians. The tank and
-obstacles are :mod:`companion.environment`'s (the planner checks against the same geometry).
+obstacles are :mod:`companion.model.environment`'s (the planner checks against the same geometry).
 
 **Hull.** For contacts the vehicle is a capsule: the segment from the tail
 (``tip_length − length`` along x_B) to the nose tip (``tip_length``), radius ``hull_radius``.
@@ -14,7 +14,7 @@ contact is reported as a :class:`WallCollision` with the speed into the wall at 
 contact ends when the hull is more than ``CONTACT_HYSTERESIS`` away again.
 
 **Obstacles.** Spheres and vertical cylinders (static or constant-velocity, from
-:class:`companion.environment.Environment`) are handled the same way, relative to the
+:class:`companion.model.environment.Environment`) are handled the same way, relative to the
 obstacle's own velocity. A cylinder contact is computed with its side surface (the closest
 point of the hull axis to the cylinder axis, if it lies within the cylinder's height extended
 by the hull radius); its flat ends count as side contacts — adequate for tank-height posts.
@@ -44,8 +44,8 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.environment import Environment, Tank
-from companion.goal_sampler import RingGeometry
+from companion.model.environment import Environment, Tank
+from companion.model.vehicle import VehicleParams
 from companion.params import (
     ConfigError,
     require_finite,
@@ -53,7 +53,7 @@ from companion.params import (
     require_range,
     section_from_mapping,
 )
-from companion.vehicle import VehicleParams
+from companion.planning.goal_sampler import RingGeometry
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]

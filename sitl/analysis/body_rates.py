@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion import rotations
-from companion.environment import Environment, Tank
+from companion.model import rotations
+from companion.model.environment import Environment, Tank
 from sitl.analysis.report import Report
 from sitl.scenario import InitialState, Scenario
 from sitl.sim import AttitudeSetpoint, Simulation

@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.controller import start_acceleration
-from companion.planner import PlanStatus, StartState
-from companion.primitive import Primitive
-from companion.service import build_mission
-from companion.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3, VehicleParams
+from companion.control.controller import start_acceleration
+from companion.model.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3, VehicleParams
+from companion.planning.planner import PlanStatus, StartState
+from companion.planning.primitive import Primitive
+from companion.runtime.service import build_mission
 from sitl.analysis.report import Report
 from sitl.lockstep import companion_config_for
 from sitl.scenario import load_scenario

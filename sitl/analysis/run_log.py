@@ -1,6 +1,6 @@
 """A recorded run (``hippo run`` on the vehicle, ``hippo demo``, or a test) as a table + figure.
 
-Reads the run directory's ``steps.jsonl`` and ``events.jsonl`` (:mod:`companion.step_log`) —
+Reads the run directory's ``steps.jsonl`` and ``events.jsonl`` (:mod:`companion.runtime.step_log`) —
 nothing else, no simulator — so logs copied off the vehicle can be looked at on a laptop:
 the path and the estimated ring (top and side view), speed and commanded thrust, planning
 time and the number of feasible candidates per step, and the figures of the run.
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.step_log import read_jsonl
+from companion.runtime.step_log import read_jsonl
 from sitl.analysis.report import Report
 
 

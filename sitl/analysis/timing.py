@@ -20,14 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from companion.blas_threads import limit_blas_threads
-from companion.collision import check_obstacles, check_walls, wall_planes
-from companion.controller import start_acceleration
-from companion.feasibility import check_inputs
-from companion.goal_sampler import sample_goals
-from companion.planner import StartState
-from companion.primitive import generate
-from companion.service import build_mission
+from companion.control.controller import start_acceleration
+from companion.planning.collision import check_obstacles, check_walls, wall_planes
+from companion.planning.feasibility import check_inputs
+from companion.planning.goal_sampler import sample_goals
+from companion.planning.planner import StartState
+from companion.planning.primitive import generate
+from companion.runtime.blas_threads import limit_blas_threads
+from companion.runtime.service import build_mission
 from sitl.analysis.report import Report
 from sitl.lockstep import companion_config_for, run_closed_loop
 from sitl.scenario import load_scenario

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.polynomial import Polynomial
 
-from companion.environment import CylinderObstacle, SphereObstacle
-from companion.primitive import Primitive
+from companion.model.environment import CylinderObstacle, SphereObstacle
+from companion.planning.primitive import Primitive
 
 SAMPLES = 2001
 

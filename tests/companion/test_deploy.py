@@ -6,8 +6,8 @@ import configparser
 import shlex
 from pathlib import Path
 
-from companion.cli import build_parser
-from companion.config import load_config
+from companion.runtime.config import load_config
+from companion.tools.cli import build_parser
 
 DEPLOY = Path(__file__).resolve().parents[2] / "companion" / "deploy"
 

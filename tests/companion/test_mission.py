@@ -8,15 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.controller import TrajectoryController
-from companion.detection_format import RingDetection
-from companion.feasibility import FeasibilityLimits
-from companion.goal_sampler import GoalSamplingParams
+from companion.control.controller import TrajectoryController
+from companion.estimation.detection_format import RingDetection
+from companion.estimation.ring_estimator import RingEstimator
 from companion.mission import MissionParams, MissionPhase, RingCatchingMission, VehicleSnapshot
-from companion.planner import Planner
-from companion.ring_estimator import RingEstimator
-from companion.rotations import from_axis_angle, to_rotation_matrix
-from companion.vehicle import HIPPO3
+from companion.model.rotations import from_axis_angle, to_rotation_matrix
+from companion.model.vehicle import HIPPO3
+from companion.planning.feasibility import FeasibilityLimits
+from companion.planning.goal_sampler import GoalSamplingParams
+from companion.planning.planner import Planner
 
 DT = 0.02
 

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from companion.cli import main
-from companion.run_command import simulator_counts
+from companion.tools.cli import main
+from companion.tools.run_command import simulator_counts
 
 pytestmark = pytest.mark.integration
 

@@ -18,10 +18,10 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion.config import CompanionConfig
-from companion.run_command import free_udp_port
-from companion.service import run_service
-from companion.step_log import read_jsonl
+from companion.runtime.config import CompanionConfig
+from companion.runtime.service import run_service
+from companion.runtime.step_log import read_jsonl
+from companion.tools.run_command import free_udp_port
 from sitl.runner import create_stand_in
 from tests.sitl.mavlink_peer import RawClient
 

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from companion.cli import main
+from companion.tools.cli import main
 
 
 def table(directory):
@@ -69,7 +69,7 @@ def test_unknown_option_is_an_error():
 
 
 def test_a_recorded_run_is_summarised_from_its_log_alone(tmp_path):
-    from companion.step_log import RunLog
+    from companion.runtime.step_log import RunLog
     from sitl.lockstep import run_closed_loop
 
     result = run_closed_loop("static", seed=2)

@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion import rotations
-from companion.environment import Environment, Tank
-from companion.px4_param_file import ParamFile
+from companion.model import rotations
+from companion.model.environment import Environment, Tank
+from companion.runtime.px4_param_file import ParamFile
 from sitl.attitude_control import (
     AttitudeGains,
     attitude_control,

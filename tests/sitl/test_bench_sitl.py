@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from companion.cli import main
+from companion.tools.cli import main
 
 
 def test_bench_sitl_prints_speed_and_step_responses(capsys):

@@ -8,8 +8,8 @@ import socket
 import numpy as np
 import pytest
 
-from companion import rotations
-from companion.detection_format import decode
+from companion.estimation.detection_format import decode
+from companion.model import rotations
 from companion.params import ConfigError, section_from_mapping
 from sitl.camera import (
     CameraParams,

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from companion import rotations
-from companion.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3
+from companion.model import rotations
+from companion.model.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3
 from sitl.dynamics import (
     HydroModel,
     RigidBody,

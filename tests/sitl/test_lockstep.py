@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.environment import Environment
+from companion.model.environment import Environment
 from sitl.lockstep import companion_config_for, run_closed_loop
 from sitl.scenario import load_scenario
 

@@ -35,9 +35,9 @@ from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion import rotations
-from companion.px4_param_file import ParamFile
-from companion.run_command import free_udp_port
+from companion.model import rotations
+from companion.runtime.px4_param_file import ParamFile
+from companion.tools.run_command import free_udp_port
 from sitl.dynamics import VehicleState
 from sitl.mavlink_vehicle import MavlinkVehicle, MavlinkVehicleConfig, parse_mavlink_url
 from sitl.param_table import load_param_table

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.px4_param_file import ParamFile
-from companion.vehicle import VehicleParams
+from companion.model.vehicle import VehicleParams
+from companion.runtime.px4_param_file import ParamFile
 from sitl.param_table import (
     MAV_PARAM_TYPE_INT32,
     MAV_PARAM_TYPE_REAL32,
@@ -94,7 +94,7 @@ def test_shipped_file_loads_and_agrees_with_the_vehicle_model():
     assert (table.value("MAV_SYS_ID"), table.value("MAV_COMP_ID")) == (1, 1)
     assert table.value("COM_OBL_RC_ACT") in range(8)
     assert 0.0 < table.value("COM_OF_LOSS_T") <= 1.0
-    # control allocation: the same geometry as companion.vehicle (one vehicle, two files)
+    # control allocation: the same geometry as companion.model.vehicle (one vehicle, two files)
     v = VehicleParams()
     assert table.value("CA_ROTOR_COUNT") == len(v.thruster_positions) == 4
     assert int(table.value("CA_R_REV")) == 0b1111  # all reversible

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion.detection_format import decode
+from companion.estimation.detection_format import decode
 from companion.params import ConfigError
 from sitl.camera import CameraParams
 from sitl.runner import SitlConfig, create_stand_in, format_status
@@ -129,8 +129,8 @@ def test_bad_arguments_are_clear_errors(args, message):
 
 def test_importing_companion_does_not_import_sitl():
     code = (
-        "import sys, companion, companion.cli;"
-        "companion.cli.build_parser();"
+        "import sys, companion, companion.tools.cli;"
+        "companion.tools.cli.build_parser();"
         "bad = [m for m in sys.modules if m == 'sitl' or m.startswith('sitl.')];"
         "assert not bad, bad"
     )

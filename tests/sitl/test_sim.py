@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from companion import rotations
-from companion.environment import Environment, Tank
-from companion.thruster_model import ThrustCurve
-from companion.vehicle import HIPPO3
+from companion.model import rotations
+from companion.model.environment import Environment, Tank
+from companion.model.thruster_model import ThrustCurve
+from companion.model.vehicle import HIPPO3
 from sitl.attitude_control import AttitudeGains
 from sitl.dynamics import VehicleState
 from sitl.scenario import Disturbance, InitialState, Scenario, load_scenario

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3
+from companion.model.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3
 from sitl.sim import AttitudeSetpoint, Simulation
 from sitl.thrusters import ThrusterSet
 

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from companion import rotations
-from companion.environment import CylinderObstacle, Environment, SphereObstacle
+from companion.model import rotations
+from companion.model.environment import CylinderObstacle, Environment, SphereObstacle
+from companion.model.vehicle import HIPPO3
 from companion.params import ConfigError
-from companion.vehicle import HIPPO3
 from sitl.dynamics import VehicleState
 from sitl.scenario import InitialState, Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation

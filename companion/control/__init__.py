@@ -1,0 +1,1 @@
+"""Control: the chosen trajectory → attitude + thrust setpoints (pure numpy)."""

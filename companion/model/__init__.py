@@ -1,0 +1,1 @@
+"""The vehicle and its world: parameters, tank, obstacles, thrust curve, rotations (pure numpy)."""

@@ -1,0 +1,1 @@
+"""Planning: min-jerk primitives, sound feasibility/collision checks, goal sampling, planner."""

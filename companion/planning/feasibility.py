@@ -1,0 +1,497 @@
+"""Input feasibility of batched primitives: thrust and body-rate limits (thesis 3.4).
+
+Planning model (DESIGN.md §3): the vehicle needs the world-frame force
+``F(t) = m̃ a(t) + d v(t)`` [N] (m̃ = planning mass, d = planning damping), produced by thrust
+along its body x axis, so ``x_B = F/‖F‖`` and the thrust magnitude is ‖F‖. Each component of F
+is a quartic in t, its derivative ``Ḟ_k = m̃ j_k + d a_k`` [N/s] a cubic.
+
+Checks, per candidate, on all of [0, T]:
+
+* thrust: ``f_min ≤ ‖F(t)‖ ≤ f_max``, i.e. the degree-8 polynomials ``f_max² − ‖F‖²`` and
+  ``‖F‖² − f_min²`` stay ≥ 0;
+* body rates: ``‖ω(t)‖ ≤ ‖Ḟ‖/‖F‖ ≤ ω_max`` (DESIGN.md §5), checked pointwise as
+  ``ω_max² ‖F‖² − ‖Ḟ‖² ≥ 0`` (degree 8; tighter than bounding max‖Ḟ‖ / min‖F‖ per section).
+  The true smallest body rate, ``‖F × Ḟ‖/‖F‖²`` (no roll), never exceeds the bound, so a
+  candidate that passes can be flown; a rejection means the *bound* exceeds ω_max at a witness
+  time.
+
+The polynomials are bounded by their Bernstein coefficients on sections; undecided sections are
+halved (only those, only for the candidates that need it) down to ``min_section_time``
+(:func:`companion.planning.bernstein.bisect_sections`). FEASIBLE is therefore sound, every
+INFEASIBLE comes with a witness time where the limit is violated, and INDETERMINABLE is left
+when a section would get shorter than the minimum section time (or a pathological batch exceeds
+the section budget, :data:`companion.planning.bernstein.SECTION_BUDGET`).
+
+Callers should seed a0 with the thrust actually applied (DESIGN.md §7): a start at rest with
+a0 = 0 has F(0) = 0 and is rejected as INFEASIBLE_THRUST_LOW (the attitude is undefined there).
+
+Also here: :class:`Outcome` (the per-candidate reason codes shared with
+:mod:`companion.planning.collision`), the limit parameters and the nose-tip helper.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.model.vehicle import VehicleParams
+from companion.params import (
+    ConfigError,
+    require_nonnegative,
+    require_positive,
+    section_from_mapping,
+)
+from companion.planning.bernstein import (
+    SECTION_OK,
+    SECTION_UNDECIDED,
+    SECTION_VIOLATED,
+    ClassifyFn,
+    CodeArray,
+    FloatArray,
+    bernstein_at_nodes,
+    bisect_sections,
+    interpolation_nodes,
+    monomial_at_nodes,
+    scaled_coefficients,
+    values_to_bernstein,
+)
+from companion.planning.primitive import Primitive
+
+# Relative slack against floating-point rounding: a bound counts as proven only with this
+# much room, a violation only when it exceeds the limit by this much.
+_REL_TOL = 1e-9
+
+
+class Outcome(IntEnum):
+    """Per-candidate verdict with its reason; larger codes take precedence when combined.
+
+    ``FEASIBLE`` < every ``INDETERMINABLE_*`` < every ``INFEASIBLE_*``, so the verdict of
+    several checks is their elementwise maximum (:func:`combine`).
+    """
+
+    FEASIBLE = 0
+    INDETERMINABLE_THRUST = 1
+    INDETERMINABLE_RATES = 2
+    INDETERMINABLE_WALLS = 3
+    INDETERMINABLE_OBSTACLES = 4
+    INFEASIBLE_RATES = 5
+    INFEASIBLE_THRUST_LOW = 6
+    INFEASIBLE_THRUST_HIGH = 7
+    INFEASIBLE_WALLS = 8
+    INFEASIBLE_OBSTACLES = 9
+
+
+_FIRST_INFEASIBLE = int(Outcome.INFEASIBLE_RATES)
+
+
+def combine(*codes: CodeArray) -> CodeArray:
+    """Combined verdict of several checks on the same batch: elementwise maximum, (N,) int8."""
+    if not codes:
+        raise ValueError("combine needs at least one code array")
+    out = np.array(codes[0], dtype=np.int8)
+    for c in codes[1:]:
+        np.maximum(out, c, out=out)
+    return out
+
+
+def is_feasible(codes: ArrayLike) -> NDArray[np.bool_]:
+    """Mask of candidates proven feasible: (N,) bool."""
+    return np.asarray(codes) == Outcome.FEASIBLE
+
+
+def is_infeasible(codes: ArrayLike) -> NDArray[np.bool_]:
+    """Mask of candidates with a confirmed violation: (N,) bool."""
+    return np.asarray(codes) >= _FIRST_INFEASIBLE
+
+
+def is_indeterminable(codes: ArrayLike) -> NDArray[np.bool_]:
+    """Mask of candidates neither proven nor refuted: (N,) bool."""
+    c = np.asarray(codes)
+    return (c > Outcome.FEASIBLE) & (c < _FIRST_INFEASIBLE)
+
+
+def count_by_reason(codes: ArrayLike) -> dict[str, int]:
+    """Number of candidates per :class:`Outcome` name (every name present, zeros included)."""
+    counts = np.bincount(np.asarray(codes, dtype=np.intp).ravel(), minlength=len(Outcome))
+    return {o.name: int(counts[o.value]) for o in Outcome}
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """Outcome of one check on a batch of N candidates."""
+
+    outcome: CodeArray
+    """(N,) int8 :class:`Outcome` codes."""
+    witness_time: FloatArray
+    """(N,) time [s] after the start where a violation was found; NaN if none was."""
+
+    def __len__(self) -> int:
+        return int(self.outcome.shape[0])
+
+    def counts(self) -> dict[str, int]:
+        """Number of candidates per outcome name."""
+        return count_by_reason(self.outcome)
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FeasibilityConfig:
+    """The ``[feasibility]`` config table; ``None`` means "derive from the vehicle".
+
+    Resolve against the vehicle with :meth:`resolve` to get the :class:`FeasibilityLimits`
+    the checks use, so limits and planning model always come from the same vehicle.
+    """
+
+    f_min: float | None = None
+    """Smallest allowed thrust ‖F‖ [N]. Default: 1 % of the vehicle's max total thrust
+    (≈ 0.52 N for hippo3): keeps the thrust direction, hence the attitude, well defined and
+    the rate bound ‖Ḟ‖/‖F‖ finite."""
+    f_max: float | None = None
+    """Largest allowed thrust ‖F‖ [N]. Default: 80 % of the max total thrust (≈ 41 N for
+    hippo3), leaving thrust differential for the attitude torques."""
+    omega_max: float = 3.0
+    """Largest allowed body rate (bound ‖Ḟ‖/‖F‖) [rad/s], ≈ 170 °/s."""
+    min_section_time: float = 0.02
+    """Shortest section the recursive tests split down to [s] (one 50 Hz control step)."""
+    vehicle_radius: float | None = None
+    """Radius of a sphere about the CoG that contains the hull [m]. Default: the vehicle's
+    bounding radius (≈ 0.209 m for hippo3): the attitude follows F, so the nose may point
+    at any wall or obstacle."""
+    wall_margin: float = 0.05
+    """Clearance [m] kept between that sphere and the tank walls / extra half-spaces."""
+    obstacle_margin: float = 0.05
+    """Clearance [m] kept between that sphere and every obstacle."""
+    tip_length: float | None = None
+    """CoG to nose tip along +x_B [m]. Default: the vehicle's tip_length."""
+    clearance_tolerance: float = 0.01
+    """Accuracy [m] to which the minimum obstacle clearance is resolved near the margin."""
+    clearance_relative_tolerance: float = 0.1
+    """Extra accuracy slack per metre of clearance beyond the margin [-] (far from every
+    obstacle the clearance matters less; resolving it coarsely saves time)."""
+
+    def __post_init__(self) -> None:
+        for name in ("f_min", "vehicle_radius", "tip_length"):
+            value = getattr(self, name)
+            if value is not None:
+                require_nonnegative(f"feasibility.{name}", value)
+        if self.f_max is not None:
+            require_positive("feasibility.f_max", self.f_max)
+        require_positive("feasibility.omega_max", self.omega_max)
+        require_positive("feasibility.min_section_time", self.min_section_time)
+        require_nonnegative("feasibility.wall_margin", self.wall_margin)
+        require_nonnegative("feasibility.obstacle_margin", self.obstacle_margin)
+        require_positive("feasibility.clearance_tolerance", self.clearance_tolerance)
+        require_nonnegative(
+            "feasibility.clearance_relative_tolerance", self.clearance_relative_tolerance
+        )
+
+    @classmethod
+    def from_mapping(
+        cls, mapping: Mapping[str, Any], where: str = "feasibility"
+    ) -> FeasibilityConfig:
+        """Build from a TOML table; unknown keys, wrong types and bad values raise ConfigError."""
+        return section_from_mapping(cls, mapping, where)
+
+    def resolve(self, vehicle: VehicleParams) -> FeasibilityLimits:
+        """The concrete limits for ``vehicle`` (defaults filled in, then validated)."""
+        thrust = vehicle.max_total_thrust
+        return FeasibilityLimits(
+            mass=vehicle.planning_mass,
+            damping=vehicle.planning_damping,
+            f_min=0.01 * thrust if self.f_min is None else self.f_min,
+            f_max=0.8 * thrust if self.f_max is None else self.f_max,
+            omega_max=self.omega_max,
+            min_section_time=self.min_section_time,
+            vehicle_radius=(
+                vehicle.bounding_radius if self.vehicle_radius is None else self.vehicle_radius
+            ),
+            wall_margin=self.wall_margin,
+            obstacle_margin=self.obstacle_margin,
+            tip_length=vehicle.tip_length if self.tip_length is None else self.tip_length,
+            clearance_tolerance=self.clearance_tolerance,
+            clearance_relative_tolerance=self.clearance_relative_tolerance,
+        )
+
+
+@dataclass(frozen=True)
+class FeasibilityLimits:
+    """Concrete limits and planning model used by the checks (SI units).
+
+    Usually made by :meth:`FeasibilityConfig.resolve` or :meth:`from_vehicle`; the field
+    meanings and defaults are documented on :class:`FeasibilityConfig`.
+    """
+
+    mass: float
+    """Planning mass m̃ = m + X_u̇ [kg]."""
+    damping: float
+    """Planning damping d = X_u [N s/m]."""
+    f_min: float
+    """[N]"""
+    f_max: float
+    """[N]"""
+    omega_max: float
+    """[rad/s]"""
+    min_section_time: float
+    """[s]"""
+    vehicle_radius: float
+    """[m]"""
+    wall_margin: float
+    """[m]"""
+    obstacle_margin: float
+    """[m]"""
+    tip_length: float
+    """[m]"""
+    clearance_tolerance: float
+    """[m]"""
+    clearance_relative_tolerance: float = 0.1
+    """[-]"""
+
+    def __post_init__(self) -> None:
+        require_positive("feasibility.mass", self.mass)
+        require_nonnegative("feasibility.damping", self.damping)
+        require_nonnegative("feasibility.f_min", self.f_min)
+        require_positive("feasibility.f_max", self.f_max)
+        if self.f_max <= self.f_min:
+            raise ConfigError(
+                f"feasibility.f_max ({self.f_max!r} N) must exceed "
+                f"feasibility.f_min ({self.f_min!r} N)"
+            )
+        require_positive("feasibility.omega_max", self.omega_max)
+        require_positive("feasibility.min_section_time", self.min_section_time)
+        require_nonnegative("feasibility.vehicle_radius", self.vehicle_radius)
+        require_nonnegative("feasibility.wall_margin", self.wall_margin)
+        require_nonnegative("feasibility.obstacle_margin", self.obstacle_margin)
+        require_nonnegative("feasibility.tip_length", self.tip_length)
+        require_positive("feasibility.clearance_tolerance", self.clearance_tolerance)
+        require_nonnegative(
+            "feasibility.clearance_relative_tolerance", self.clearance_relative_tolerance
+        )
+
+    @classmethod
+    def from_vehicle(
+        cls, vehicle: VehicleParams, config: FeasibilityConfig | None = None
+    ) -> FeasibilityLimits:
+        """Limits for ``vehicle`` with ``config`` overrides (defaults if None)."""
+        return (config or FeasibilityConfig()).resolve(vehicle)
+
+    @property
+    def wall_distance(self) -> float:
+        """Distance [m] the CoG keeps from walls: vehicle_radius + wall_margin."""
+        return self.vehicle_radius + self.wall_margin
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation shared with companion.planning.collision
+# ---------------------------------------------------------------------------------------------
+
+
+def validate_primitive(primitive: Primitive) -> None:
+    """Raise ValueError unless every coefficient is finite and every duration finite and > 0."""
+    if not isinstance(primitive, Primitive):
+        raise ValueError(f"expected a Primitive, got {type(primitive).__name__}")
+    T = primitive.duration
+    names = ("p0", "v0", "a0", "alpha", "beta", "gamma")
+    arrays = [getattr(primitive, name) for name in names]
+    if T.size == 0:
+        return
+    # fast path: one sum per array; NaN/inf propagate (an overflow only costs the slow path)
+    if T.min() > 0.0 and np.isfinite(sum(float(a.sum()) for a in arrays) + float(T.sum())):
+        return
+    bad_t = ~(np.isfinite(T) & (T > 0.0))
+    if bad_t.any():
+        i = int(np.flatnonzero(bad_t)[0])
+        raise ValueError(
+            f"primitive.duration must be finite and > 0 [s]; candidate {i} has {T[i]!r}"
+        )
+    for name, arr in zip(names, arrays):
+        ok = np.isfinite(arr).all(axis=1)
+        if not ok.all():
+            i = int(np.flatnonzero(~ok)[0])
+            raise ValueError(f"primitive.{name} has non-finite values at candidate {i}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Force polynomials
+# ---------------------------------------------------------------------------------------------
+
+
+def force_coefficients(primitive: Primitive, mass: float, damping: float) -> list[FloatArray]:
+    """Coefficients of F(t) = m̃ a + d v in ascending powers of t [N/sⁱ]: 5 arrays (N, 3).
+
+    From the jerk coefficients: F = m̃ a0 + d v0 + (m̃ γ + d a0) t + (m̃ β + d γ) t²/2
+    + (m̃ α + d β) t³/6 + d α t⁴/24.
+    """
+    p = primitive
+    return [
+        mass * p.a0 + damping * p.v0,
+        mass * p.gamma + damping * p.a0,
+        (0.5 * mass) * p.beta + (0.5 * damping) * p.gamma,
+        (mass / 6.0) * p.alpha + (damping / 6.0) * p.beta,
+        (damping / 24.0) * p.alpha,
+    ]
+
+
+def force(primitive: Primitive, t: ArrayLike, mass: float, damping: float) -> FloatArray:
+    """Required world force F = m̃ a + d v [N] at times t: (N, 3) or (N, K, 3)."""
+    return mass * primitive.acceleration(t) + damping * primitive.velocity(t)
+
+
+def force_rate(primitive: Primitive, t: ArrayLike, mass: float, damping: float) -> FloatArray:
+    """Its derivative Ḟ = m̃ j + d a [N/s] at times t: (N, 3) or (N, K, 3)."""
+    return mass * primitive.jerk(t) + damping * primitive.acceleration(t)
+
+
+def tip_position(
+    primitive: Primitive, t: ArrayLike, mass: float, damping: float, tip_length: float
+) -> FloatArray:
+    """Nose tip p + L_tip x_B with x_B = F/‖F‖ [m, world NED] at times t: (N, 3) or (N, K, 3).
+
+    Raises ValueError where ‖F‖ = 0 (the body axis, hence the tip, is undefined there).
+    """
+    F = force(primitive, t, mass, damping)
+    norm = np.linalg.norm(F, axis=-1, keepdims=True)
+    if np.any(norm == 0.0):
+        idx = np.argwhere(norm[..., 0] == 0.0)[0]
+        raise ValueError(
+            f"required force is zero at candidate {int(idx[0])}: body axis and tip undefined"
+        )
+    return primitive.position(t) + tip_length * F / norm
+
+
+# ---------------------------------------------------------------------------------------------
+# Input check
+# ---------------------------------------------------------------------------------------------
+
+_CHUNK = 1024  # candidates per block in the dense stages (keeps temporaries in cache)
+_DEG = 8  # degree of ‖F‖² and of ω²‖F‖² − ‖Ḟ‖²
+
+
+def input_bernstein(
+    primitive: Primitive, limits: FeasibilityLimits
+) -> tuple[FloatArray, FloatArray]:
+    """‖F‖² [N²] and ω_max²‖F‖² − ‖Ḟ‖² [N²/s²] on [0, T]: (Bernstein coefficients, node values).
+
+    Both are degree-8 polynomials; F and dF/ds are evaluated at the 9 nodes (one matrix
+    product), squared and converted exactly. Both arrays are (2, 9, N). Works in cache-sized
+    chunks of the batch.
+    """
+    T = primitive.duration
+    n = T.shape[0]
+    C = scaled_coefficients(force_coefficients(primitive, limits.mass, limits.damping), T)
+    at_nodes = np.concatenate(
+        [monomial_at_nodes(4, _DEG), monomial_at_nodes(4, _DEG, derivative=1)]
+    )  # (18, 5): F and dF/ds at the nodes
+    to_bernstein = values_to_bernstein(_DEG)
+    w2 = limits.omega_max**2
+    coeffs = np.empty((2, _DEG + 1, n))
+    values = np.empty((2, _DEG + 1, n))
+    by_axis = C.transpose(1, 0, 2)  # (3, 5, N) view
+    for lo in range(0, n, _CHUNK):
+        hi = min(lo + _CHUNK, n)
+        k = hi - lo
+        X = at_nodes @ by_axis[:, :, lo:hi]  # (3, 18, k): F, dF/ds per axis at the nodes
+        S = np.einsum("aik,aik->ik", X, X)  # (18, k): ‖F‖², ‖dF/ds‖² at the nodes
+        P = S[: _DEG + 1]
+        G = S[_DEG + 1 :]
+        G /= -(T[lo:hi] ** 2)
+        G += w2 * P  # ω²‖F‖² − ‖Ḟ‖²
+        V = S.reshape(2, _DEG + 1, k)
+        values[:, :, lo:hi] = V
+        coeffs[:, :, lo:hi] = to_bernstein @ V
+    return coeffs, values
+
+
+# reason arithmetic below relies on these being adjacent
+assert Outcome.INDETERMINABLE_RATES == Outcome.INDETERMINABLE_THRUST + 1
+assert SECTION_OK == 0 and SECTION_UNDECIDED == 2
+
+
+def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
+    fmax2 = limits.f_max**2
+    fmin2 = limits.f_min**2
+    w2 = limits.omega_max**2
+    has_lower = limits.f_min > 0.0  # f_min = 0: no lower limit (rounding must not invent one)
+    at_nodes = bernstein_at_nodes(_DEG)  # (9, 9)
+    nodes = interpolation_nodes(_DEG)  # (9,)
+
+    def classify(
+        B: FloatArray, node_values: FloatArray | None
+    ) -> tuple[CodeArray, CodeArray, FloatArray]:
+        P = B[0]  # (9, M) Bernstein coefficients of ‖F‖²
+        G = B[1]  # (9, M) of ω²‖F‖² − ‖Ḟ‖²
+        p_max = P.max(axis=0)
+        p_min = P.min(axis=0)
+        g_min = G.min(axis=0)
+        # rounding slack [N²] and [N²/s²] from the magnitudes involved (|Ḟ|² ≤ |G| + ω²|F|²)
+        p_abs = np.maximum(p_max, -p_min)  # (M,)
+        p_tol = _REL_TOL * np.maximum(fmax2, p_abs)
+        g_tol = _REL_TOL * (2.0 * w2 * p_abs + np.maximum(G.max(axis=0), -g_min))
+        thrust_ok = p_max <= fmax2 - p_tol
+        if has_lower:
+            thrust_ok &= p_min >= fmin2 + p_tol
+        open_ = ~(thrust_ok & (g_min >= g_tol))
+        verdict = open_.astype(np.int8) * np.int8(SECTION_UNDECIDED)
+        reason = thrust_ok.astype(np.int8) + np.int8(Outcome.INDETERMINABLE_THRUST)
+        wit = np.zeros(P.shape[1])
+        idx = np.flatnonzero(open_)
+        if idx.size == 0:
+            return verdict, reason, wit
+        hi_bad = fmax2 + p_tol[idx]  # (K,)
+        lo_bad = fmin2 - p_tol[idx] if has_lower else np.full(idx.size, -np.inf)
+        # exact values at the 9 nodes (ends included) of the open sections: witnesses
+        if node_values is not None:
+            values = np.take(node_values, idx, axis=-1)
+        else:
+            values = at_nodes @ np.take(B, idx, axis=-1)  # (2, 9, K)
+        Pv, Gv = values[0], values[1]
+        column = nodes[:, None]
+        # lowest precedence first so that the highest applies; the witness is the last
+        # violating node (any violating node will do)
+        for bad, code, node_bad in (
+            (
+                Gv.min(axis=0) < -g_tol[idx],
+                Outcome.INFEASIBLE_RATES,
+                lambda r: np.compress(r, Gv, axis=1) < -g_tol[idx[r]],
+            ),
+            (
+                Pv.min(axis=0) < lo_bad,
+                Outcome.INFEASIBLE_THRUST_LOW,
+                lambda r: np.compress(r, Pv, axis=1) < lo_bad[r],
+            ),
+            (
+                Pv.max(axis=0) > hi_bad,
+                Outcome.INFEASIBLE_THRUST_HIGH,
+                lambda r: np.compress(r, Pv, axis=1) > hi_bad[r],
+            ),
+        ):
+            if bad.any():
+                rows = idx[bad]
+                verdict[rows] = SECTION_VIOLATED
+                reason[rows] = code
+                wit[rows] = (node_bad(bad) * column).max(axis=0)
+        return verdict, reason, wit
+
+    return classify
+
+
+def check_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult:
+    """Thrust and body-rate feasibility of every candidate on [0, T] (see module docstring).
+
+    Returns a :class:`CheckResult` with codes FEASIBLE, INDETERMINABLE_THRUST / _RATES,
+    INFEASIBLE_THRUST_HIGH / _LOW / _RATES and the witness time of each violation.
+    """
+    validate_primitive(primitive)
+    B, values = input_bernstein(primitive, limits)
+    codes, witness = bisect_sections(
+        B, primitive.duration, limits.min_section_time, _input_classifier(limits), values
+    )
+    return CheckResult(outcome=codes, witness_time=witness)

@@ -1,0 +1,232 @@
+"""Candidate end states around the predicted ring (thesis 3.3.2, DESIGN.md §6).
+
+The goal is time dependent: for a horizon T the end state is built from the ring pose
+*predicted* for now + T. For every horizon the sampler combines
+
+* a tip point on a disc inside the ring (ring plane, radius ``inner_radius − hull_radius −
+  catch_margin``): where the nose passes the ring plane;
+* an approach direction ``d`` on a spherical cap of half-angle ``cap_angle`` around the ring
+  normal (through the ring, never into its rim): the body x axis at the end;
+* an end speed ``s`` along ``d`` and an end thrust ``f`` along ``d``.
+
+The vehicle's end position is ``tip − tip_length · d``, its end velocity ``s d`` and its end
+acceleration ``a = (f − d_lin s) / m̃ · d`` (from ``m̃ a = f − d_lin v``), so that the required
+force ``F = m̃ a + d_lin v = f d`` points along ``d`` and the nose really is at the tip point:
+the attitude at the end equals the approach direction. With ``free_end_acceleration`` the end
+acceleration is left free (NaN) instead; the tip is then only approximately at the tip point.
+
+Everything is world NED [m, s, m/s, m/s², N]; arrays are batched with N candidates first.
+The candidate grid is deterministic (low-discrepancy patterns); ``rotation`` turns the disc and
+cap patterns about the normal so that successive control steps see different samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.model.rotations import orthonormal_basis
+from companion.model.vehicle import VehicleParams
+from companion.params import ConfigError, require_nonnegative, require_positive, require_range
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+_GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+
+
+@dataclass(frozen=True)
+class RingGeometry:
+    """Size of the ring to catch [m]."""
+
+    inner_radius: float = 0.2
+    """Radius of the free opening: the tip must pass inside it."""
+    outer_radius: float = 0.25
+    """Outer radius of the rim (for collision checks and plots)."""
+
+    def __post_init__(self) -> None:
+        require_positive("ring.inner_radius", self.inner_radius)
+        require_positive("ring.outer_radius", self.outer_radius)
+        if self.outer_radius < self.inner_radius:
+            raise ConfigError(
+                f"ring.outer_radius ({self.outer_radius}) must be >= ring.inner_radius "
+                f"({self.inner_radius})"
+            )
+
+
+@dataclass(frozen=True)
+class GoalSamplingParams:
+    """The ``[sampling]`` table: how many end states of which kind (defaults: 5,760)."""
+
+    horizon_min: float = 0.4
+    """Shortest horizon T [s]."""
+    horizon_max: float = 4.0
+    """Longest horizon T [s]."""
+    horizon_count: int = 10
+    """Horizons, evenly spaced in [horizon_min, horizon_max]."""
+    disc_count: int = 8
+    """Tip points on the catch disc (Vogel spiral, the first at the centre)."""
+    catch_margin: float = 0.03
+    """Distance kept between the hull and the ring's inner edge [m]."""
+    direction_count: int = 8
+    """Approach directions on the cap (the first along the normal)."""
+    cap_angle: float = math.radians(25.0)
+    """Half-angle of the cap of approach directions around the ring normal [rad]."""
+    end_speeds: tuple[float, ...] = (0.3, 0.6, 0.9)
+    """End speeds along the approach direction [m/s]."""
+    end_thrusts: tuple[float, ...] = (2.0, 4.0, 6.0)
+    """End thrust along the approach direction [N] (ignored with free_end_acceleration)."""
+    free_end_acceleration: bool = False
+    """Leave the end acceleration free instead of fixing it from end_thrusts."""
+    approach_from_vehicle_side: bool = True
+    """Flip the ring normal per horizon so that the vehicle approaches from its own side."""
+
+    def __post_init__(self) -> None:
+        require_positive("sampling.horizon_min", self.horizon_min)
+        require_positive("sampling.horizon_max", self.horizon_max)
+        if self.horizon_max < self.horizon_min:
+            raise ConfigError("sampling.horizon_max must be >= sampling.horizon_min")
+        for name in ("horizon_count", "disc_count", "direction_count"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"sampling.{name} must be >= 1, got {getattr(self, name)}")
+        require_nonnegative("sampling.catch_margin", self.catch_margin)
+        require_range("sampling.cap_angle", self.cap_angle, 0.0, math.pi / 2)
+        if not self.end_speeds:
+            raise ConfigError("sampling.end_speeds must not be empty")
+        require_nonnegative("sampling.end_speeds", self.end_speeds)
+        if not self.end_thrusts:
+            raise ConfigError("sampling.end_thrusts must not be empty")
+        require_positive("sampling.end_thrusts", self.end_thrusts)
+
+    @property
+    def candidate_count(self) -> int:
+        """Number of end states one call of :func:`sample_goals` produces."""
+        thrusts = 1 if self.free_end_acceleration else len(self.end_thrusts)
+        return (
+            self.horizon_count
+            * self.disc_count
+            * self.direction_count
+            * len(self.end_speeds)
+            * thrusts
+        )
+
+    def horizons(self) -> FloatArray:
+        """The sampled horizons (K,) [s]."""
+        return np.linspace(self.horizon_min, self.horizon_max, self.horizon_count)
+
+
+@dataclass(frozen=True)
+class GoalSet:
+    """N candidate end states (world NED) and what they were built from."""
+
+    position: FloatArray  # (N, 3) vehicle CoG at the end [m]
+    velocity: FloatArray  # (N, 3) [m/s]
+    acceleration: FloatArray  # (N, 3) [m/s²], NaN where free
+    duration: FloatArray  # (N,) horizon T [s]
+    tip: FloatArray  # (N, 3) where the nose is meant to pass the ring plane [m]
+    direction: FloatArray  # (N, 3) unit approach direction = body x axis at the end
+    horizon_index: IntArray  # (N,) index into the horizons of the prediction
+
+    def __len__(self) -> int:
+        return int(self.duration.shape[0])
+
+
+def disc_pattern(count: int, rotation: float = 0.0) -> FloatArray:
+    """``count`` points (count, 2) in the unit disc: a Vogel spiral starting at the centre."""
+    k = np.arange(count, dtype=np.float64)
+    radius = np.sqrt(k / max(count - 1, 1)) if count > 1 else np.zeros(1)
+    angle = k * _GOLDEN_ANGLE + rotation
+    return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+
+
+def cap_pattern(count: int, cap_angle: float, rotation: float = 0.0) -> FloatArray:
+    """``count`` unit vectors (count, 3) in local coordinates (z = axis) on a spherical cap.
+
+    Uniform in area on the cap (spiral in cos θ), the first along the axis.
+    """
+    k = np.arange(count, dtype=np.float64)
+    frac = k / max(count - 1, 1) if count > 1 else np.zeros(1)
+    cos_theta = 1.0 - frac * (1.0 - math.cos(cap_angle))
+    sin_theta = np.sqrt(np.clip(1.0 - cos_theta**2, 0.0, None))
+    phi = k * _GOLDEN_ANGLE + rotation
+    return np.stack([sin_theta * np.cos(phi), sin_theta * np.sin(phi), cos_theta], axis=1)
+
+
+def sample_goals(
+    ring_positions: FloatArray,
+    ring_normals: FloatArray,
+    horizons: FloatArray,
+    vehicle_position: FloatArray,
+    params: GoalSamplingParams,
+    ring: RingGeometry,
+    vehicle: VehicleParams,
+    rotation: float = 0.0,
+) -> GoalSet:
+    """End states for every combination of horizon × tip point × direction × speed × thrust.
+
+    ``ring_positions``/``ring_normals`` (K, 3) are the predicted ring centre and unit normal at
+    the K ``horizons`` (K,) [s]; ``vehicle_position`` (3,) is the current CoG (used to choose the
+    approach side). Returns a :class:`GoalSet` of N = K · disc · directions · speeds · thrusts.
+    """
+    centres = np.asarray(ring_positions, dtype=np.float64).reshape(-1, 3)
+    normals = np.asarray(ring_normals, dtype=np.float64).reshape(-1, 3)
+    T = np.asarray(horizons, dtype=np.float64).reshape(-1)
+    if not (centres.shape[0] == normals.shape[0] == T.shape[0]):
+        raise ValueError(
+            f"ring_positions {centres.shape}, ring_normals {normals.shape} and horizons "
+            f"{T.shape} must describe the same K horizons"
+        )
+    for name, arr in (("ring_positions", centres), ("ring_normals", normals), ("horizons", T)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite")
+    if np.any(T <= 0):
+        raise ValueError("horizons must be > 0")
+    normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    if params.approach_from_vehicle_side:
+        to_ring = centres - np.asarray(vehicle_position, dtype=np.float64).reshape(1, 3)
+        flip = np.einsum("ki,ki->k", to_ring, normals) < 0.0
+        normals = np.where(flip[:, None], -normals, normals)
+    e1, e2 = orthonormal_basis(normals)  # (K, 3) each
+
+    disc_radius = max(0.0, ring.inner_radius - vehicle.hull_radius - params.catch_margin)
+    disc = disc_pattern(params.disc_count, rotation) * disc_radius  # (D, 2)
+    cap = cap_pattern(params.direction_count, params.cap_angle, rotation)  # (R, 3)
+    speeds = np.asarray(params.end_speeds, dtype=np.float64)  # (S,)
+    thrusts = (
+        np.full(1, np.nan) if params.free_end_acceleration else np.asarray(params.end_thrusts)
+    )  # (F,)
+
+    # (K, D, 3) tip points and (K, R, 3) directions in world NED
+    tips = (
+        centres[:, None, :]
+        + disc[None, :, 0:1] * e1[:, None, :]
+        + disc[None, :, 1:2] * e2[:, None, :]
+    )
+    dirs = (
+        cap[None, :, 0:1] * e1[:, None, :]
+        + cap[None, :, 1:2] * e2[:, None, :]
+        + cap[None, :, 2:3] * normals[:, None, :]
+    )
+    K, D, R, S, F = T.shape[0], disc.shape[0], cap.shape[0], speeds.shape[0], thrusts.shape[0]
+    shape = (K, D, R, S, F, 3)
+    tip = np.broadcast_to(tips[:, :, None, None, None, :], shape)
+    d = np.broadcast_to(dirs[:, None, :, None, None, :], shape)
+    s = speeds[None, None, None, :, None, None]
+    f = thrusts[None, None, None, None, :, None]
+    position = tip - vehicle.tip_length * d
+    velocity = s * d
+    acceleration = (f - vehicle.planning_damping * s) / vehicle.planning_mass * d
+    horizon_index = np.broadcast_to(np.arange(K)[:, None, None, None, None], shape[:-1])
+    n = K * D * R * S * F
+    return GoalSet(
+        position=np.ascontiguousarray(position.reshape(n, 3)),
+        velocity=np.ascontiguousarray(np.broadcast_to(velocity, shape).reshape(n, 3)),
+        acceleration=np.ascontiguousarray(np.broadcast_to(acceleration, shape).reshape(n, 3)),
+        duration=T[horizon_index.reshape(n)],
+        tip=np.ascontiguousarray(tip.reshape(n, 3)),
+        direction=np.ascontiguousarray(d.reshape(n, 3)),
+        horizon_index=horizon_index.reshape(n).astype(np.intp),
+    )

@@ -1,0 +1,1 @@
+"""The asyncio edges on the vehicle: MAVSDK link, detection input, service loop, run log, config."""

@@ -1,0 +1,94 @@
+"""The companion's configuration: one TOML file, one table per section, validated on load.
+
+Each section is a frozen dataclass declared beside the module it configures (PX4 style:
+parameters live with their module); this module only composes them. Unknown tables or keys,
+wrong types, NaN and out-of-range values raise :class:`~companion.params.ConfigError` naming
+``section.key``. Every key is optional: a missing key keeps the documented default.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion.control.controller import ControllerParams
+from companion.estimation.ring_estimator import RingEstimatorParams
+from companion.mission import MissionParams
+from companion.model.environment import Environment
+from companion.model.vehicle import VehicleParams
+from companion.params import ConfigError, load_toml, section_from_mapping, section_to_mapping
+from companion.planning.feasibility import FeasibilityConfig
+from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry
+from companion.planning.planner import PlannerParams
+from companion.runtime.detections import DetectionInputParams
+from companion.runtime.link import LinkParams
+from companion.runtime.service_params import ServiceParams
+from companion.runtime.toml_writer import dumps
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    """All sections of the companion configuration."""
+
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    """``[vehicle]``: physical parameters (defaults: hippo3)."""
+    environment: Environment = field(default_factory=Environment)
+    """``[environment]``: tank, extra half-space limits, obstacles (world NED)."""
+    ring: RingGeometry = field(default_factory=RingGeometry)
+    """``[ring]``: size of the ring to catch."""
+    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
+    """``[feasibility]``: thrust, body-rate, wall and obstacle limits of the checks."""
+    sampling: GoalSamplingParams = field(default_factory=GoalSamplingParams)
+    """``[sampling]``: candidate end states around the predicted ring."""
+    planner: PlannerParams = field(default_factory=PlannerParams)
+    """``[planner]``: selection among the feasible candidates."""
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    """``[controller]``: trajectory → attitude + thrust setpoints."""
+    ring_estimator: RingEstimatorParams = field(default_factory=RingEstimatorParams)
+    """``[ring_estimator]``: the Kalman filter that predicts the ring."""
+    detections: DetectionInputParams = field(default_factory=DetectionInputParams)
+    """``[detections]``: the UDP detection input."""
+    link: LinkParams = field(default_factory=LinkParams)
+    """``[link]``: the MAVSDK connection to PX4."""
+    mission: MissionParams = field(default_factory=MissionParams)
+    """``[mission]``: control rate, idle thrust, abort conditions."""
+    service: ServiceParams = field(default_factory=ServiceParams)
+    """``[service]``: arming and the run log directory."""
+
+    def __post_init__(self) -> None:
+        limits = self.feasibility.resolve(self.vehicle)  # validates the derived limits too
+        if self.mission.idle_thrust <= limits.f_min:
+            raise ConfigError(
+                f"mission.idle_thrust ({self.mission.idle_thrust} N) must exceed the thrust "
+                f"limit f_min ({limits.f_min:.3g} N): otherwise no plan can start from it"
+            )
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any]) -> CompanionConfig:
+        """Build from a parsed TOML document; raises ConfigError on any bad table or key."""
+        if not isinstance(mapping, Mapping):
+            raise ConfigError(f"config must be a table, got {mapping!r}")
+        return section_from_mapping(cls, mapping, "")
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> CompanionConfig:
+        """Load and validate a TOML configuration file."""
+        try:
+            return cls.from_mapping(load_toml(path))
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from exc
+
+    def to_mapping(self) -> dict[str, Any]:
+        """Plain nested dict of every value (the effective configuration, for logs)."""
+        return section_to_mapping(self)
+
+    def to_toml(self) -> str:
+        """The effective configuration as a TOML document (loads back to an equal config)."""
+        return dumps(self.to_mapping())
+
+
+def load_config(path: str | Path | None) -> CompanionConfig:
+    """The configuration in ``path``, or the defaults when ``path`` is None."""
+    return CompanionConfig() if path is None else CompanionConfig.from_toml(path)

@@ -1,0 +1,336 @@
+"""The MAVSDK link to PX4: vehicle estimate in, offboard attitude + thrust setpoints out.
+
+An asyncio edge around the MAVSDK ≥ 4 native binding (``mavsdk.asyncio``). It
+
+* connects (``udpin://127.0.0.1:14540`` by default) and waits for the autopilot;
+* keeps the latest :class:`VehicleEstimate` from ODOMETRY (position NED, attitude quaternion,
+  body rates) and LOCAL_POSITION_NED (velocity NED), plus armed state and flight mode;
+* arms, starts offboard with a first setpoint (PX4 requires the stream to run before the
+  switch), sends one setpoint per control step, stops offboard (PX4 goes to hold) and disarms.
+
+Conversions happen here and only here: MAVSDK's ``set_attitude`` takes ZYX Euler angles in
+degrees, so the quaternion setpoint is decomposed at the edge (robustly at pitch ±90°: the
+vehicle dives vertically) and MAVSDK recomposes the quaternion it sends in SET_ATTITUDE_TARGET.
+The scalar thrust goes to PX4's ``thrust_body[0]`` (forward) on a submarine.
+
+Link loss: no estimate for ``telemetry_timeout`` seconds, or MAVSDK reporting the system
+disconnected, raises :class:`LinkLost` from :meth:`MavsdkLink.latest_estimate`; PX4's own
+offboard-loss failsafe (COM_OF_LOSS_T, COM_OBL_RC_ACT) then takes the vehicle to safety.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.control.controller import AttitudeThrustCommand
+from companion.model.rotations import quat_from_euler, to_rotation_matrix
+from companion.params import ConfigError, require_positive
+
+FloatArray = NDArray[np.float64]
+log = logging.getLogger(__name__)
+
+
+class LinkError(RuntimeError):
+    """The autopilot refused or did not answer a request (message says which and why)."""
+
+
+class LinkLost(LinkError):
+    """The vehicle estimate went stale or the autopilot disconnected."""
+
+
+@dataclass(frozen=True)
+class LinkParams:
+    """The ``[link]`` table."""
+
+    url: str = "udpin://127.0.0.1:14540"
+    """MAVSDK connection URL of the autopilot's offboard link (loopback by default)."""
+    connect_timeout: float = 10.0
+    """How long to wait for the autopilot to appear [s]."""
+    estimate_timeout: float = 5.0
+    """How long to wait for the first complete vehicle estimate after connecting [s]."""
+    telemetry_timeout: float = 0.5
+    """An estimate older than this [s] means the link is lost."""
+    telemetry_rate: float = 50.0
+    """Rate requested for attitude/position/odometry telemetry [Hz]."""
+
+    def __post_init__(self) -> None:
+        if not self.url or "://" not in self.url:
+            raise ConfigError(
+                f"link.url must be a MAVSDK URL like udpin://127.0.0.1:14540, got {self.url!r}"
+            )
+        if self.url.startswith("udp://"):
+            raise ConfigError(
+                "link.url: 'udp://' is deprecated in MAVSDK; use udpin:// or udpout://"
+            )
+        require_positive("link.connect_timeout", self.connect_timeout)
+        require_positive("link.estimate_timeout", self.estimate_timeout)
+        require_positive("link.telemetry_timeout", self.telemetry_timeout)
+        require_positive("link.telemetry_rate", self.telemetry_rate)
+
+
+@dataclass(frozen=True)
+class VehicleEstimate:
+    """PX4's state estimate as received (world NED, body FRD, SI)."""
+
+    stamp: float
+    """Local monotonic receive time [s]."""
+    position: FloatArray
+    """(3,) [m] NED."""
+    velocity: FloatArray
+    """(3,) [m/s] NED."""
+    quaternion: FloatArray
+    """(4,) w, x, y, z body FRD → world NED."""
+    angular_velocity: FloatArray
+    """(3,) [rad/s] body FRD."""
+
+
+def euler_zyx_from_quaternion(q: FloatArray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) [rad] of a quaternion, ZYX convention, exact also at pitch ±90°.
+
+    Edge use only (MAVSDK's ``set_attitude``). At gimbal lock (|cos pitch| < 1e-9) roll is set
+    to 0 and yaw carries the whole rotation about the vertical, so that recomposing the three
+    angles gives back the same rotation.
+    """
+    R = to_rotation_matrix(np.asarray(q, dtype=np.float64))
+    sin_pitch = float(np.clip(-R[2, 0], -1.0, 1.0))
+    pitch = math.asin(sin_pitch)
+    cos_pitch = math.hypot(R[2, 1], R[2, 2])
+    if cos_pitch > 1e-9:
+        roll = math.atan2(R[2, 1], R[2, 2])
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        pitch = math.atan2(-R[2, 0], cos_pitch)  # better conditioned than asin near ±90°
+    else:
+        roll = 0.0
+        yaw = math.atan2(-R[0, 1], R[1, 1])
+    return roll, pitch, yaw
+
+
+_MAVSDK_LEVELS = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}
+_mavsdk_log = logging.getLogger("mavsdk")
+
+
+def route_mavsdk_logging() -> None:
+    """Send MAVSDK's own log lines to the ``mavsdk`` Python logger instead of stdout."""
+    from mavsdk.logging import log_subscribe
+
+    def forward(level: Any, message: str, file: str | None, line: int) -> bool:
+        _mavsdk_log.log(_MAVSDK_LEVELS.get(int(level), logging.INFO), "%s", message)
+        return True  # suppress MAVSDK's default printing
+
+    log_subscribe(forward)
+
+
+def _vec(*values: float) -> FloatArray:
+    return np.array(values, dtype=np.float64)
+
+
+class MavsdkLink:
+    """One MAVSDK connection to one autopilot. Use ``async with MavsdkLink(params) as link``."""
+
+    def __init__(
+        self, params: LinkParams | None = None, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self.params = params or LinkParams()
+        self._clock = clock
+        self._mavsdk: Any = None
+        self._system: Any = None
+        self._offboard: Any = None
+        self._action: Any = None
+        self._telemetry: Any = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._pose: tuple[float, FloatArray, FloatArray, FloatArray] | None = None
+        self._velocity: tuple[float, FloatArray] | None = None
+        self.armed = False
+        self.flight_mode = "UNKNOWN"
+        self.connected = False
+        self.offboard_started = False
+        self._estimate_event = asyncio.Event()
+
+    # ---- lifecycle ----
+    async def __aenter__(self) -> MavsdkLink:
+        await self.connect()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def connect(self) -> None:
+        """Connect, find the autopilot and start the telemetry subscriptions."""
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        route_mavsdk_logging()
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._mavsdk = Mavsdk(config)
+        try:
+            await self._mavsdk.add_any_connection(self.params.url)
+        except Exception as exc:
+            raise LinkError(f"cannot open {self.params.url}: {exc}") from exc
+        system = await self._mavsdk.first_autopilot(timeout_s=self.params.connect_timeout)
+        if system is None:
+            raise LinkError(
+                f"no autopilot on {self.params.url} within {self.params.connect_timeout} s"
+            )
+        self._system = system
+        self.connected = True
+        self._offboard = OffboardAsync(system)
+        self._action = ActionAsync(system)
+        self._telemetry = TelemetryAsync(system)
+        rate = self.params.telemetry_rate
+        for setter in ("set_rate_odometry", "set_rate_position_velocity_ned"):
+            with contextlib.suppress(Exception):  # an autopilot may refuse rates it streams anyway
+                await getattr(self._telemetry, setter)(rate)
+        self._spawn(self._watch_odometry())
+        self._spawn(self._watch_velocity())
+        self._spawn(self._watch_armed())
+        self._spawn(self._watch_flight_mode())
+        self._spawn(self._watch_connection())
+
+    async def close(self) -> None:
+        """Stop the subscriptions and destroy the MAVSDK instance (idempotent)."""
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._tasks.clear()
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+            self._mavsdk = None
+
+    def _spawn(self, coro: Any) -> None:
+        self._tasks.append(asyncio.get_running_loop().create_task(coro))
+
+    # ---- telemetry ----
+    async def _consume(self, stream: AsyncIterator[Any], handle: Callable[[Any], None]) -> None:
+        async for item in stream:
+            try:
+                handle(item)
+            except (TypeError, ValueError) as exc:  # malformed telemetry: skip, keep listening
+                log.warning("ignoring malformed telemetry %r: %s", item, exc)
+
+    async def _watch_odometry(self) -> None:
+        def handle(odo: Any) -> None:
+            q = _vec(odo.q.w, odo.q.x, odo.q.y, odo.q.z)
+            p = _vec(odo.position_body.x_m, odo.position_body.y_m, odo.position_body.z_m)
+            w = _vec(
+                odo.angular_velocity_body.roll_rad_s,
+                odo.angular_velocity_body.pitch_rad_s,
+                odo.angular_velocity_body.yaw_rad_s,
+            )
+            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(p)) and np.all(np.isfinite(w))):
+                raise ValueError("non-finite odometry")
+            q /= np.linalg.norm(q)
+            self._pose = (self._clock(), p, q, w)
+            self._notify()
+
+        await self._consume(self._telemetry.subscribe_odometry(), handle)
+
+    async def _watch_velocity(self) -> None:
+        def handle(pv: Any) -> None:
+            v = _vec(pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
+            if not np.all(np.isfinite(v)):
+                raise ValueError("non-finite velocity")
+            self._velocity = (self._clock(), v)
+            self._notify()
+
+        await self._consume(self._telemetry.subscribe_position_velocity_ned(), handle)
+
+    async def _watch_armed(self) -> None:
+        async for armed in self._telemetry.subscribe_armed():
+            self.armed = bool(armed)
+
+    async def _watch_flight_mode(self) -> None:
+        async for mode in self._telemetry.subscribe_flight_mode():
+            self.flight_mode = getattr(mode, "name", str(mode))
+
+    async def _watch_connection(self) -> None:
+        async for connected in self._system.is_connected_state():
+            self.connected = bool(connected)
+
+    def _notify(self) -> None:
+        if self._pose is not None and self._velocity is not None:
+            self._estimate_event.set()
+
+    def latest_estimate(self) -> VehicleEstimate:
+        """The newest complete estimate; raises LinkLost when it is stale or disconnected."""
+        if not self.connected:
+            raise LinkLost("autopilot disconnected")
+        if self._pose is None or self._velocity is None:
+            raise LinkLost("no vehicle estimate received yet")
+        stamp, p, q, w = self._pose
+        v_stamp, v = self._velocity
+        age = self._clock() - min(stamp, v_stamp)
+        if age > self.params.telemetry_timeout:
+            raise LinkLost(
+                f"vehicle estimate is {age:.2f} s old (limit {self.params.telemetry_timeout} s)"
+            )
+        return VehicleEstimate(
+            stamp=stamp, position=p, velocity=v, quaternion=q, angular_velocity=w
+        )
+
+    async def wait_for_estimate(self) -> VehicleEstimate:
+        """Wait (up to estimate_timeout) for the first complete estimate."""
+        try:
+            await asyncio.wait_for(self._estimate_event.wait(), self.params.estimate_timeout)
+        except TimeoutError as exc:
+            raise LinkLost(f"no vehicle estimate within {self.params.estimate_timeout} s") from exc
+        return self.latest_estimate()
+
+    # ---- commands ----
+    async def arm(self) -> None:
+        """Arm the vehicle; LinkError with PX4's reason if refused."""
+        await self._call(self._action.arm(), "arm")
+
+    async def disarm(self) -> None:
+        """Disarm the vehicle."""
+        await self._call(self._action.disarm(), "disarm")
+
+    async def start_offboard(self, first: AttitudeThrustCommand) -> None:
+        """Set the first setpoint, then switch PX4 to offboard."""
+        await self.send(first)
+        await self._call(self._offboard.start(), "offboard start")
+        self.offboard_started = True
+
+    async def send(self, command: AttitudeThrustCommand) -> None:
+        """Send one attitude + thrust setpoint (MAVSDK repeats the last one at 20 Hz)."""
+        from mavsdk.asyncio.plugins.offboard import Attitude
+
+        thrust = float(np.clip(command.thrust_command, 0.0, 1.0))
+        if not math.isfinite(thrust) or not np.all(np.isfinite(command.quaternion)):
+            raise ValueError(f"refusing to send a non-finite setpoint: {command}")
+        roll, pitch, yaw = euler_zyx_from_quaternion(command.quaternion)
+        attitude = Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), thrust)
+        await self._call(self._offboard.set_attitude(attitude), "set_attitude")
+
+    async def stop_offboard(self) -> None:
+        """Leave offboard (PX4 holds); safe to call when offboard never started."""
+        if not self.offboard_started:
+            return
+        await self._call(self._offboard.stop(), "offboard stop")
+        self.offboard_started = False
+
+    async def _call(self, awaitable: Any, what: str) -> Any:
+        try:
+            return await awaitable
+        except Exception as exc:  # MAVSDK raises ActionError/OffboardError carrying a result
+            result = getattr(getattr(exc, "result", None), "name", None)
+            raise LinkError(f"{what} failed: {result or exc}") from exc
+
+
+def command_quaternion_after_mavsdk(command: AttitudeThrustCommand) -> FloatArray:
+    """The quaternion MAVSDK will put on the wire for ``command`` (round trip through Euler)."""
+    roll, pitch, yaw = euler_zyx_from_quaternion(command.quaternion)
+    return quat_from_euler(roll, pitch, yaw)

@@ -1,0 +1,216 @@
+"""``hippo bench planner``: generation + thrust + body-rate + wall (+ obstacle) checks per second.
+
+``candidates_per_second`` runs every check on every candidate of the batch;
+``cascade_candidates_per_second`` checks walls only for candidates not already rejected by the
+input check (the order a planner uses; same verdicts). ``obstacle_ns`` is per obstacle and
+candidate, on the same batch.
+
+The batch is a realistic candidate distribution (:func:`realistic_candidates`): hippo3 in the
+2 × 4 × 1.5 m tank, moving at up to 1 m/s with a thrust consistent with its start
+acceleration, end states that put the nose through a ring (tip on a small disc in the ring,
+approach within 20° of the ring normal at 0.2–1 m/s, af = 0 so the thrust at the ring points
+along the approach), horizons 0.5–5 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import numpy as np
+
+from companion.model.environment import CylinderObstacle, Environment, SphereObstacle, Tank
+from companion.model.vehicle import HIPPO3, VehicleParams
+from companion.planning.collision import check_obstacles, check_walls, wall_planes
+from companion.planning.feasibility import (
+    FeasibilityLimits,
+    check_inputs,
+    combine,
+    count_by_reason,
+    is_feasible,
+    is_indeterminable,
+    is_infeasible,
+)
+from companion.planning.primitive import FloatArray, generate
+from companion.runtime.blas_threads import limit_blas_threads
+from companion.tools.bench.timing import best_time, machine_info
+
+
+def _cone(rng: np.random.Generator, axis: FloatArray, half_angle: float) -> FloatArray:
+    """Unit vectors uniform in cones of ``half_angle`` [rad] about ``axis``: (N, 3)."""
+    n = axis.shape[0]
+    c = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    helper = np.where(np.abs(c[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(c, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    w = np.cross(c, u)
+    cos_a = np.asarray(rng.uniform(np.cos(half_angle), 1.0, size=n))[:, None]
+    phi = np.asarray(rng.uniform(0.0, 2.0 * np.pi, size=n))[:, None]
+    sin_a = np.sqrt(1.0 - cos_a**2)
+    return cos_a * c + sin_a * (np.cos(phi) * u + np.sin(phi) * w)
+
+
+def realistic_candidates(
+    rng: np.random.Generator,
+    n: int,
+    limits: FeasibilityLimits,
+    tank: Tank | None = None,
+) -> dict[str, FloatArray]:
+    """Keyword arguments for :func:`companion.planning.primitive.generate`: n realistic candidates.
+
+    Start: CoG uniform in the tank shrunk by the wall distance + 5 cm, velocity of 0–1 m/s in
+    a random direction, thrust 1–10 N within 30° of the velocity (a0 = (F0 − d v0)/m̃). Goal:
+    a ring centre 0.5 m inside the tank (0.5 m below the surface and above the floor), ring
+    normal within ±30° of horizontal; tip on a 5 cm disc, approach within 20° of the normal
+    at 0.2–1 m/s, af = 0, pf = tip − L_tip·x_B. Horizon 0.5–5 s. NED, SI units.
+    """
+    tank = tank or Tank()
+    lo = np.asarray(tank.lower)
+    hi = np.asarray(tank.upper)
+    m, d = limits.mass, limits.damping
+    inset = limits.wall_distance + 0.05
+    p0 = rng.uniform(lo + inset, hi - inset, size=(n, 3))
+    v0 = rng.uniform(0.0, 1.0, size=(n, 1)) * _cone(rng, rng.normal(size=(n, 3)), np.pi)
+    heading = np.where(np.linalg.norm(v0, axis=1, keepdims=True) > 1e-6, v0, [[1.0, 0.0, 0.0]])
+    F0 = rng.uniform(1.0, 10.0, size=(n, 1)) * _cone(rng, heading, np.radians(30.0))
+    a0 = (F0 - d * v0) / m
+    ring = rng.uniform(lo + 0.5, hi - 0.5, size=(n, 3))
+    elevation = rng.uniform(-np.pi / 6, np.pi / 6, size=n)
+    azimuth = rng.uniform(0.0, 2.0 * np.pi, size=n)
+    normal = np.stack(
+        [
+            np.cos(elevation) * np.cos(azimuth),
+            np.cos(elevation) * np.sin(azimuth),
+            np.sin(elevation),
+        ],
+        axis=1,
+    )
+    x_end = _cone(rng, normal, np.radians(20.0))
+    disc = _cone(rng, normal, np.pi / 2)  # directions ⟂ normal (half angle 90°: on the rim)
+    disc -= np.sum(disc * normal, axis=1, keepdims=True) * normal
+    disc *= rng.uniform(0.0, 0.05, size=(n, 1)) / np.maximum(
+        np.linalg.norm(disc, axis=1, keepdims=True), 1e-12
+    )
+    tip = ring + disc
+    return {
+        "p0": p0,
+        "v0": v0,
+        "a0": a0,
+        "pf": tip - limits.tip_length * x_end,
+        "vf": rng.uniform(0.2, 1.0, size=(n, 1)) * x_end,
+        "af": np.zeros((n, 3)),
+        "T": rng.uniform(0.5, 5.0, size=n),
+    }
+
+
+def benchmark_obstacles(rng: np.random.Generator, count: int) -> Environment:
+    """``count`` moving obstacles in the default tank, alternating spheres and cylinders."""
+    spheres = []
+    cylinders = []
+    for i in range(count):
+        velocity = tuple(float(x) for x in rng.uniform(-0.2, 0.2, size=3))
+        if i % 2 == 0:
+            c = rng.uniform([0.4, 0.4, 0.4], [1.6, 3.6, 1.1])
+            spheres.append(
+                SphereObstacle(
+                    center=(float(c[0]), float(c[1]), float(c[2])),
+                    radius=0.1,
+                    velocity=(velocity[0], velocity[1], velocity[2]),
+                )
+            )
+        else:
+            c = rng.uniform([0.4, 0.4], [1.6, 3.6])
+            cylinders.append(
+                CylinderObstacle(
+                    center=(float(c[0]), float(c[1])),
+                    radius=0.05,
+                    z_range=(0.5, 1.5),
+                    velocity=(velocity[0], velocity[1], 0.0),
+                )
+            )
+    return Environment(spheres=tuple(spheres), cylinders=tuple(cylinders))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--n", type=int, default=10_000, help="batch size (default 10000)")
+    parser.add_argument(
+        "--obstacles", type=int, default=2, help="moving obstacles for obstacle_ns (default 2)"
+    )
+    parser.add_argument("--repeats", type=int, default=20, help="timed repetitions")
+    parser.add_argument("--seed", type=int, default=1)
+
+
+def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, Any]:
+    """Time each stage on one realistic batch of ``args.n`` and the full pipeline."""
+    n = args.n
+    if n < 1:
+        raise ValueError("--n must be >= 1")
+    if args.obstacles < 0:
+        raise ValueError("--obstacles must be >= 0")
+    if args.repeats < 1:
+        raise ValueError("--repeats must be >= 1")
+    blas_threads = limit_blas_threads(1)
+    rng = np.random.default_rng(args.seed)
+    limits = FeasibilityLimits.from_vehicle(vehicle)
+    batch = realistic_candidates(rng, n, limits)
+    env = benchmark_obstacles(rng, args.obstacles)
+    normals, offsets = wall_planes(env, limits.wall_distance)
+    primitive = generate(**batch)
+
+    def pipeline() -> np.ndarray:
+        prim = generate(**batch)
+        inputs = check_inputs(prim, limits)
+        walls = check_walls(prim, normals, offsets, limits.min_section_time)
+        return combine(inputs.outcome, walls.outcome)
+
+    def cascade() -> np.ndarray:
+        # what a planner does: walls only for candidates that survive the input check
+        prim = generate(**batch)
+        codes = check_inputs(prim, limits).outcome
+        alive = np.flatnonzero(~is_infeasible(codes))
+        walls = check_walls(prim.take(alive), normals, offsets, limits.min_section_time)
+        codes[alive] = np.maximum(codes[alive], walls.outcome)
+        return codes
+
+    t_generate = best_time(lambda: generate(**batch), args.repeats)
+    t_inputs = best_time(lambda: check_inputs(primitive, limits), args.repeats)
+    t_walls = best_time(
+        lambda: check_walls(primitive, normals, offsets, limits.min_section_time), args.repeats
+    )
+    t_pipeline = best_time(pipeline, args.repeats)
+    t_cascade = best_time(cascade, args.repeats)
+    codes = pipeline()
+    if not np.array_equal(is_feasible(codes), is_feasible(cascade())):
+        raise RuntimeError("cascade and full pipeline disagree")  # pragma: no cover
+    figures: dict[str, Any] = {
+        "benchmark": "planner",
+        "batch": n,
+        "candidates_per_second": n / t_pipeline,
+        "pipeline_ns": t_pipeline / n * 1e9,
+        "cascade_candidates_per_second": n / t_cascade,
+        "generate_ns": t_generate / n * 1e9,
+        "input_ns": t_inputs / n * 1e9,
+        "walls_ns": t_walls / n * 1e9,
+        "obstacles": args.obstacles,
+    }
+    if args.obstacles:
+        t0 = time.perf_counter()
+        obstacles = check_obstacles(primitive, env.spheres, env.cylinders, limits)
+        t_obstacles = min(
+            time.perf_counter() - t0,
+            best_time(
+                lambda: check_obstacles(primitive, env.spheres, env.cylinders, limits),
+                max(1, args.repeats // 4),
+            ),
+        )
+        figures["obstacle_ns"] = t_obstacles / (n * args.obstacles) * 1e9
+        codes = combine(codes, obstacles.outcome)
+    else:
+        figures["obstacle_ns"] = None
+    figures["indeterminable_fraction"] = float(np.mean(is_indeterminable(codes)))
+    figures["feasible_fraction"] = float(np.mean(codes == 0))
+    figures["counts"] = count_by_reason(codes)
+    figures["blas_threads"] = blas_threads
+    figures.update(machine_info())
+    return figures

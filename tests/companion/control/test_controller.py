@@ -1,0 +1,141 @@
+"""Trajectory → attitude + thrust setpoints (companion.control.controller)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.control.controller import (
+    ControllerParams,
+    TrajectoryController,
+    attitude_for_thrust_direction,
+    start_acceleration,
+)
+from companion.model.rotations import from_axis_angle, multiply, to_rotation_matrix
+from companion.model.thruster_model import ThrustCurve
+from companion.model.vehicle import HIPPO3
+from companion.planning.feasibility import force as required_force
+from companion.planning.primitive import generate
+
+unit = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False)
+
+
+def random_attitude(rng):
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+@settings(max_examples=200, deadline=None)
+@given(dx=unit, dy=unit, dz=unit, seed=st.integers(0, 2**31))
+def test_body_x_along_force_with_roll_nearest_the_current_one(dx, dy, dz, seed):
+    direction = np.array([dx, dy, dz])
+    if np.linalg.norm(direction) < 1e-3:
+        direction = np.array([0.0, 0.0, 1.0])  # straight down: a vertical dive
+    rng = np.random.default_rng(seed)
+    current = random_attitude(rng)
+    q = attitude_for_thrust_direction(direction, current)
+    R = to_rotation_matrix(q)
+    np.testing.assert_allclose(np.linalg.norm(q), 1.0)
+    np.testing.assert_allclose(R[:, 0], direction / np.linalg.norm(direction), atol=1e-9)
+    # among all rolls about the new x axis, the chosen y axis is closest to the current y axis
+    y_now = to_rotation_matrix(current)[:, 1]
+    best = R[:, 1] @ y_now
+    for angle in np.linspace(-np.pi, np.pi, 73):
+        rolled = to_rotation_matrix(multiply(q, from_axis_angle([1.0, 0, 0], angle)))
+        assert rolled[:, 1] @ y_now <= best + 1e-9
+    assert np.dot(q, current) >= 0.0
+
+
+def test_vertical_dive_from_level_keeps_the_heading_axis():
+    level = np.array([1.0, 0, 0, 0])  # body = world: nose north
+    q = attitude_for_thrust_direction(np.array([0.0, 0.0, 1.0]), level)  # nose straight down
+    R = to_rotation_matrix(q)
+    np.testing.assert_allclose(R[:, 0], [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(R[:, 1], [0, 1, 0], atol=1e-12)  # y stays east: pure pitch
+    # the degenerate case: new x along the current y axis
+    q2 = attitude_for_thrust_direction(np.array([0.0, 1.0, 0.0]), level)
+    np.testing.assert_allclose(to_rotation_matrix(q2)[:, 0], [0, 1, 0], atol=1e-12)
+
+
+def straight_line(v_end=0.5, T=2.0):
+    return generate(
+        np.array([0.5, 0.5, 0.7]),
+        np.zeros(3),
+        np.zeros(3),
+        np.array([[1.5, 2.5, 1.0]]),
+        np.array([[0.0, v_end, 0.0]]),
+        np.array([[0.0, 0.0, 0.0]]),
+        np.array([T]),
+    )
+
+
+def test_command_thrust_inverts_the_thrust_curve():
+    ctl = TrajectoryController(HIPPO3, ControllerParams(lookahead=0.3))
+    prim = straight_line()
+    cmd = ctl.command(prim, np.array([1.0, 0, 0, 0]))
+    force = required_force(prim, np.array([0.3]), HIPPO3.planning_mass, HIPPO3.planning_damping)[0]
+    assert cmd.thrust == pytest.approx(np.linalg.norm(force), rel=1e-9)
+    np.testing.assert_allclose(
+        to_rotation_matrix(cmd.quaternion)[:, 0], force / np.linalg.norm(force)
+    )
+    curve = ThrustCurve.from_vehicle(HIPPO3)
+    assert 4 * float(curve.thrust_from_command(cmd.thrust_command)) == pytest.approx(cmd.thrust)
+    assert 0.0 < cmd.thrust_command < 1.0 and not cmd.saturated
+
+
+def test_saturation_and_neutral():
+    ctl = TrajectoryController(HIPPO3)
+    violent = generate(
+        np.zeros(3),
+        np.zeros(3),
+        np.zeros(3),
+        np.array([[3.0, 0, 0]]),
+        np.zeros((1, 3)),
+        np.zeros((1, 3)),
+        np.array([0.3]),
+    )
+    cmd = ctl.command(violent, np.array([1.0, 0, 0, 0]))
+    assert cmd.saturated and cmd.thrust_command == pytest.approx(1.0)
+    assert cmd.thrust == pytest.approx(HIPPO3.max_total_thrust)
+    q = random_attitude(np.random.default_rng(3))
+    neutral = ctl.neutral(q)
+    assert neutral.thrust == 0.0 and neutral.thrust_command == 0.0
+    np.testing.assert_array_equal(neutral.quaternion, q)
+    with pytest.raises(ValueError, match="exactly one primitive"):
+        ctl.command(violent.take([0, 0]), q)
+
+
+def test_body_rate_feedforward_matches_the_attitude_derivative():
+    rng = np.random.default_rng(11)
+    prim = generate(
+        np.array([0.5, 0.5, 0.5]),
+        np.array([0.1, 0.2, 0.0]),
+        np.array([0.1, 0, 0]),
+        np.array([[1.5, 2.5, 1.2]]),
+        np.array([[0.0, 0.4, 0.3]]),
+        np.zeros((1, 3)),
+        np.array([2.5]),
+    )
+    q = random_attitude(rng)
+    h = 1e-5
+    for t in (0.1, 0.7, 1.5):
+        c0 = TrajectoryController(HIPPO3, ControllerParams(lookahead=t)).command(prim, q)
+        c1 = TrajectoryController(HIPPO3, ControllerParams(lookahead=t + h)).command(
+            prim, c0.quaternion
+        )
+        R0, R1 = to_rotation_matrix(c0.quaternion), to_rotation_matrix(c1.quaternion)
+        skew = R0.T @ (R1 - R0) / h  # ≈ [ω]× in body coordinates
+        omega = np.array([skew[2, 1], skew[0, 2], skew[1, 0]])
+        np.testing.assert_allclose(c0.body_rates, omega, atol=1e-4 * max(1.0, np.abs(omega).max()))
+        assert abs(c0.body_rates[0]) < 1e-12  # no roll rate is ever commanded
+        q = c0.quaternion
+
+
+def test_start_acceleration_is_consistent_with_the_applied_thrust():
+    q = from_axis_angle([0.0, 1.0, 0.0], 0.4)
+    v = np.array([0.2, -0.1, 0.05])
+    a0 = start_acceleration(v, q, 3.0, HIPPO3)
+    force = HIPPO3.planning_mass * a0 + HIPPO3.planning_damping * v
+    np.testing.assert_allclose(force, 3.0 * to_rotation_matrix(q)[:, 0])

@@ -1,0 +1,108 @@
+"""Goal sampling around the predicted ring."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.model.vehicle import HIPPO3
+from companion.params import ConfigError
+from companion.planning.goal_sampler import (
+    GoalSamplingParams,
+    RingGeometry,
+    cap_pattern,
+    disc_pattern,
+    sample_goals,
+)
+
+
+def ring_track(K=8, normal=(0.0, 1.0, 0.0)):
+    params = GoalSamplingParams(horizon_count=K)
+    T = params.horizons()
+    centres = np.array([1.0, 3.0, 0.7]) + np.outer(T, [0.1, 0.0, 0.02])
+    normals = np.tile(np.asarray(normal, dtype=float), (K, 1))
+    return params, T, centres, normals
+
+
+def test_every_candidate_puts_the_nose_inside_the_ring_moving_through_it():
+    params, T, centres, normals = ring_track()
+    ring = RingGeometry(inner_radius=0.15)
+    goals = sample_goals(centres, normals, T, np.array([1.0, 0.5, 0.7]), params, ring, HIPPO3)
+    assert len(goals) == params.candidate_count == 8 * 8 * 8 * 3 * 3
+    c = centres[goals.horizon_index]
+    n = normals[goals.horizon_index]
+    np.testing.assert_allclose(goals.duration, T[goals.horizon_index])
+    # tip in the ring plane, within inner radius − hull − margin of the centre
+    offset = goals.tip - c
+    np.testing.assert_allclose(np.einsum("ij,ij->i", offset, n), 0.0, atol=1e-12)
+    limit = ring.inner_radius - HIPPO3.hull_radius - params.catch_margin
+    assert np.all(np.linalg.norm(offset, axis=1) <= limit + 1e-12)
+    # directions: unit, within the cap around the normal
+    np.testing.assert_allclose(np.linalg.norm(goals.direction, axis=1), 1.0)
+    cos_angle = np.einsum("ij,ij->i", goals.direction, n)
+    assert np.all(cos_angle >= math.cos(params.cap_angle) - 1e-12)
+    # vehicle CoG behind the tip along the body axis
+    np.testing.assert_allclose(goals.position, goals.tip - HIPPO3.tip_length * goals.direction)
+    # required force F = m̃ a + d v is along the approach direction with the sampled thrust
+    force = HIPPO3.planning_mass * goals.acceleration + HIPPO3.planning_damping * goals.velocity
+    magnitude = np.linalg.norm(force, axis=1)
+    np.testing.assert_allclose(force, magnitude[:, None] * goals.direction, atol=1e-12)
+    assert set(np.round(magnitude, 9)) == set(params.end_thrusts)
+    speeds = np.einsum("ij,ij->i", goals.velocity, goals.direction)
+    assert set(np.round(speeds, 9)) == set(params.end_speeds)
+
+
+def test_the_approach_side_follows_the_vehicle():
+    params, T, centres, normals = ring_track(normal=(0.0, 1.0, 0.0))
+    ring = RingGeometry()
+    # vehicle at larger y than the ring: it must approach along −y
+    goals = sample_goals(centres, normals, T, np.array([1.0, 3.9, 0.7]), params, ring, HIPPO3)
+    assert np.all(goals.direction[:, 1] < 0)
+    fixed = GoalSamplingParams(horizon_count=8, approach_from_vehicle_side=False)
+    goals = sample_goals(centres, normals, T, np.array([1.0, 3.9, 0.7]), fixed, ring, HIPPO3)
+    assert np.all(goals.direction[:, 1] > 0)
+
+
+def test_free_end_acceleration_leaves_it_nan():
+    params = GoalSamplingParams(horizon_count=3, free_end_acceleration=True)
+    T = params.horizons()
+    goals = sample_goals(
+        np.tile([1.0, 2.0, 0.7], (3, 1)),
+        np.tile([1.0, 0, 0], (3, 1)),
+        T,
+        np.zeros(3),
+        params,
+        RingGeometry(),
+        HIPPO3,
+    )
+    assert len(goals) == params.candidate_count == 3 * 8 * 8 * 3
+    assert np.all(np.isnan(goals.acceleration))
+
+
+def test_patterns():
+    disc = disc_pattern(50, rotation=0.3)
+    assert disc.shape == (50, 2) and np.all(np.linalg.norm(disc, axis=1) <= 1 + 1e-12)
+    np.testing.assert_array_equal(disc[0], [0.0, 0.0])
+    cap = cap_pattern(30, math.radians(20))
+    np.testing.assert_allclose(np.linalg.norm(cap, axis=1), 1.0)
+    np.testing.assert_allclose(cap[0], [0, 0, 1])
+    assert np.all(cap[:, 2] >= math.cos(math.radians(20)) - 1e-12)
+    assert disc_pattern(1).shape == (1, 2) and cap_pattern(1, 0.1).shape == (1, 3)
+
+
+def test_inputs_are_validated():
+    params, T, centres, normals = ring_track()
+    with pytest.raises(ValueError, match="same K horizons"):
+        sample_goals(centres[:3], normals, T, np.zeros(3), params, RingGeometry(), HIPPO3)
+    bad = centres.copy()
+    bad[2, 0] = np.nan
+    with pytest.raises(ValueError, match="ring_positions must be finite"):
+        sample_goals(bad, normals, T, np.zeros(3), params, RingGeometry(), HIPPO3)
+    with pytest.raises(ConfigError, match=r"sampling\.horizon_max"):
+        GoalSamplingParams(horizon_min=3.0, horizon_max=1.0)
+    with pytest.raises(ConfigError, match=r"sampling\.cap_angle"):
+        GoalSamplingParams(cap_angle=2.0)
+    with pytest.raises(ConfigError, match=r"ring\.outer_radius"):
+        RingGeometry(inner_radius=0.2, outer_radius=0.1)

@@ -1,0 +1,111 @@
+"""The tree is the architecture: layers import downward only, no circles, no simulator.
+
+Layers of ``companion`` in the order of one control step (docs/design.md §1):
+``params`` ← ``model`` ← ``estimation`` | ``planning`` ← ``control`` ← ``mission`` ← ``runtime``
+← ``tools``. ``estimation`` and ``planning`` are siblings and do not import each other.
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ("companion", "sitl")
+
+LAYER = {
+    "params": 0,
+    "model": 1,
+    "estimation": 2,
+    "planning": 2,
+    "control": 3,
+    "mission": 4,
+    "runtime": 5,
+    "tools": 6,
+}
+
+
+def _modules(package: str) -> list[str]:
+    names = []
+    for path in sorted((ROOT / package).rglob("*.py")):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        names.append(".".join(parts))
+    return names
+
+
+def _layer_of(module: str) -> str | None:
+    """The layer name of a companion module (None for the package root and ``__main__``)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in LAYER else None
+
+
+def _imports(module: str) -> list[tuple[str, bool]]:
+    """(imported module, at module level?) for every import statement of ``module``."""
+    path = ROOT / Path(*module.split("."))
+    path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    top_level = {id(node) for node in tree.body}
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(alias.name, id(node) in top_level) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [f"{node.module}.{alias.name}" for alias in node.names]
+            found += [(name, id(node) in top_level) for name in [node.module, *names]]
+    return found
+
+
+_FRESH_IMPORTS = """
+import importlib, sys, traceback
+failed = []
+for name in sys.argv[1:]:
+    for loaded in [m for m in sys.modules if m.split(".")[0] in ("companion", "sitl")]:
+        del sys.modules[loaded]
+    try:
+        importlib.import_module(name)
+    except Exception:
+        failed.append(name + ": " + traceback.format_exc(limit=-1).strip())
+print("\\n".join(failed))
+sys.exit(1 if failed else 0)
+"""
+
+
+def test_every_module_imports_on_its_own():
+    """Each module imported first, with no project module loaded: no circle hides behind order.
+
+    Third-party packages stay loaded between modules (that is what keeps it to one interpreter);
+    every project module is forgotten before each import.
+    """
+    modules = [m for m in _modules("companion") + _modules("sitl") if not m.endswith("__main__")]
+    done = subprocess.run(
+        [sys.executable, "-c", _FRESH_IMPORTS, *modules],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert len(modules) > 60
+
+
+@pytest.mark.parametrize("module", _modules("companion"))
+def test_companion_layers_import_downward_only(module):
+    own = _layer_of(module)
+    for imported, top_level in _imports(module):
+        if imported == "sitl" or imported.startswith("sitl."):
+            # only the laptop commands load the simulator, on demand inside a function
+            assert own == "tools" and not top_level, f"{module} imports {imported}"
+            continue
+        target = _layer_of(imported)
+        if not imported.startswith("companion.") or target is None or own is None:
+            continue
+        if target == own:
+            continue
+        assert LAYER[target] < LAYER[own], f"{module} ({own}) imports {imported} ({target})"

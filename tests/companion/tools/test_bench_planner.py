@@ -1,0 +1,73 @@
+"""The planner benchmark runs, prints the documented fields and measures real work."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from companion.model.vehicle import HIPPO3
+from companion.planning.feasibility import FeasibilityLimits
+from companion.planning.primitive import generate
+from companion.tools.bench.planner import add_arguments, realistic_candidates, run
+from companion.tools.cli import main
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_figures_have_the_documented_fields():
+    figures = run(_args("--n", "300", "--repeats", "1", "--obstacles", "2"))
+    for key in (
+        "candidates_per_second",
+        "cascade_candidates_per_second",
+        "generate_ns",
+        "input_ns",
+        "walls_ns",
+        "obstacle_ns",
+        "indeterminable_fraction",
+        "batch",
+    ):
+        assert key in figures, key
+    assert figures["batch"] == 300
+    assert figures["candidates_per_second"] > 0 and figures["obstacle_ns"] > 0
+    assert 0.0 <= figures["indeterminable_fraction"] < 0.05
+    assert sum(figures["counts"].values()) == 300
+
+
+def test_cli_json_output(capsys):
+    assert (
+        main(["bench", "planner", "--n", "200", "--repeats", "1", "--obstacles", "0", "--json"])
+        == 0
+    )
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["benchmark"] == "planner" and figures["obstacle_ns"] is None
+
+
+def test_bad_arguments_are_clear_errors(capsys):
+    assert main(["bench", "planner", "--n", "0"]) == 2
+    assert "--n must be >= 1" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="--obstacles"):
+        run(_args("--obstacles", "-1"))
+
+
+def test_realistic_candidates_start_inside_and_end_at_the_ring():
+    lim = FeasibilityLimits.from_vehicle(HIPPO3)
+    batch = realistic_candidates(np.random.default_rng(0), 500, lim)
+    p0 = batch["p0"]
+    assert np.all(p0 >= lim.wall_distance) and np.all(
+        p0 <= np.array([2, 4, 1.5]) - lim.wall_distance
+    )
+    assert np.all((batch["T"] >= 0.5) & (batch["T"] <= 5.0))
+    assert np.all(np.linalg.norm(batch["v0"], axis=1) <= 1.0)
+    speed = np.linalg.norm(batch["vf"], axis=1)
+    assert np.all((speed >= 0.2) & (speed <= 1.0))
+    prim = generate(**batch)
+    # the nose (CoG + L_tip along the end velocity, where F = d·vf) sits in the ring region
+    tip = prim.end_state()[0] + lim.tip_length * batch["vf"] / speed[:, None]
+    assert np.all((tip >= 0.45) & (tip <= np.array([2, 4, 1.5]) - 0.45))
