@@ -5,7 +5,7 @@ returns the setpoint to send plus a log record. Phases:
 
 * ``WAITING`` — no confirmed ring track: neutral setpoint (no thrust, hold attitude).
 * ``TRACKING`` — re-plan every step from the measured state (implicit feedback, thesis 3.6).
-  The start acceleration is the one the applied thrust gives (DESIGN.md §7). Once a plan is
+  The start acceleration is the one the applied thrust gives (docs/design.md §7). Once a plan is
   chosen its arrival time is a deadline later steps may only bring forward. When a step finds
   no feasible candidate, the remainder of the last feasible plan is followed; without one the
   vehicle holds its attitude with ``idle_thrust`` (which also gives the next plan a

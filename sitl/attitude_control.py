@@ -1,6 +1,6 @@
 """PX4's UUV attitude controller (``uuv_att_control``) as a small pure function.
 
-Law (DESIGN.md §8; PX4 ``control_attitude_geo``), with R the current and R_d the desired
+Law (docs/design.md §8; PX4 ``control_attitude_geo``), with R the current and R_d the desired
 attitude (body FRD → world NED):
 
     e_R = ½ vee(R_dᵀ R − Rᵀ R_d),   vee(E) = (E₃₂, E₁₃, E₂₁)

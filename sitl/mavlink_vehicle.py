@@ -1,6 +1,6 @@
 """A PX4-faithful MAVLink 2 endpoint in front of the simulated vehicle (the SITL stand-in).
 
-MAVSDK (or any MAVLink client) talks to this exactly as to a PX4 HippoCampus (DESIGN.md §8):
+MAVSDK (or any MAVLink client) talks to this exactly as to a PX4 HippoCampus (docs/design.md §8):
 
 - HEARTBEAT (type SUBMARINE, autopilot PX4, PX4 custom modes), SYS_STATUS, SYSTEM_TIME and
   EXTENDED_SYS_STATE at 1 Hz (HEARTBEAT also at once on every arming/mode change);

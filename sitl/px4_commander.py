@@ -3,7 +3,7 @@
 Pure state machine, no I/O: the MAVLink endpoint (:mod:`sitl.mavlink_vehicle`) feeds it
 decoded commands and setpoints together with the *vehicle* time (simulation seconds) and turns
 the :class:`~sitl.px4_commander.MavResult` it returns into COMMAND_ACKs. What it reproduces
-(DESIGN.md §8):
+(docs/design.md §8):
 
 - PX4 custom modes ``custom_mode = main_mode << 16 | sub_mode << 24`` and the HEARTBEAT
   ``base_mode`` / ``system_status`` fields derived from arming state and mode.

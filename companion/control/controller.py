@@ -1,4 +1,4 @@
-"""From the chosen trajectory to an attitude + thrust setpoint (thesis 3.6, DESIGN.md §7).
+"""From the chosen trajectory to an attitude + thrust setpoint (thesis 3.6, docs/design.md §7).
 
 The planning model is ``m̃ a = f − d v`` per world axis with the thrust along body x only, so a
 trajectory point (v, a) needs the world force ``F = m̃ a + d v``: the body x axis must point
@@ -88,7 +88,7 @@ def attitude_for_thrust_direction(direction: FloatArray, current: FloatArray) ->
 def start_acceleration(
     velocity: FloatArray, quaternion: FloatArray, applied_thrust: float, vehicle: VehicleParams
 ) -> FloatArray:
-    """Acceleration (3,) [m/s²] consistent with the thrust applied now (DESIGN.md §7).
+    """Acceleration (3,) [m/s²] consistent with the thrust applied now (docs/design.md §7).
 
     ``a0 = (f x_B − d v) / m̃``: the re-planned trajectory starts where the vehicle really is
     accelerating, so successive plans do not jump.

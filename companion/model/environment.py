@@ -29,7 +29,7 @@ Vec3 = tuple[float, float, float]
 class Tank:
     """Axis-aligned box of water in NED [m]: ``lower ≤ p ≤ upper`` componentwise.
 
-    Default: the HippoCampus lab tank, 2.0 m × 4.0 m × 1.5 m deep (DESIGN.md §2).
+    Default: the HippoCampus lab tank, 2.0 m × 4.0 m × 1.5 m deep (docs/design.md §2).
     """
 
     lower: Vec3 = (0.0, 0.0, 0.0)

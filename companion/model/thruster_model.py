@@ -4,12 +4,12 @@ This is the single place where the relation between a thruster's force, its moto
 normalised command PX4 sends to it is written down; the companion's controller (force → command)
 and the SITL stand-in (command → motor speed → force) both use it.
 
-Chain, per thruster (hippo3 values from DESIGN.md §3):
+Chain, per thruster (hippo3 values from docs/design.md §3):
 
 * normalised command ``u ∈ [-1, 1]`` ↔ motor speed ``n = u · n_max`` [rev/s] (linear, as a PX4
   actuator output drives the ESC; ``n_max`` = ``max_motor_speed``);
 * motor speed ``n`` → force along +x_B [N]: ``F = c2 n² + c1 n + c0`` for ``n ≥ 0``, clipped at 0
-  (the **dead band**: no thrust below ``n_db`` where the curve crosses zero, ≈ 7.3 rev/s);
+  (the **dead band**: no thrust below ``n_db`` where the curve crosses zero, ≈ 6.58 rev/s);
   reverse (``n < 0``): ``F = −r · curve(|n|)`` with ``r = reverse_thrust_ratio ≤ 1``
   (**asymmetry**: propellers push less backwards);
 * **saturation**: ``|n| ≤ n_max`` and ``|u| ≤ 1``; forces beyond ``F(n_max)`` are clipped.

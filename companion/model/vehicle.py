@@ -2,7 +2,7 @@
 
 All values are SI and refer to the body frame FRD with its origin at the centre of gravity.
 Defaults are the hippo3 values (HippoCampusRobotics ``hippo_simulation`` ``hippo3_params.xacro``,
-see DESIGN.md §3). The planner's translational model ``m̃ a = f − d v`` uses
+see docs/design.md §3). The planner's translational model ``m̃ a = f − d v`` uses
 ``planning_mass`` and ``planning_damping``, which are *derived* here and never typed twice.
 
 The same :class:`VehicleParams` instance parameterises the companion (planner, controller,
@@ -194,7 +194,7 @@ class VehicleParams:
 
 
 HIPPO3 = VehicleParams()
-"""The hippo3 vehicle of DESIGN.md §3."""
+"""The hippo3 vehicle of docs/design.md §3."""
 
 DUECKER_HIPPOCAMPUS = VehicleParams(
     mass=1.47,
@@ -209,6 +209,6 @@ DUECKER_HIPPOCAMPUS = VehicleParams(
 
 Only as a model-mismatch case for the simulator.
 
-Only the values DESIGN.md gives differ from hippo3; the rest is hippo3. A simulator run with
+Only the values docs/design.md gives differ from hippo3; the rest is hippo3. A simulator run with
 this vehicle while the companion plans with :data:`HIPPO3` is a deliberate mismatch.
 """

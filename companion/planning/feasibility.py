@@ -1,6 +1,6 @@
 """Input feasibility of batched primitives: thrust and body-rate limits (thesis 3.4).
 
-Planning model (DESIGN.md §3): the vehicle needs the world-frame force
+Planning model (docs/design.md §3): the vehicle needs the world-frame force
 ``F(t) = m̃ a(t) + d v(t)`` [N] (m̃ = planning mass, d = planning damping), produced by thrust
 along its body x axis, so ``x_B = F/‖F‖`` and the thrust magnitude is ‖F‖. Each component of F
 is a quartic in t, its derivative ``Ḟ_k = m̃ j_k + d a_k`` [N/s] a cubic.
@@ -9,7 +9,7 @@ Checks, per candidate, on all of [0, T]:
 
 * thrust: ``f_min ≤ ‖F(t)‖ ≤ f_max``, i.e. the degree-8 polynomials ``f_max² − ‖F‖²`` and
   ``‖F‖² − f_min²`` stay ≥ 0;
-* body rates: ``‖ω(t)‖ ≤ ‖Ḟ‖/‖F‖ ≤ ω_max`` (DESIGN.md §5), checked pointwise as
+* body rates: ``‖ω(t)‖ ≤ ‖Ḟ‖/‖F‖ ≤ ω_max`` (docs/design.md §5), checked pointwise as
   ``ω_max² ‖F‖² − ‖Ḟ‖² ≥ 0`` (degree 8; tighter than bounding max‖Ḟ‖ / min‖F‖ per section).
   The true smallest body rate, ``‖F × Ḟ‖/‖F‖²`` (no roll), never exceeds the bound, so a
   candidate that passes can be flown; a rejection means the *bound* exceeds ω_max at a witness
@@ -22,7 +22,7 @@ INFEASIBLE comes with a witness time where the limit is violated, and INDETERMIN
 when a section would get shorter than the minimum section time (or a pathological batch exceeds
 the section budget, :data:`companion.planning.bernstein.SECTION_BUDGET`).
 
-Callers should seed a0 with the thrust actually applied (DESIGN.md §7): a start at rest with
+Callers should seed a0 with the thrust actually applied (docs/design.md §7): a start at rest with
 a0 = 0 has F(0) = 0 and is rejected as INFEASIBLE_THRUST_LOW (the attitude is undefined there).
 
 Also here: :class:`Outcome` (the per-candidate reason codes shared with

@@ -1,4 +1,4 @@
-"""Candidate end states around the predicted ring (thesis 3.3.2, DESIGN.md §6).
+"""Candidate end states around the predicted ring (thesis 3.3.2, docs/design.md §6).
 
 The goal is time dependent: for a horizon T the end state is built from the ring pose
 *predicted* for now + T. For every horizon the sampler combines

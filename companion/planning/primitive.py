@@ -32,7 +32,7 @@ FloatArray = NDArray[np.float64]
 # Dimensionless gain matrices per end-constraint case, indexed by
 # case = 4·[p fixed] + 2·[v fixed] + 1·[a fixed]. With x = (Δp, T Δv, T² Δa):
 #     α T⁵ = K[0]·x,   β T⁴ = K[1]·x,   γ T³ = K[2]·x.
-# Each row set is DESIGN.md §4 rewritten in these scaled variables.
+# Each row set is docs/design.md §4 rewritten in these scaled variables.
 _GAINS = np.zeros((8, 3, 3))
 _GAINS[0b111] = [[720.0, -360.0, 60.0], [-360.0, 168.0, -24.0], [60.0, -24.0, 3.0]]
 _GAINS[0b110] = [[320.0, -120.0, 0.0], [-200.0, 72.0, 0.0], [40.0, -12.0, 0.0]]

@@ -16,8 +16,8 @@ ASYM = ThrustCurve(reverse_thrust_ratio=0.6)
 
 
 def test_hippo3_figures_match_design() -> None:
-    # ≈ 12.9 N per thruster at 50 rev/s (DESIGN.md §3). The dead band is the curve's root,
-    # 6.58 rev/s (DESIGN.md's "~7.3 rev/s" is a rounder figure than the coefficients give).
+    # ≈ 12.9 N per thruster at 50 rev/s (docs/design.md §3). The dead band is the curve's root,
+    # 6.58 rev/s (docs/design.md's "~7.3 rev/s" is a rounder figure than the coefficients give).
     assert CURVE.deadband_speed == pytest.approx(6.577, abs=0.001)
     c2, c1, c0 = HIPPO3.thrust_coefficients
     n = CURVE.deadband_speed

@@ -45,7 +45,7 @@ def test_thrust_curve_derived_limits():
     assert HIPPO3.max_total_thrust == pytest.approx(4 * 12.8549, abs=4e-3)
     c2, c1, c0 = HIPPO3.thrust_coefficients
     n0 = HIPPO3.deadband_speed
-    # DESIGN.md says "dead band below ~7.3 rev/s"; the curve's own root is 6.58 rev/s
+    # docs/design.md says "dead band below ~7.3 rev/s"; the curve's own root is 6.58 rev/s
     assert 6.5 < n0 < 7.4
     assert c2 * n0**2 + c1 * n0 + c0 == pytest.approx(0.0, abs=1e-12)
 

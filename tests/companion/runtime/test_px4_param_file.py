@@ -138,7 +138,7 @@ def test_save_and_load(tmp_path: Path) -> None:
 def test_repository_file_has_the_uuv_attitude_group() -> None:
     pf = ParamFile.load(REPO_FILE)
     values = pf.as_dict()
-    # DESIGN.md §8 gains
+    # docs/design.md §8 gains
     assert values["UUV_ROLL_P"] == 4.0 and values["UUV_ROLL_D"] == 1.5
     assert values["UUV_PITCH_P"] == 4.0 and values["UUV_PITCH_D"] == 2.0
     assert values["UUV_YAW_P"] == 4.0 and values["UUV_YAW_D"] == 2.0
