@@ -29,7 +29,7 @@ from companion.runtime.service import build_mission
 from sitl.camera import CameraParams, SimulatedCamera
 from sitl.scenario import Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation
-from sitl.world import ObstacleCollision, WallCollision
+from sitl.world import ObstacleCollision, RingContact, RingPass, WallCollision
 
 FloatArray = NDArray[np.float64]
 
@@ -66,6 +66,12 @@ class LockstepResult:
     wall_collisions: int
     obstacle_collisions: int
     steps: int
+    ring_contacts: int = 0
+    """Steps at which the hull began touching the ring's rim (ground truth)."""
+    contact_times: list[float] = field(default_factory=list)
+    """Simulated time of every contact of any kind (wall, obstacle, rim) [s]."""
+    passes: list[str] = field(default_factory=list)
+    """Outcome name of every crossing of the ring plane by the nose (CAUGHT, RIM, ...)."""
     plan_times: list[float] = field(default_factory=list)
     """Wall time of every planning step [s]."""
     time: list[float] = field(default_factory=list)
@@ -94,6 +100,7 @@ class LockstepResult:
             "companion_catch_time": self.catch_time,
             "wall_collisions": self.wall_collisions,
             "obstacle_collisions": self.obstacle_collisions,
+            "ring_contacts": self.ring_contacts,
             "steps": self.steps,
             "plan_time_median_ms": float(np.median(times) * 1e3),
             "plan_time_p95_ms": float(np.percentile(times, 95) * 1e3),
@@ -164,6 +171,12 @@ def run_closed_loop(
                     result.wall_collisions += 1
                 elif isinstance(event, ObstacleCollision):
                     result.obstacle_collisions += 1
+                elif isinstance(event, RingContact):
+                    result.ring_contacts += 1
+                elif isinstance(event, RingPass):
+                    result.passes.append(event.outcome.name)
+                    continue
+                result.contact_times.append(event.time)
             if report.caught and result.true_catch_time is None:
                 result.true_catch_time = sim.time
             if coast_until is not None and sim.time >= coast_until:

@@ -283,6 +283,9 @@ class Simulation:
             if contacts:
                 events.extend(contacts)
             if tip0 is not None:
+                rim = world.rim_contact(x, t1)
+                if rim is not None:
+                    events.append(rim)
                 ring_pass = world.ring_pass(tip0, world.tip(x), t0, t1)
                 if ring_pass is not None:
                     events.append(ring_pass)

@@ -20,16 +20,23 @@ point of the hull axis to the cylinder axis, if it lies within the cylinder's he
 by the hull radius); its flat ends count as side contacts — adequate for tank-height posts.
 
 **Ring.** A ring has a pose (centre, unit normal = the direction of a correct passage), an
-inner and an outer radius, and a motion (:class:`RingMotion`: static, linear, circular,
-scripted). **Catch test**: during a physics step the nose tip crosses the ring plane (relative
-motion, the ring pose evaluated at both ends of the step); at the interpolated crossing point
-with radial distance ρ from the centre, the pass is
+inner and an outer radius, and a motion (:class:`RingMotion`: static, linear, bouncing,
+circular, scripted). **Catch test**: during a physics step the nose tip crosses the ring plane
+(relative motion, the ring pose evaluated at both ends of the step); at the interpolated
+crossing point with radial distance ρ from the centre, the pass is
 
 * ``OUTSIDE`` if ρ > outer radius, ``RIM`` if inner ≤ ρ ≤ outer (the rim is struck),
 * ``BACKWARDS`` if crossing against the normal,
 * ``WRONG_ANGLE`` if the tip's velocity relative to the ring deviates from the normal by more
   than ``catch.max_approach_angle``,
 * ``CAUGHT`` otherwise. Every crossing is reported as a :class:`RingPass`.
+
+**Ring rim.** Once the nose is through, the rest of the hull must follow through the opening:
+whenever the hull axis (tail to tip) crosses the ring plane, the hull's section in that plane
+(radius ``hull_radius / cos θ`` about the crossing point, θ the angle between hull axis and
+normal) must lie inside the inner radius. Where it reaches the rim (ρ + r/cos θ > inner and
+ρ − r/cos θ < outer) a :class:`RingContact` is reported once per contact. The ring is held by
+its mount and does not push the vehicle back: this is a bookkeeping contact, not a physical one.
 """
 
 from __future__ import annotations
@@ -88,6 +95,9 @@ class RingMotion:
 
     * ``static``: at ``center``.
     * ``linear``: ``center + velocity · t``.
+    * ``bouncing``: ``center + velocity · t`` folded into the box ``[bounds_lower, bounds_upper]``:
+      each component is reflected (its velocity sign flips) at the box faces, like a ball
+      bouncing elastically off the tank walls.
     * ``circular``: on a circle of ``radius`` about ``center`` in the plane normal to ``axis``,
       ``center + radius (cos φ e1 + sin φ e2)``, ``φ = phase + angular_speed · t``; e1 is world
       x (or y when the axis is near x) made perpendicular to the axis, ``e2 = axis × e1``.
@@ -95,7 +105,7 @@ class RingMotion:
       held before the first and after the last, or repeated if ``loop``.
     """
 
-    kind: Literal["static", "linear", "circular", "scripted"] = "static"
+    kind: Literal["static", "linear", "bouncing", "circular", "scripted"] = "static"
     center: Vec3 = (1.0, 2.5, 0.75)
     normal: Vec3 = (0.0, 1.0, 0.0)
     """Direction of a correct passage (normalised on creation)."""
@@ -106,6 +116,10 @@ class RingMotion:
     axis: Vec3 = (0.0, 0.0, 1.0)
     waypoints: tuple[tuple[float, float, float, float], ...] = ()
     loop: bool = False
+    bounds_lower: Vec3 = (0.0, 0.0, 0.0)
+    """``bouncing``: lower corner of the box the centre stays in [m, NED]."""
+    bounds_upper: Vec3 = (2.0, 4.0, 1.5)
+    """``bouncing``: upper corner of the box the centre stays in [m, NED]."""
     _basis: tuple[Vec3, Vec3] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -128,6 +142,15 @@ class RingMotion:
                 raise ConfigError(f"ring.motion.waypoints: times must increase, got {times}")
             if self.loop and len(self.waypoints) < 2:
                 raise ConfigError("ring.motion.loop needs at least two waypoints")
+        elif self.kind == "bouncing":
+            require_finite("ring.motion.bounds_lower", self.bounds_lower)
+            require_finite("ring.motion.bounds_upper", self.bounds_upper)
+            for i in range(3):
+                lo, hi, c = self.bounds_lower[i], self.bounds_upper[i], self.center[i]
+                if not lo <= c <= hi:
+                    raise ConfigError(
+                        f"ring.motion.center[{i}] = {c} must lie in the bounce box [{lo}, {hi}]"
+                    )
         elif self.kind not in ("static", "linear", "circular"):
             raise ConfigError(f"ring.motion.kind: unknown motion {self.kind!r}")
 
@@ -139,6 +162,8 @@ class RingMotion:
         if self.kind == "linear":
             vx, vy, vz = self.velocity
             return (cx + vx * t, cy + vy * t, cz + vz * t)
+        if self.kind == "bouncing":
+            return self._bounce(t)[0]
         if self.kind == "circular":
             phi = self.phase + self.angular_speed * t
             c, s = self.radius * math.cos(phi), self.radius * math.sin(phi)
@@ -156,6 +181,8 @@ class RingMotion:
             return (0.0, 0.0, 0.0)
         if self.kind == "linear":
             return self.velocity
+        if self.kind == "bouncing":
+            return self._bounce(t)[1]
         if self.kind == "circular":
             phi = self.phase + self.angular_speed * t
             k = self.radius * self.angular_speed
@@ -163,6 +190,22 @@ class RingMotion:
             e1, e2 = self._basis
             return (c * e1[0] + s * e2[0], c * e1[1] + s * e2[1], c * e1[2] + s * e2[2])
         return self._scripted(t)[1]
+
+    def _bounce(self, t: float) -> tuple[Vec3, Vec3]:
+        """Position and velocity of the bouncing motion: a triangle wave per component."""
+        pos, vel = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        for i in range(3):
+            lo, hi = self.bounds_lower[i], self.bounds_upper[i]
+            span = hi - lo
+            if span <= 0.0:
+                pos[i] = lo
+                continue
+            u = math.fmod(self.center[i] - lo + self.velocity[i] * t, 2.0 * span)
+            u = u + 2.0 * span if u < 0.0 else u
+            forward = u <= span
+            pos[i] = lo + (u if forward else 2.0 * span - u)
+            vel[i] = self.velocity[i] if forward else -self.velocity[i]
+        return (pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2])
 
     def _scripted(self, t: float) -> tuple[Vec3, Vec3]:
         w = self.waypoints
@@ -250,6 +293,19 @@ class ObstacleCollision:
     """Speed of the CoG into the obstacle, relative to it, at impact [m/s] (≥ 0)."""
 
 
+@dataclass(frozen=True)
+class RingContact:
+    """The hull touched the ring's rim while passing through the ring plane (first step)."""
+
+    time: float
+    point: tuple[float, float, float]
+    """Where the hull axis crossed the ring plane, NED [m]."""
+    radial_distance: float
+    """Distance [m] of that point from the ring centre."""
+    reach: float
+    """Radius [m] of the hull's section in the ring plane (hull_radius / cos θ)."""
+
+
 class PassOutcome(Enum):
     """Result of the nose tip crossing the ring plane."""
 
@@ -280,7 +336,7 @@ class RingPass:
         return self.outcome is PassOutcome.CAUGHT
 
 
-Event = WallCollision | ObstacleCollision | RingPass
+Event = WallCollision | ObstacleCollision | RingPass | RingContact
 
 _WALL_NAMES = (("x_min", "x_max"), ("y_min", "y_max"), ("surface", "floor"))
 
@@ -351,6 +407,7 @@ class World:
         self._ring_cache: tuple[float, Vec3] | None = None
         self._wall_contacts: set[str] = set()
         self._obstacle_contacts: set[str] = set()
+        self._rim_contact = False
         self._spheres = [
             (f"{s.name}[{i}]", s.center, s.velocity, s.radius)
             for i, s in enumerate(self.environment.spheres)
@@ -389,6 +446,7 @@ class World:
         """Forget ongoing contacts (a new run starts)."""
         self._wall_contacts.clear()
         self._obstacle_contacts.clear()
+        self._rim_contact = False
         self._ring_cache = None
 
     # ---- per physics step ----
@@ -424,6 +482,50 @@ class World:
             t0,
             t1,
         )
+
+    def rim_contact(self, x: list[float], t: float) -> RingContact | None:
+        """The hull-versus-rim test at time ``t`` [s] for the rigid-body vector ``x``.
+
+        Returns a :class:`RingContact` on the first step of a contact, else None.
+        """
+        rp = self.ring_params
+        if rp is None:
+            return None
+        m = rp.motion
+        c = m.center_at(t)
+        rel = (x[0] - c[0], x[1] - c[1], x[2] - c[2])
+        far = self._reach + rp.outer_radius
+        if rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] > far * far:  # cheap reject
+            self._rim_contact = False
+            return None
+        qw, qx, qy, qz = x[3], x[4], x[5], x[6]
+        ex = (
+            1.0 - 2.0 * (qy * qy + qz * qz),
+            2.0 * (qx * qy + qw * qz),
+            2.0 * (qx * qz - qw * qy),
+        )
+        nx, ny, nz = m.normal
+        s_cog = nx * rel[0] + ny * rel[1] + nz * rel[2]
+        s_axis = nx * ex[0] + ny * ex[1] + nz * ex[2]
+        s_tip = s_cog + self.tip_length * s_axis
+        s_tail = s_cog - self.tail_length * s_axis
+        touching = False
+        point = (x[0], x[1], x[2])
+        rho = reach = 0.0
+        if s_tip * s_tail < 0.0 and abs(s_axis) > 1e-9:
+            k = -s_cog / s_axis  # hull axis parameter where it meets the plane
+            p = (rel[0] + k * ex[0], rel[1] + k * ex[1], rel[2] + k * ex[2])
+            rho = math.sqrt(max(p[0] ** 2 + p[1] ** 2 + p[2] ** 2, 0.0))
+            reach = self.hull_radius / abs(s_axis)
+            touching = rho + reach > rp.inner_radius and rho - reach < rp.outer_radius
+            point = (c[0] + p[0], c[1] + p[1], c[2] + p[2])
+        if not touching:
+            self._rim_contact = False
+            return None
+        if self._rim_contact:
+            return None
+        self._rim_contact = True
+        return RingContact(t, point, rho, reach)
 
     def resolve_contacts(self, x: list[float], t: float) -> list[Event]:
         """Push the hull of ``x`` out of walls and obstacles at time ``t`` (in place).

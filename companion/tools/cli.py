@@ -120,6 +120,7 @@ ANALYSES = {
     "timing": "planner computation time per stage (thesis 4.2)",
     "open-loop": "one plan tracked without re-planning, model mismatch (thesis 4.3)",
     "closed-loop": "ring catching with re-planning every step (thesis 4.4)",
+    "campaign": "ring catching over N randomized scenarios, in parallel with Dask",
     "run": "one recorded run (steps.jsonl of hippo run/demo) as table + figure",
 }
 

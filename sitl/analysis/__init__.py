@@ -12,6 +12,8 @@
   vehicle and for model mismatch (4.3);
 * ``closed-loop`` — ring catching with re-planning every step (implicit feedback) over
   scenarios and seeds (4.4);
+* ``campaign`` — ring catching over N randomized scenarios (moving rings, tilt, depth,
+  obstacles, camera faults, model mismatch) on a Dask cluster, with failure classes;
 * ``run --log DIR`` — one recorded run (vehicle, demo) from its log alone.
 
 Each module exposes ``add_arguments(parser)`` and ``run(args) -> Report``.
@@ -22,5 +24,6 @@ EXPERIMENTS = {
     "timing": "sitl.analysis.timing",
     "open-loop": "sitl.analysis.open_loop",
     "closed-loop": "sitl.analysis.closed_loop",
+    "campaign": "sitl.analysis.campaign",
     "run": "sitl.analysis.run_log",
 }

@@ -19,6 +19,8 @@ class Report:
     summary: dict[str, Any] = field(default_factory=dict)
     figure: Any = None
     """Callable ``draw(fig) -> None`` or None."""
+    tables: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    """Further tables, each written as ``NAME.csv`` beside ``table.csv``."""
 
     def markdown(self) -> str:
         """The table as GitHub Markdown."""
@@ -37,11 +39,10 @@ class Report:
         out.mkdir(parents=True, exist_ok=True)
         paths = [out / "table.md", out / "table.csv", out / "summary.json"]
         paths[0].write_text(self.markdown(), encoding="utf-8")
-        with paths[1].open("w", newline="", encoding="utf-8") as fh:
-            if self.rows:
-                writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
-                writer.writeheader()
-                writer.writerows(self.rows)
+        _write_csv(paths[1], self.rows)
+        for name, rows in self.tables.items():
+            paths.append(out / f"{name}.csv")
+            _write_csv(paths[-1], rows)
         paths[2].write_text(
             json.dumps(_plain({"title": self.title, **self.summary}), indent=2, sort_keys=True),
             encoding="utf-8",
@@ -61,6 +62,14 @@ class Report:
             plt.close(fig)
             paths.append(path)
         return paths
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        if rows:
+            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
 
 
 def _fmt(value: Any) -> str:

@@ -1,0 +1,342 @@
+"""The randomized campaign: ring catching over N generated scenarios, in parallel with Dask.
+
+``hippo analyse campaign [--n 200] [--seed S] [--scheduler ADDRESS] [--workers W]`` draws N
+cases from :mod:`sitl.campaign` (moving rings, tilt, depth difference, obstacles, camera
+latency/dropouts/outliers, model mismatch), runs each in lock step (:mod:`sitl.lockstep`: the
+companion's own mission code against the 6-DOF simulator, ground truth from the simulator) on a
+``dask.distributed`` cluster — a local one of W single-threaded worker processes by default, or
+the existing scheduler at ``--scheduler`` so that a 10,000-run sweep goes to a cluster — and
+writes the usual table/summary/figure:
+
+* ``table.md``/``table.csv``: the catch rate with its Wilson 95 % interval and the contacts,
+  overall and broken down by motion kind, ring speed, obstacles, model mismatch and depth
+  difference;
+* ``runs.csv``: one row per run (the drawn factors, outcome, failure class, contacts, times);
+* ``summary.json``: the overall figures, failure classes, planning time p50/p99 [ms];
+* ``figure.png``: every run's path in top and side view, coloured by outcome.
+
+Every run is classified as exactly one of ``caught`` (true catch, no contact), ``contact`` (any
+wall, obstacle or rim contact — also after a catch), ``false catch`` (the companion declared a
+catch the simulator did not see), ``missed pass`` (the nose crossed the ring plane outside the
+opening, backwards or at a wrong angle), ``no feasible plan``, ``lost track`` or ``timeout``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+
+from sitl.analysis.report import Report
+from sitl.campaign import CampaignParams, generate_case
+
+FAILURE_CLASSES = (
+    "caught",
+    "contact",
+    "false catch",
+    "missed pass",
+    "no feasible plan",
+    "lost track",
+    "timeout",
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--n", type=int, default=200, help="number of scenarios (default 200)")
+    parser.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="address of a running Dask scheduler (default: a local cluster)",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=2, help="worker processes of the local cluster (default 2)"
+    )
+    parser.add_argument(
+        "--max-time", type=float, default=25.0, help="simulated seconds per run (default 25)"
+    )
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval (lower, upper) of a binomial proportion (95 % by default)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def classify(result: dict[str, Any]) -> str:
+    """The failure class of one run summary (see the module docstring)."""
+    contacts = result["wall_contacts"] + result["obstacle_contacts"] + result["ring_contacts"]
+    if contacts:
+        return "contact"
+    if result["caught"]:
+        return "caught"
+    if result["companion_phase"] == "CAUGHT":
+        return "false catch"
+    if result["passes"]:
+        return "missed pass"
+    reason = result["reason"]
+    if "no feasible plan" in reason:
+        return "no feasible plan"
+    if "track" in reason or result["companion_phase"] == "WAITING":
+        return "lost track"
+    return "timeout"
+
+
+def run_case(index: int, seed: int, max_time: float, params: CampaignParams | None = None) -> dict:
+    """Run campaign case ``index`` of ``seed`` in lock step; a plain dict (cheap to ship)."""
+    from companion.runtime.blas_threads import limit_blas_threads
+    from sitl.lockstep import run_closed_loop
+
+    limit_blas_threads(1)
+    case = generate_case(index, seed, params)
+    t0 = time.perf_counter()
+    result = run_closed_loop(
+        case.scenario,
+        sim_vehicle=case.sim_vehicle,
+        camera=case.camera,
+        seed=case.camera.seed,
+        max_time=max_time,
+        keep_records=False,
+    )
+    wall = time.perf_counter() - t0
+    catch_time = result.true_catch_time
+    after = sum(1 for t in result.contact_times if catch_time is not None and t >= catch_time)
+    row: dict[str, Any] = {
+        "index": index,
+        "seed": seed,
+        **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in case.factors.items()},
+        "caught": result.caught,
+        "catch_time_s": catch_time,
+        "companion_phase": result.phase,
+        "reason": result.reason,
+        "wall_contacts": result.wall_collisions,
+        "obstacle_contacts": result.obstacle_collisions,
+        "ring_contacts": result.ring_contacts,
+        "contacts_after_catch": after,
+        "passes": "+".join(result.passes),
+        "steps": result.steps,
+        "wall_time_s": round(wall, 3),
+    }
+    row["class"] = classify(row)
+    stride = 5  # the figure needs the path's shape, not every control step
+    path = np.asarray(result.position)[::stride]
+    rings = [r for r in result.ring_position[::stride] if r is not None]
+    return {
+        "row": row,
+        "plan_times": result.plan_times,
+        "path": path,
+        "ring_path": np.asarray(rings),
+        "start": np.asarray(case.scenario.start.position),
+        "spheres": [(s.center, s.radius) for s in case.scenario.environment.spheres],
+        "cylinders": [(c.center, c.radius) for c in case.scenario.environment.cylinders],
+    }
+
+
+def run_cases(
+    n: int,
+    seed: int,
+    max_time: float,
+    scheduler: str | None = None,
+    workers: int = 2,
+    progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run cases 0..n-1 on a Dask cluster; results in case order."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    if n < 1:
+        raise ValueError(f"--n must be >= 1, got {n}")
+    if scheduler is None and workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=40,
+        )
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        futures = client.map(run_case, range(n), seed=seed, max_time=max_time, pure=False, key=None)
+        results: dict[int, dict[str, Any]] = {}
+        for done, future in enumerate(as_completed(futures), start=1):
+            out = future.result()
+            results[out["row"]["index"]] = out
+            if progress is not None:
+                progress(done, n, out["row"])
+        return [results[i] for i in range(n)]
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _progress_line(done: int, n: int, row: dict[str, Any], caught: list[int]) -> None:
+    caught[0] += row["class"] == "caught"
+    print(
+        f"[{done}/{n}] case {row['index']}: {row['class']} "
+        f"({row['motion']}, {row['ring_speed']:.2f} m/s) — caught {caught[0]}/{done}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _bins(rows: list[dict[str, Any]]) -> Iterable[tuple[str, str, list[dict[str, Any]]]]:
+    yield "all", "all", rows
+    for kind in ("static", "bouncing", "circular"):
+        yield "motion", kind, [r for r in rows if r["motion"] == kind]
+    for lo, hi in ((0.0, 0.1), (0.1, 0.2), (0.2, 0.31)):
+        label = f"{lo:.1f}–{min(hi, 0.3):.1f} m/s"
+        yield "ring speed", label, [r for r in rows if lo <= r["ring_speed"] < hi]
+    for k in (0, 1, 2):
+        yield "obstacles", str(k), [r for r in rows if r["obstacles"] == k]
+    for lo, hi in ((0.7, 0.9), (0.9, 1.1), (1.1, 1.31)):
+        label = f"damping ×{lo:.1f}–{min(hi, 1.3):.1f}"
+        yield "mismatch", label, [r for r in rows if lo <= r["damping_factor"] < hi]
+    for lo, hi in ((0.8, 0.95), (0.95, 1.05), (1.05, 1.21)):
+        label = f"mass ×{lo:.2f}–{min(hi, 1.2):.2f}"
+        yield "mismatch", label, [r for r in rows if lo <= r["mass_factor"] < hi]
+    for lo, hi in ((0.0, 0.2), (0.2, 0.5), (0.5, 2.0)):
+        label = f"abs Δz {lo:.1f}–{hi:.1f} m" if hi < 2 else f"abs Δz > {lo:.1f} m"
+        yield "depth difference", label, [r for r in rows if lo <= abs(r["depth_difference"]) < hi]
+
+
+def breakdown(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Catch rate (Wilson 95 %), contacts and failure classes per factor bin."""
+    table = []
+    for group, label, subset in _bins(rows):
+        n = len(subset)
+        ok = sum(r["class"] == "caught" for r in subset)
+        lo, hi = wilson_interval(ok, n)
+        classes = Counter(r["class"] for r in subset)
+        table.append(
+            {
+                "factor": group,
+                "bin": label,
+                "runs": n,
+                "caught": ok,
+                "rate": ok / n if n else float("nan"),
+                "wilson_low": lo,
+                "wilson_high": hi,
+                "contact_runs": classes.get("contact", 0),
+                "failures": ", ".join(
+                    f"{c} {classes[c]}" for c in FAILURE_CLASSES[1:] if classes.get(c)
+                ),
+            }
+        )
+    return table
+
+
+def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
+    """The campaign's tables, summary and figure from the per-run results."""
+    rows = [r["row"] for r in results]
+    plan_ms = np.concatenate([np.asarray(r["plan_times"], float) for r in results]) * 1e3
+    n = len(rows)
+    ok = sum(r["class"] == "caught" for r in rows)
+    true_catches = sum(bool(r["caught"]) for r in rows)
+    lo, hi = wilson_interval(ok, n)
+    classes = Counter(r["class"] for r in rows)
+    summary = {
+        "runs": n,
+        "seed": seed,
+        "caught_without_contact": ok,
+        "success_rate": ok / n,
+        "wilson_low": lo,
+        "wilson_high": hi,
+        "true_catches": true_catches,
+        "contact_runs": classes.get("contact", 0),
+        "wall_contacts": sum(r["wall_contacts"] for r in rows),
+        "obstacle_contacts": sum(r["obstacle_contacts"] for r in rows),
+        "ring_contacts": sum(r["ring_contacts"] for r in rows),
+        "contacts_after_catch": sum(r["contacts_after_catch"] for r in rows),
+        "false_catches": classes.get("false catch", 0),
+        "classes": {c: classes.get(c, 0) for c in FAILURE_CLASSES},
+        "catch_time_median_s": _median([r["catch_time_s"] for r in rows if r["caught"]]),
+        "plan_p50_ms": float(np.percentile(plan_ms, 50)) if plan_ms.size else None,
+        "plan_p99_ms": float(np.percentile(plan_ms, 99)) if plan_ms.size else None,
+        "plan_max_ms": float(plan_ms.max()) if plan_ms.size else None,
+        "elapsed_s": elapsed,
+    }
+
+    def draw(fig: Any) -> None:
+        _draw(fig, results)
+
+    return Report(
+        title=f"Randomized ring-catching campaign ({n} runs, seed {seed})",
+        rows=breakdown(rows),
+        summary=summary,
+        figure=draw,
+        tables={"runs": rows},
+    )
+
+
+def _median(values: list[float | None]) -> float | None:
+    finite = [v for v in values if v is not None]
+    return float(np.median(finite)) if finite else None
+
+
+_COLOURS = {
+    "caught": "tab:green",
+    "contact": "tab:red",
+    "false catch": "tab:purple",
+    "missed pass": "tab:orange",
+    "no feasible plan": "tab:brown",
+    "lost track": "tab:gray",
+    "timeout": "tab:pink",
+}
+
+
+def _draw(fig: Any, results: list[dict[str, Any]]) -> None:
+    top = fig.add_subplot(1, 2, 1)
+    side = fig.add_subplot(1, 2, 2)
+    for r in results:
+        colour = _COLOURS[r["row"]["class"]]
+        p = r["path"]
+        if len(p):
+            top.plot(p[:, 1], p[:, 0], color=colour, lw=0.6, alpha=0.7)
+            side.plot(p[:, 1], p[:, 2], color=colour, lw=0.6, alpha=0.7)
+        s = r["start"]
+        top.plot(s[1], s[0], "k.", ms=2)
+        side.plot(s[1], s[2], "k.", ms=2)
+    for name, colour in _COLOURS.items():
+        top.plot([], [], color=colour, label=name)
+    top.set(xlabel="y (east) [m]", ylabel="x (north) [m]", title="top view", xlim=(0, 4))
+    top.set_ylim(0, 2)
+    side.set(xlabel="y (east) [m]", ylabel="z (down) [m]", title="side view", xlim=(0, 4))
+    side.set_ylim(1.5, 0)
+    for ax in (top, side):
+        ax.set_aspect("equal")
+        ax.grid(True, lw=0.3)
+    top.legend(fontsize=7, loc="upper left")
+
+
+def run(args: argparse.Namespace) -> Report:
+    """The campaign as ``hippo analyse campaign`` runs it."""
+    n = min(args.n, 12) if args.quick else args.n
+    caught = [0]
+    t0 = time.perf_counter()
+    results = run_cases(
+        n,
+        args.seed,
+        args.max_time,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        progress=lambda done, total, row: _progress_line(done, total, row, caught),
+    )
+    return report(results, args.seed, time.perf_counter() - t0)
