@@ -1,19 +1,33 @@
 """The ring-catching mission, one control step at a time (pure logic, no I/O).
 
 Each call of :meth:`RingCatchingMission.step` takes the time and PX4's vehicle estimate and
-returns the setpoint to send plus a log record. Phases:
+returns the setpoint to send plus a log record. Phases (docs/design.md §10):
 
 * ``WAITING`` — no confirmed ring track: neutral setpoint (no thrust, hold attitude).
-* ``TRACKING`` — re-plan every step from the measured state (implicit feedback, thesis 3.6).
-  The start acceleration is the one the applied thrust gives (docs/design.md §7). Once a plan is
-  chosen its arrival time is a deadline later steps may only bring forward. When a step finds
-  no feasible candidate, the remainder of the last feasible plan is followed; without one the
-  vehicle holds its attitude with ``idle_thrust`` (which also gives the next plan a
-  well-defined thrust direction at t = 0). After ``max_no_plan_time`` without any plan the
-  mission aborts.
-* ``CAUGHT`` — the nose crossed the predicted ring plane inside the inner radius while moving
-  forward: neutral setpoint, done.
-* ``ABORTED`` — no plan for too long, or the mission timeout: neutral setpoint, done.
+* ``TRACKING`` — re-plan every step from the measured state (implicit feedback, thesis 3.6)
+  towards the ring *predicted* at each horizon. Only horizons whose predicted centre lies
+  inside the tank are offered (an extrapolated ring never leaves it). The start acceleration is
+  the one the applied thrust gives (docs/design.md §7). Once a plan is chosen whose arrival is
+  predicted with a 1σ uncertainty within ``prediction_sigma_limit``, its arrival time is a
+  deadline later steps may only bring forward; when nothing meets it the deadline may slip by
+  at most ``deadline_slip`` per step and ``max_total_slip`` in all, and the committed end state
+  (moved with the ring's prediction) is offered again every step, so the choice stays
+  continuous. Without a feasible plan the last plan is flown on — closed loop, with the
+  controller's tracking feedback — for at most ``max_hold_time``; then the vehicle idles
+  (``idle_thrust`` along its attitude); after ``max_no_plan_time`` without a plan it aborts.
+* ``PASSING`` — the nose crossed the predicted ring plane inside the opening (the catch test
+  below): the vehicle carries its hull through the ring at the crossing's speed relative to the
+  ring, steered onto the ring's axis (the rim is an obstacle for the hull once the tip is
+  inside), until the tail is ``pass_clearance`` past the plane.
+* ``CAUGHT`` — the hull is through: thrust cut, attitude held; the vehicle coasts to rest on
+  the water's damping (the planner's stop check proved that stop inside the walls).
+* ``ABORTED`` — no plan for too long, a missed pass, or the mission timeout: neutral, done.
+
+**Catch test** (the simulator's, seen through the estimate; docs/design.md §13): the nose tip
+crosses the estimated ring plane in the direction of the normal, the hull's section stays inside
+the opening with a margin of ``catch_sigma`` standard deviations of the estimate
+(ρ + hull_radius + k σ < inner radius), and the tip's velocity relative to the ring is within
+``max_approach_angle`` of the normal.
 
 Units SI, world NED, body FRD, quaternions (w, x, y, z).
 """
@@ -38,6 +52,7 @@ from companion.control.controller import (
 from companion.estimation.ring_estimator import RingEstimator, TrackState
 from companion.model.rotations import to_rotation_matrix
 from companion.params import require_nonnegative, require_positive, section_from_mapping
+from companion.planning.goal_sampler import GoalSet
 from companion.planning.planner import Plan, Planner, PlanStatus, StartState
 from companion.planning.primitive import Primitive
 
@@ -55,15 +70,43 @@ class MissionParams:
     idle_thrust: float = 1.0
     """Forward thrust [N] while tracking without any plan (must exceed feasibility.f_min)."""
     max_no_plan_time: float = 1.5
-    """Abort after this long [s] without a feasible plan to follow."""
+    """Abort after this long [s] without a fresh feasible plan."""
+    max_hold_time: float = 0.4
+    """Fly the last plan on (closed loop) for at most this long [s] without a fresh one."""
     timeout: float = 60.0
     """Abort the mission after this long [s] from its start."""
+    deadline_slip: float = 0.2
+    """Largest postponement [s] of the committed arrival in one step."""
+    max_total_slip: float = 2.0
+    """Largest postponement [s] of the committed arrival in all."""
+    prediction_sigma_limit: float = 0.15
+    """The arrival is committed to (a deadline) only when the ring's predicted position for it
+    has a 1σ uncertainty (√trace of its covariance) within this [m]."""
+    catch_sigma: float = 1.0
+    """Standard deviations of the ring estimate kept as margin in the catch test [-]."""
+    max_approach_angle: float = math.radians(45.0)
+    """Largest angle [rad] between the tip's velocity relative to the ring and its normal."""
+    pass_clearance: float = 0.05
+    """How far [m] past the ring plane the tail must be before the thrust is cut."""
+    pass_timeout: float = 3.0
+    """Longest PASSING phase [s] (then the thrust is cut anyway)."""
+    min_pass_speed: float = 0.2
+    """Speed relative to the ring [m/s] kept at least while carrying the hull through."""
 
     def __post_init__(self) -> None:
         require_positive("mission.rate", self.rate)
         require_nonnegative("mission.idle_thrust", self.idle_thrust)
         require_positive("mission.max_no_plan_time", self.max_no_plan_time)
+        require_nonnegative("mission.max_hold_time", self.max_hold_time)
         require_positive("mission.timeout", self.timeout)
+        require_nonnegative("mission.deadline_slip", self.deadline_slip)
+        require_nonnegative("mission.max_total_slip", self.max_total_slip)
+        require_positive("mission.prediction_sigma_limit", self.prediction_sigma_limit)
+        require_nonnegative("mission.catch_sigma", self.catch_sigma)
+        require_positive("mission.max_approach_angle", self.max_approach_angle)
+        require_nonnegative("mission.pass_clearance", self.pass_clearance)
+        require_positive("mission.pass_timeout", self.pass_timeout)
+        require_nonnegative("mission.min_pass_speed", self.min_pass_speed)
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], where: str = "mission") -> MissionParams:
@@ -76,6 +119,7 @@ class MissionPhase(enum.Enum):
 
     WAITING = "waiting"
     TRACKING = "tracking"
+    PASSING = "passing"
     CAUGHT = "caught"
     ABORTED = "aborted"
 
@@ -140,6 +184,11 @@ class RingCatchingMission:
         self._last_ok_time: float | None = None
         self._previous_side: float | None = None
         self._deadline: float | None = None
+        self._slip = 0.0
+        self._committed: GoalSet | None = None
+        self._committed_ring: FloatArray | None = None  # (2, 3) ring centre, velocity then
+        self._pass_start: float | None = None
+        self._pass_speed = 0.0
 
     # ------------------------------------------------------------------------------------
     def step(self, now: float, vehicle: VehicleSnapshot) -> StepResult:
@@ -164,10 +213,12 @@ class RingCatchingMission:
         else:
             track = self.estimator.state(now)
             record["track"] = track.name
-            if track is not TrackState.CONFIRMED:
+            if self.phase is MissionPhase.PASSING:
+                command = self._pass(now, vehicle, q, record)
+            elif track is not TrackState.CONFIRMED:
                 if self.phase is MissionPhase.TRACKING:
                     # the ring was seen before: keep following the last plan while it lasts
-                    command = self._fallback(now, q, record)
+                    command = self._fallback(now, vehicle, q, record)
                 else:
                     command = self.controller.neutral(q)
             else:
@@ -195,9 +246,18 @@ class RingCatchingMission:
         centre, normal = ring_now.positions[0], ring_now.normals[0]
         record["ring_position"] = centre
         record["ring_normal"] = normal
-        if self._caught(vehicle, q, centre, normal):
+        crossing = self._crossing(vehicle, q, centre, normal, ring_now)
+        if crossing is not None:
+            ok, why = crossing
+            if not ok:
+                return self._finish(MissionPhase.ABORTED, f"missed the ring: {why}", q), None
             self.catch_time = now
-            return self._finish(MissionPhase.CAUGHT, "nose passed through the ring", q), None
+            self.phase = MissionPhase.PASSING
+            self._pass_start = now
+            rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
+            self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
+            self.reason = "nose passed through the ring"
+            return self._pass(now, vehicle, q, record), None
         start = StartState(
             position=np.asarray(vehicle.position, dtype=np.float64),
             velocity=np.asarray(vehicle.velocity, dtype=np.float64),
@@ -205,37 +265,93 @@ class RingCatchingMission:
                 vehicle.velocity, q, self._applied_thrust, self.controller.vehicle
             ),
         )
-        horizons = self._step_horizons(now)
-        plan = None if horizons is None else self._plan(start, now, horizons)
+        plan = None
+        horizons = self._step_horizons(now, 0.0)
+        if horizons is not None:
+            plan = self._plan(start, now, horizons)
         if (plan is None or plan.status is not PlanStatus.OK) and self._deadline is not None:
-            # the vehicle lags its committed arrival (model mismatch): let the arrival slip
-            elapsed = 0.0 if plan is None else plan.calculation_duration
-            plan = self._plan(start, now, self.planner.sampling.horizons())
-            plan = dataclasses.replace(
-                plan, calculation_duration=plan.calculation_duration + elapsed
-            )
-            record["deadline_relaxed"] = True
-        assert plan is not None
-        record["plan"] = {
-            "status": plan.status.name,
-            "candidates": plan.candidates,
-            "feasible": plan.feasible,
-            "counts": plan.counts,
-            "cost": plan.cost,
-            "horizon": plan.horizon,
-            "tip": plan.tip,
-            "direction": plan.direction,
-            "min_clearance": plan.min_clearance,
-            "calculation_duration": plan.calculation_duration,
-        }
-        if plan.status is PlanStatus.OK and plan.primitive is not None:
-            self._last_plan = plan.primitive
-            self._last_plan_time = now
-            self._last_ok_time = now
-            self._deadline = now + plan.horizon
+            # the vehicle lags its committed arrival (model mismatch): let it slip, a little
+            slip = min(self.params.deadline_slip, self.params.max_total_slip - self._slip)
+            relaxed = self._step_horizons(now, slip) if slip > 0.0 else None
+            if relaxed is None and self._slip >= self.params.max_total_slip:
+                self._release_commitment()  # slipped too far: start afresh
+                relaxed = self._step_horizons(now, 0.0)
+            if relaxed is not None:
+                elapsed = 0.0 if plan is None else plan.calculation_duration
+                plan = self._plan(start, now, relaxed)
+                plan = dataclasses.replace(
+                    plan, calculation_duration=plan.calculation_duration + elapsed
+                )
+                record["deadline_relaxed"] = True
+        if plan is not None:
+            record["plan"] = {
+                "status": plan.status.name,
+                "candidates": plan.candidates,
+                "feasible": plan.feasible,
+                "counts": plan.counts,
+                "cost": plan.cost,
+                "horizon": plan.horizon,
+                "tip": plan.tip,
+                "direction": plan.direction,
+                "min_clearance": plan.min_clearance,
+                "calculation_duration": plan.calculation_duration,
+            }
+        if plan is not None and plan.status is PlanStatus.OK and plan.primitive is not None:
+            arrival = now + plan.horizon
+            if self._deadline is not None and arrival > self._deadline:
+                self._slip += arrival - self._deadline
+            # commit to the arrival only once the ring's prediction for it is certain enough:
+            # before, each step re-chooses freely (the horizon shrinks as the vehicle closes in)
+            ring = self.estimator.predict(np.array([arrival]))
+            sigma = math.sqrt(float(np.trace(ring.covariances[0])))
+            if sigma <= self.params.prediction_sigma_limit or self._deadline is not None:
+                self._deadline = arrival
+            self._commit(now, plan)
             record["source"] = "plan"
-            return self.controller.command(plan.primitive, q), plan
-        return self._fallback(now, q, record), plan
+            command = self.controller.command(
+                plan.primitive, q, position=vehicle.position, velocity=vehicle.velocity
+            )
+            return command, plan
+        return self._fallback(now, vehicle, q, record), plan
+
+    def _commit(self, now: float, plan: Plan) -> None:
+        """Remember the chosen plan and its end state, to offer it again next step."""
+        assert plan.primitive is not None
+        self._last_plan = plan.primitive
+        self._last_plan_time = now
+        self._last_ok_time = now
+        if self._deadline is None:
+            return
+        self._committed = self.planner.last_goals
+        ring = self.estimator.predict(np.array([self._deadline]))
+        self._committed_ring = np.stack([ring.positions[0], ring.velocities[0]])
+
+    def _release_commitment(self) -> None:
+        self._deadline = None
+        self._slip = 0.0
+        self._committed = None
+        self._committed_ring = None
+
+    def _committed_goal(self, now: float) -> GoalSet | None:
+        """The committed end state, moved with the ring's new prediction for the same arrival."""
+        if self._committed is None or self._deadline is None or self._committed_ring is None:
+            return None
+        remaining = self._deadline - now
+        if remaining < 1.0 / self.params.rate:
+            return None
+        ring = self.estimator.predict(np.array([self._deadline]))
+        shift = ring.positions[0] - self._committed_ring[0]
+        dv = ring.velocities[0] - self._committed_ring[1]
+        g = self._committed
+        m, d = self.planner.vehicle.planning_mass, self.planner.vehicle.planning_damping
+        return dataclasses.replace(
+            g,
+            position=g.position + shift,
+            velocity=g.velocity + dv,
+            acceleration=g.acceleration - d * dv / m,  # keeps F = m̃ a + d v at the end
+            tip=g.tip + shift,
+            duration=np.array([remaining]),
+        )
 
     def _plan(self, start: StartState, now: float, horizons: FloatArray) -> Plan:
         """One planner call towards the ring predicted at now + horizons."""
@@ -248,53 +364,123 @@ class RingCatchingMission:
             horizons,
             rotation=(self.steps * _GOLDEN) % (2 * math.pi),
             environment_time=now - self.start_time,
+            ring_velocities=prediction.velocities,
+            extra_goals=self._committed_goal(now),
         )
 
-    def _step_horizons(self, now: float) -> FloatArray | None:
-        """This step's horizons [s]: the sampling grid, capped by the committed arrival time.
+    def _step_horizons(self, now: float, slip: float) -> FloatArray | None:
+        """This step's horizons [s]: the grid, capped by the committed arrival (+ ``slip``),
+        limited to plausible predictions (inside the tank, uncertainty within the limit).
 
-        Once a plan was chosen, the arrival never recedes: later steps may arrive earlier, not
-        later (otherwise the cheapest candidate is always the longest horizon and the goal
-        keeps moving away, since the min-jerk cost falls with T). None when the committed
-        arrival is closer than the shortest useful horizon (one control step). When nothing
-        meets the deadline (the vehicle lags the plan) the step re-plans with the full grid.
+        Once a plan was chosen, the arrival never recedes by more than the allowed slip
+        (otherwise the cheapest candidate drifts to the longest horizon and the goal keeps
+        moving away). None when no useful horizon is left.
         """
         sampling = self.planner.sampling
         upper = sampling.horizon_max
         if self._deadline is not None:
-            upper = min(upper, self._deadline - now)
+            upper = min(upper, self._deadline - now + slip)
         if upper < 1.0 / self.params.rate:
             return None
         lower = min(sampling.horizon_min, upper)
-        return np.linspace(lower, upper, sampling.horizon_count)
+        horizons = np.linspace(lower, upper, sampling.horizon_count)
+        prediction = self.estimator.predict(now + horizons)
+        tank = self.planner.environment.tank
+        room = self.planner.ring.outer_radius
+        inside = np.all(
+            (prediction.positions > np.asarray(tank.lower) + room)
+            & (prediction.positions < np.asarray(tank.upper) - room),
+            axis=1,
+        )
+        if not inside.any():
+            return None
+        return horizons[inside]
 
-    def _fallback(self, now: float, q: FloatArray, record: dict[str, Any]) -> AttitudeThrustCommand:
-        """No fresh plan: follow the rest of the last one, else idle, else abort."""
-        if self._last_plan is not None:
-            age = now - self._last_plan_time
-            if age < float(self._last_plan.duration[0]):
-                record["source"] = "previous_plan"
-                return self.controller.command(self._last_plan, q, at=age)
+    def _fallback(
+        self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
+    ) -> AttitudeThrustCommand:
+        """No fresh plan: fly the last one on (closed loop, briefly), else idle, else abort."""
         since = now - (self._last_ok_time if self._last_ok_time is not None else now)
         if since > self.params.max_no_plan_time:
             return self._finish(MissionPhase.ABORTED, f"no feasible plan for {since:.2f} s", q)
+        if self._last_plan is not None:
+            age = now - self._last_plan_time
+            if age <= self.params.max_hold_time and age < float(self._last_plan.duration[0]):
+                record["source"] = "previous_plan"
+                return self.controller.command(
+                    self._last_plan,
+                    q,
+                    at=age,
+                    position=vehicle.position,
+                    velocity=vehicle.velocity,
+                )
         record["source"] = "idle"
         return self.controller.thrust_setpoint(self.params.idle_thrust, q)
 
-    def _caught(
-        self, vehicle: VehicleSnapshot, q: FloatArray, centre: FloatArray, normal: FloatArray
-    ) -> bool:
-        """Whether the nose crossed the ring plane inside the inner radius since the last step."""
+    def _crossing(
+        self,
+        vehicle: VehicleSnapshot,
+        q: FloatArray,
+        centre: FloatArray,
+        normal: FloatArray,
+        ring: Any,
+    ) -> tuple[bool, str] | None:
+        """None unless the nose crossed the estimated ring plane since the last step; then
+        (whether the pass counts as a catch, why not)."""
         x_body = to_rotation_matrix(q)[:, 0]
-        tip = np.asarray(vehicle.position) + self.controller.vehicle.tip_length * x_body
+        vehicle_params = self.controller.vehicle
+        tip = np.asarray(vehicle.position) + vehicle_params.tip_length * x_body
         offset = tip - centre
         side = float(offset @ normal)
         previous, self._previous_side = self._previous_side, side
-        if previous is None or previous == 0.0 or np.sign(previous) == np.sign(side):
-            return False
+        if previous is None or not (previous < 0.0 <= side):
+            return None
         radial = float(np.linalg.norm(offset - side * normal))
-        moving_forward = float(np.asarray(vehicle.velocity) @ x_body) > 0.0
-        return radial < self.planner.ring.inner_radius and moving_forward
+        cov = np.asarray(ring.covariances[0])
+        sigma = math.sqrt(max(float(np.trace(cov) - normal @ cov @ normal), 0.0))
+        reach = radial + vehicle_params.hull_radius + self.params.catch_sigma * sigma
+        if reach >= self.planner.ring.inner_radius:
+            return (
+                False,
+                f"hull {reach:.3f} m from the centre (opening {self.planner.ring.inner_radius} m)",
+            )
+        rel = np.asarray(vehicle.velocity) - np.asarray(ring.velocities[0])
+        speed = float(np.linalg.norm(rel))
+        along = float(rel @ normal)
+        if along <= 0.0 or speed == 0.0:
+            return False, "not moving through the ring"
+        angle = math.acos(min(1.0, along / speed))
+        if angle > self.params.max_approach_angle:
+            return False, f"approach angle {math.degrees(angle):.0f}°"
+        return True, ""
+
+    def _pass(
+        self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
+    ) -> AttitudeThrustCommand:
+        """Carry the hull through the ring; cut the thrust once the tail is clear."""
+        ring = self.estimator.predict(np.array([now]))
+        centre, normal, ring_v = ring.positions[0], ring.normals[0], ring.velocities[0]
+        record["ring_position"] = centre
+        record["ring_normal"] = normal
+        v_params = self.controller.vehicle
+        x_body = to_rotation_matrix(q)[:, 0]
+        tail = np.asarray(vehicle.position) - (v_params.length - v_params.tip_length) * x_body
+        assert self._pass_start is not None
+        if (
+            float((tail - centre) @ normal) > self.params.pass_clearance
+            or now - self._pass_start > self.params.pass_timeout
+        ):
+            return self._finish(MissionPhase.CAUGHT, "nose passed through the ring", q)
+        record["source"] = "passing"
+        v_des = ring_v + self._pass_speed * normal
+        to_axis = centre - np.asarray(vehicle.position)
+        lateral = to_axis - float(to_axis @ normal) * normal
+        force = (
+            v_params.planning_damping * v_des
+            + np.asarray(v_params.planning_force_offset)
+            + self.controller.correction(lateral, v_des - np.asarray(vehicle.velocity))
+        )
+        return self.controller.force_setpoint(force, q)
 
     def _finish(self, phase: MissionPhase, reason: str, q: FloatArray) -> AttitudeThrustCommand:
         self.phase = phase

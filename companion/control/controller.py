@@ -1,10 +1,19 @@
 """From the chosen trajectory to an attitude + thrust setpoint (thesis 3.6, docs/design.md §7).
 
-The planning model is ``m̃ a = f − d v`` per world axis with the thrust along body x only, so a
-trajectory point (v, a) needs the world force ``F = m̃ a + d v``: the body x axis must point
-along F and the thrust magnitude must be ‖F‖. The roll about x is free (the hull is
-rotationally symmetric); it is chosen closest to the current roll so that the setpoint never
-spins the vehicle about its axis. Optional body-rate feed-forward comes from
+The planning model is ``m̃ a = f − d v − f_b`` per world axis (f_b the net buoyancy term,
+:attr:`~companion.model.vehicle.VehicleParams.planning_force_offset`) with the thrust along body
+x only, so a trajectory point (v, a) needs the world force ``F = m̃ a + d v + f_b``: the body x
+axis must point along F and the thrust magnitude must be ‖F‖.
+
+**Tracking feedback.** The trajectory is flown closed loop: given the measured position and
+velocity, the commanded force adds ``m̃ (k_p (p_ref − p) + k_v (v_ref − v))`` to the
+feed-forward force (the correction is limited to ``max_correction``). Right after a re-plan
+from the measured state the errors are zero; the feedback matters when an older plan is held
+and under model mismatch (mass, damping), which feed-forward alone cannot see.
+
+The roll about x is free (the hull is rotationally symmetric); it is chosen closest to the
+current roll so that the setpoint never spins the vehicle about its axis.
+Optional body-rate feed-forward comes from
 ``Ḟ = m̃ j + d a``: the x axis turns with ``ẋ = (Ḟ − (Ḟ·x) x) / ‖F‖``.
 
 The thrust magnitude is split evenly over the thrusters and inverted through the thrust curve
@@ -41,10 +50,19 @@ class ControllerParams:
     """Send the trajectory's body rates as feed-forward with the attitude."""
     min_force: float = 0.05
     """Below this force [N] the thrust direction is undefined: the attitude is held."""
+    position_gain: float = 4.0
+    """k_p of the tracking feedback [1/s²] (position error → acceleration)."""
+    velocity_gain: float = 3.0
+    """k_v of the tracking feedback [1/s] (velocity error → acceleration)."""
+    max_correction: float = 3.0
+    """Largest feedback force ‖m̃ (k_p e_p + k_v e_v)‖ [N]."""
 
     def __post_init__(self) -> None:
         require_nonnegative("controller.lookahead", self.lookahead)
         require_positive("controller.min_force", self.min_force)
+        require_nonnegative("controller.position_gain", self.position_gain)
+        require_nonnegative("controller.velocity_gain", self.velocity_gain)
+        require_nonnegative("controller.max_correction", self.max_correction)
 
 
 @dataclass(frozen=True)
@@ -90,12 +108,13 @@ def start_acceleration(
 ) -> FloatArray:
     """Acceleration (3,) [m/s²] consistent with the thrust applied now (docs/design.md §7).
 
-    ``a0 = (f x_B − d v) / m̃``: the re-planned trajectory starts where the vehicle really is
-    accelerating, so successive plans do not jump.
+    ``a0 = (f x_B − d v − f_b) / m̃``: the re-planned trajectory starts where the vehicle really
+    is accelerating, so successive plans do not jump.
     """
     x_body = to_rotation_matrix(quaternion)[:, 0]
     v = np.asarray(velocity, dtype=np.float64)
-    return (applied_thrust * x_body - vehicle.planning_damping * v) / vehicle.planning_mass
+    offset = np.asarray(vehicle.planning_force_offset)
+    return (applied_thrust * x_body - vehicle.planning_damping * v - offset) / vehicle.planning_mass
 
 
 class TrajectoryController:
@@ -108,19 +127,30 @@ class TrajectoryController:
         self.max_thrust = vehicle.thruster_count * self.curve.max_forward_thrust
 
     def command(
-        self, prim: Primitive, current_quaternion: FloatArray, at: float = 0.0
+        self,
+        prim: Primitive,
+        current_quaternion: FloatArray,
+        at: float = 0.0,
+        position: FloatArray | None = None,
+        velocity: FloatArray | None = None,
     ) -> AttitudeThrustCommand:
         """The setpoint for the only primitive of ``prim`` at t = at + lookahead [s].
 
         ``at`` is the time since the primitive's start (0 for a fresh plan; > 0 when an
-        older plan is followed); t is clipped to the primitive's duration.
+        older plan is followed); t is clipped to the primitive's duration. With the measured
+        ``position`` (3,) [m] and ``velocity`` (3,) [m/s] the tracking feedback is added.
         """
         if len(prim) != 1:
             raise ValueError(f"command() needs exactly one primitive, got {len(prim)}")
         q_now = np.asarray(current_quaternion, dtype=np.float64)
         t = np.array([min(at + self.params.lookahead, float(prim.duration[0]))])
         m, d = self.vehicle.planning_mass, self.vehicle.planning_damping
-        force = required_force(prim, t, m, d)[0]
+        force = required_force(prim, t, m, d, self.vehicle.planning_force_offset)[0]
+        if position is not None and velocity is not None:
+            now = np.array([min(at, float(prim.duration[0]))])
+            force = force + self.correction(
+                prim.position(now)[0] - position, prim.velocity(now)[0] - velocity
+            )
         magnitude = float(np.linalg.norm(force))
         rates = np.zeros(3)
         if magnitude < self.params.min_force:
@@ -134,6 +164,30 @@ class TrajectoryController:
                 omega_world = np.cross(x, x_dot)
                 rates = to_rotation_matrix(quaternion).T @ omega_world
         return self.thrust_setpoint(magnitude, quaternion, rates, force)
+
+    def correction(self, position_error: FloatArray, velocity_error: FloatArray) -> FloatArray:
+        """Feedback force (3,) [N] for the reference-minus-measured errors [m], [m/s]."""
+        p = self.params
+        f = self.vehicle.planning_mass * (
+            p.position_gain * np.asarray(position_error)
+            + p.velocity_gain * np.asarray(velocity_error)
+        )
+        norm = float(np.linalg.norm(f))
+        if norm > p.max_correction > 0.0:
+            f *= p.max_correction / norm
+        return f
+
+    def force_setpoint(
+        self, force: FloatArray, current_quaternion: FloatArray
+    ) -> AttitudeThrustCommand:
+        """Command for a desired world force (3,) [N]: body x along it, thrust ‖F‖."""
+        q_now = np.asarray(current_quaternion, dtype=np.float64)
+        force = np.asarray(force, dtype=np.float64)
+        magnitude = float(np.linalg.norm(force))
+        if magnitude < self.params.min_force:
+            return self.thrust_setpoint(magnitude, q_now, None, force)
+        q = attitude_for_thrust_direction(force / magnitude, q_now)
+        return self.thrust_setpoint(magnitude, q, None, force)
 
     def thrust_setpoint(
         self,

@@ -140,6 +140,15 @@ class VehicleParams:
         return self.mass + self.added_mass[0]
 
     @property
+    def planning_force_offset(self) -> tuple[float, float, float]:
+        """f_b = (B − W) e_z: constant world force [N, NED] the thrust must add to m̃ a + d v.
+
+        Net buoyancy B − W = (buoyancy_compensation − 1) m g pushes a positively buoyant
+        vehicle up (−z); holding a trajectory needs the thrust F = m̃ a + d v + f_b.
+        """
+        return (0.0, 0.0, (self.buoyancy_compensation - 1.0) * self.mass * self.gravity)
+
+    @property
     def planning_damping(self) -> float:
         """d = X_u: linear damping of the translational planning model [N s/m]."""
         return self.linear_damping[0]

@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from companion.model.vehicle import VehicleParams
 from companion.params import (
     ConfigError,
+    require_finite,
     require_nonnegative,
     require_positive,
     section_from_mapping,
@@ -84,6 +85,8 @@ class Outcome(IntEnum):
     INFEASIBLE_THRUST_HIGH = 7
     INFEASIBLE_WALLS = 8
     INFEASIBLE_OBSTACLES = 9
+    INFEASIBLE_STOP = 10
+    """The pass through the ring and the coast to rest after it would reach a wall."""
 
 
 _FIRST_INFEASIBLE = int(Outcome.INFEASIBLE_RATES)
@@ -219,6 +222,7 @@ class FeasibilityConfig:
             tip_length=vehicle.tip_length if self.tip_length is None else self.tip_length,
             clearance_tolerance=self.clearance_tolerance,
             clearance_relative_tolerance=self.clearance_relative_tolerance,
+            force_offset=vehicle.planning_force_offset,
         )
 
 
@@ -254,9 +258,13 @@ class FeasibilityLimits:
     """[m]"""
     clearance_relative_tolerance: float = 0.1
     """[-]"""
+    force_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Constant world force f_b [N, NED] of the planning model F = m̃ a + d v + f_b (net
+    buoyancy, :attr:`VehicleParams.planning_force_offset`)."""
 
     def __post_init__(self) -> None:
         require_positive("feasibility.mass", self.mass)
+        require_finite("feasibility.force_offset", self.force_offset)
         require_nonnegative("feasibility.damping", self.damping)
         require_nonnegative("feasibility.f_min", self.f_min)
         require_positive("feasibility.f_max", self.f_max)
@@ -324,15 +332,17 @@ def validate_primitive(primitive: Primitive) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
-def force_coefficients(primitive: Primitive, mass: float, damping: float) -> list[FloatArray]:
-    """Coefficients of F(t) = m̃ a + d v in ascending powers of t [N/sⁱ]: 5 arrays (N, 3).
+def force_coefficients(
+    primitive: Primitive, mass: float, damping: float, offset: ArrayLike = (0.0, 0.0, 0.0)
+) -> list[FloatArray]:
+    """Coefficients of F(t) = m̃ a + d v + f_b in ascending powers of t [N/sⁱ]: 5 arrays (N, 3).
 
-    From the jerk coefficients: F = m̃ a0 + d v0 + (m̃ γ + d a0) t + (m̃ β + d γ) t²/2
+    From the jerk coefficients: F = m̃ a0 + d v0 + f_b + (m̃ γ + d a0) t + (m̃ β + d γ) t²/2
     + (m̃ α + d β) t³/6 + d α t⁴/24.
     """
     p = primitive
     return [
-        mass * p.a0 + damping * p.v0,
+        mass * p.a0 + damping * p.v0 + np.asarray(offset, dtype=np.float64),
         mass * p.gamma + damping * p.a0,
         (0.5 * mass) * p.beta + (0.5 * damping) * p.gamma,
         (mass / 6.0) * p.alpha + (damping / 6.0) * p.beta,
@@ -340,9 +350,15 @@ def force_coefficients(primitive: Primitive, mass: float, damping: float) -> lis
     ]
 
 
-def force(primitive: Primitive, t: ArrayLike, mass: float, damping: float) -> FloatArray:
-    """Required world force F = m̃ a + d v [N] at times t: (N, 3) or (N, K, 3)."""
-    return mass * primitive.acceleration(t) + damping * primitive.velocity(t)
+def force(
+    primitive: Primitive,
+    t: ArrayLike,
+    mass: float,
+    damping: float,
+    offset: ArrayLike = (0.0, 0.0, 0.0),
+) -> FloatArray:
+    """Required world force F = m̃ a + d v + f_b [N] at times t: (N, 3) or (N, K, 3)."""
+    return mass * primitive.acceleration(t) + damping * primitive.velocity(t) + np.asarray(offset)
 
 
 def force_rate(primitive: Primitive, t: ArrayLike, mass: float, damping: float) -> FloatArray:
@@ -351,13 +367,18 @@ def force_rate(primitive: Primitive, t: ArrayLike, mass: float, damping: float) 
 
 
 def tip_position(
-    primitive: Primitive, t: ArrayLike, mass: float, damping: float, tip_length: float
+    primitive: Primitive,
+    t: ArrayLike,
+    mass: float,
+    damping: float,
+    tip_length: float,
+    offset: ArrayLike = (0.0, 0.0, 0.0),
 ) -> FloatArray:
     """Nose tip p + L_tip x_B with x_B = F/‖F‖ [m, world NED] at times t: (N, 3) or (N, K, 3).
 
     Raises ValueError where ‖F‖ = 0 (the body axis, hence the tip, is undefined there).
     """
-    F = force(primitive, t, mass, damping)
+    F = force(primitive, t, mass, damping, offset)
     norm = np.linalg.norm(F, axis=-1, keepdims=True)
     if np.any(norm == 0.0):
         idx = np.argwhere(norm[..., 0] == 0.0)[0]
@@ -386,7 +407,9 @@ def input_bernstein(
     """
     T = primitive.duration
     n = T.shape[0]
-    C = scaled_coefficients(force_coefficients(primitive, limits.mass, limits.damping), T)
+    C = scaled_coefficients(
+        force_coefficients(primitive, limits.mass, limits.damping, limits.force_offset), T
+    )
     at_nodes = np.concatenate(
         [monomial_at_nodes(4, _DEG), monomial_at_nodes(4, _DEG, derivative=1)]
     )  # (18, 5): F and dF/ds at the nodes

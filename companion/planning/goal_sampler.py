@@ -9,10 +9,12 @@ The goal is time dependent: for a horizon T the end state is built from the ring
   normal (through the ring, never into its rim): the body x axis at the end;
 * an end speed ``s`` along ``d`` and an end thrust ``f`` along ``d``.
 
-The vehicle's end position is ``tip − tip_length · d``, its end velocity ``s d`` and its end
-acceleration ``a = (f − d_lin s) / m̃ · d`` (from ``m̃ a = f − d_lin v``), so that the required
-force ``F = m̃ a + d_lin v = f d`` points along ``d`` and the nose really is at the tip point:
-the attitude at the end equals the approach direction. With ``free_end_acceleration`` the end
+The vehicle's end position is ``tip − tip_length · d``, its end velocity ``u + s d`` with ``u``
+the ring's predicted velocity (``s`` is the speed *relative to the moving ring*, the one the
+pass is judged on), and its end acceleration ``a = (f d − d_lin v − f_b) / m̃`` (from
+``m̃ a = f − d_lin v − f_b``), so that the required force ``F = m̃ a + d_lin v + f_b = f d``
+points along ``d`` and the nose really is at the tip point: the attitude at the end equals the
+approach direction. With ``free_end_acceleration`` the end
 acceleration is left free (NaN) instead; the tip is then only approximately at the tip point.
 
 Everything is world NED [m, s, m/s, m/s², N]; arrays are batched with N candidates first.
@@ -22,6 +24,7 @@ cap patterns about the normal so that successive control steps see different sam
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -129,9 +132,21 @@ class GoalSet:
     tip: FloatArray  # (N, 3) where the nose is meant to pass the ring plane [m]
     direction: FloatArray  # (N, 3) unit approach direction = body x axis at the end
     horizon_index: IntArray  # (N,) index into the horizons of the prediction
+    relative_speed: FloatArray  # (N,) end speed along the direction relative to the ring [m/s]
 
     def __len__(self) -> int:
         return int(self.duration.shape[0])
+
+    def take(self, index: IntArray | list[int]) -> GoalSet:
+        """The goals at ``index`` (a copy)."""
+        i = np.asarray(index, dtype=np.intp)
+        return GoalSet(*(np.asarray(getattr(self, f.name))[i] for f in dataclasses.fields(self)))
+
+    @staticmethod
+    def concatenate(*sets: GoalSet) -> GoalSet:
+        """One goal set of all of ``sets`` in order."""
+        names = [f.name for f in dataclasses.fields(GoalSet)]
+        return GoalSet(*(np.concatenate([getattr(g, n) for g in sets]) for n in names))
 
 
 def disc_pattern(count: int, rotation: float = 0.0) -> FloatArray:
@@ -164,12 +179,14 @@ def sample_goals(
     ring: RingGeometry,
     vehicle: VehicleParams,
     rotation: float = 0.0,
+    ring_velocities: FloatArray | None = None,
 ) -> GoalSet:
     """End states for every combination of horizon × tip point × direction × speed × thrust.
 
     ``ring_positions``/``ring_normals`` (K, 3) are the predicted ring centre and unit normal at
     the K ``horizons`` (K,) [s]; ``vehicle_position`` (3,) is the current CoG (used to choose the
-    approach side). Returns a :class:`GoalSet` of N = K · disc · directions · speeds · thrusts.
+    approach side); ``ring_velocities`` (K, 3) [m/s] are the ring's predicted velocities (None:
+    a static ring). Returns a :class:`GoalSet` of N = K · disc · directions · speeds · thrusts.
     """
     centres = np.asarray(ring_positions, dtype=np.float64).reshape(-1, 3)
     normals = np.asarray(ring_normals, dtype=np.float64).reshape(-1, 3)
@@ -217,8 +234,14 @@ def sample_goals(
     s = speeds[None, None, None, :, None, None]
     f = thrusts[None, None, None, None, :, None]
     position = tip - vehicle.tip_length * d
-    velocity = s * d
-    acceleration = (f - vehicle.planning_damping * s) / vehicle.planning_mass * d
+    ring_v = (
+        np.zeros((K, 3))
+        if ring_velocities is None
+        else np.asarray(ring_velocities, dtype=np.float64).reshape(K, 3)
+    )
+    velocity = ring_v[:, None, None, None, None, :] + s * d
+    offset = np.asarray(vehicle.planning_force_offset)
+    acceleration = (f * d - vehicle.planning_damping * velocity - offset) / vehicle.planning_mass
     horizon_index = np.broadcast_to(np.arange(K)[:, None, None, None, None], shape[:-1])
     n = K * D * R * S * F
     return GoalSet(
@@ -229,4 +252,5 @@ def sample_goals(
         tip=np.ascontiguousarray(tip.reshape(n, 3)),
         direction=np.ascontiguousarray(d.reshape(n, 3)),
         horizon_index=horizon_index.reshape(n).astype(np.intp),
+        relative_speed=np.broadcast_to(s[..., 0], shape[:-1]).reshape(n).astype(np.float64),
     )

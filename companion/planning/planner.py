@@ -6,8 +6,18 @@ One call of :meth:`Planner.plan` is one control step's worth of planning (thesis
 each (:mod:`companion.planning.primitive`), and the batch is filtered by the sound checks — tank
 walls and extra half-spaces, thrust and body rates (:mod:`companion.planning.feasibility`), then
 obstacles for the survivors only (:mod:`companion.planning.collision`). Only candidates *proven*
-feasible are eligible;
-indeterminable ones are never flown. The cheapest by ``J + duration_weight · T`` wins.
+feasible are eligible; indeterminable ones are never flown. The cheapest by
+``J + duration_weight · T`` wins: the min-jerk cost J falls with T, the weight keeps the
+selection from always taking the longest horizon.
+
+**Stop check.** A candidate ends with the nose in the ring; the vehicle then carries the hull
+through (``pass_length`` [m] relative to the ring at the end speed) and coasts to rest with
+zero thrust (attitude held; the planning model's damping stops it with time constant
+τ = m̃/d, taken ``coast_factor`` times longer to cover a heavier or less damped vehicle). Its
+end point ``p(T) + v(T) (pass_length / s + coast_factor τ)`` must lie inside the same wall
+planes as the trajectory (the path is a straight segment under the planning model, and the
+planes are convex, so the end point decides). Candidates failing it get ``INFEASIBLE_STOP``.
+It runs first: it is one dot product per plane and candidate.
 
 The returned :class:`Plan` carries the chosen primitive, counts of every outcome and the time
 the call took (``calculation_duration``), after ruckig's measured-output style.
@@ -36,7 +46,12 @@ from companion.planning.feasibility import (
     count_by_reason,
     is_feasible,
 )
-from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry, sample_goals
+from companion.planning.goal_sampler import (
+    GoalSamplingParams,
+    GoalSet,
+    RingGeometry,
+    sample_goals,
+)
 from companion.planning.primitive import Primitive, generate
 
 FloatArray = NDArray[np.float64]
@@ -46,13 +61,22 @@ FloatArray = NDArray[np.float64]
 class PlannerParams:
     """The ``[planner]`` table."""
 
-    duration_weight: float = 0.0
-    """Weight w of the horizon in the selection cost J + w T [m²/s⁷]; > 0 prefers early catches."""
+    duration_weight: float = 10.0
+    """Weight w of the horizon in the selection cost J + w T [m²/s⁶]; > 0 prefers early catches
+    (for a rest-to-rest move over Δp the optimum horizon is (3600 Δp² / w)^(1/6))."""
     check_obstacles: bool = True
     """Check the configured obstacles (turn off only for open-water experiments)."""
+    pass_length: float = 0.5
+    """Distance [m] the nose travels past the ring plane, relative to the ring, before the
+    thrust is cut after a catch (hull length plus margin: the tail must clear the rim)."""
+    coast_factor: float = 1.6
+    """Coast distance after the pass as a multiple of the planning model's v τ (τ = m̃/d):
+    1.6 covers a vehicle 20 % heavier with 30 % less damping than planned."""
 
     def __post_init__(self) -> None:
         require_nonnegative("planner.duration_weight", self.duration_weight)
+        require_nonnegative("planner.pass_length", self.pass_length)
+        require_nonnegative("planner.coast_factor", self.coast_factor)
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], where: str = "planner") -> PlannerParams:
@@ -134,6 +158,15 @@ class Planner:
         self.params = params or PlannerParams()
         self._clock = clock
         self._normals, self._offsets = wall_planes(self.environment, limits.wall_distance)
+        self.last_goals: GoalSet | None = None
+        """The goal of the last chosen candidate (a set of one), for the next step's offer."""
+
+    def stop_points(self, goals: GoalSet) -> FloatArray:
+        """Where the CoG comes to rest after each goal's pass (N, 3) [m, NED] (see module doc)."""
+        tau = self.limits.mass / max(self.limits.damping, 1e-9)
+        speed = np.maximum(goals.relative_speed, 0.05)
+        travel = self.params.pass_length / speed + self.params.coast_factor * tau  # (N,) [s]
+        return goals.position + goals.velocity * travel[:, None]
 
     def plan(
         self,
@@ -143,12 +176,16 @@ class Planner:
         horizons: FloatArray,
         rotation: float = 0.0,
         environment_time: float = 0.0,
+        ring_velocities: FloatArray | None = None,
+        extra_goals: GoalSet | None = None,
     ) -> Plan:
         """Plan from ``start`` towards the ring predicted at ``horizons`` (K,) [s from now].
 
-        ``ring_positions``/``ring_normals`` (K, 3) are the predictions for those horizons;
-        ``rotation`` turns the sampling patterns (vary it between steps); moving obstacles
-        are taken ``environment_time`` seconds after their configured reference time.
+        ``ring_positions``/``ring_normals``/``ring_velocities`` (K, 3) are the predictions for
+        those horizons; ``rotation`` turns the sampling patterns (vary it between steps); moving
+        obstacles are taken ``environment_time`` seconds after their configured reference time;
+        ``extra_goals`` are candidates offered besides the sampled ones (e.g. the end state
+        committed to by the previous step).
         """
         t0 = self._clock()
         goals = sample_goals(
@@ -160,7 +197,10 @@ class Planner:
             self.ring,
             self.vehicle,
             rotation,
+            ring_velocities,
         )
+        if extra_goals is not None and len(extra_goals):
+            goals = GoalSet.concatenate(goals, extra_goals)
         n = len(goals)
         prim = generate(
             start.position,
@@ -173,7 +213,10 @@ class Planner:
         )
         codes = np.full(n, Outcome.FEASIBLE, dtype=np.int8)
         clearance = np.full(n, np.inf)
-        alive = np.arange(n)
+        stops = self.stop_points(goals)
+        safe = np.all(stops @ self._normals.T <= self._offsets, axis=1)
+        codes[~safe] = Outcome.INFEASIBLE_STOP
+        alive = np.flatnonzero(safe)
         for stage in ("walls", "inputs", "obstacles"):
             if alive.size == 0:
                 break
@@ -212,6 +255,7 @@ class Planner:
             )
         selection = prim.cost[alive] + self.params.duration_weight * prim.duration[alive]
         best = int(alive[int(np.argmin(selection))])
+        self.last_goals = goals.take([best])
         return Plan(
             status=PlanStatus.OK,
             primitive=prim.take([best]),

@@ -33,11 +33,18 @@ def critical_times(poly: Polynomial, T: float) -> np.ndarray:
     return np.array(times)
 
 
-def force_extrema(primitive: Primitive, i: int, mass: float, damping: float, omega: float):
+def _force_polynomials(primitive: Primitive, i: int, mass: float, damping: float, offset):
+    """F_k(t) = m̃ a_k + d v_k + f_b,k of candidate i, one polynomial per axis."""
+    p = axis_polynomials(primitive, i)
+    return [mass * pk.deriv(2) + damping * pk.deriv(1) + float(o) for pk, o in zip(p, offset)]
+
+
+def force_extrema(
+    primitive: Primitive, i: int, mass: float, damping: float, omega: float, offset=(0, 0, 0)
+):
     """(max ‖F‖, min ‖F‖, max (‖Ḟ‖² − ω²‖F‖²), times used) of candidate i on [0, T]."""
     T = float(primitive.duration[i])
-    p = axis_polynomials(primitive, i)
-    F = [mass * pk.deriv(2) + damping * pk.deriv(1) for pk in p]
+    F = _force_polynomials(primitive, i, mass, damping, offset)
     dF = [f.deriv() for f in F]
     norm2 = F[0] ** 2 + F[1] ** 2 + F[2] ** 2
     rate = dF[0] ** 2 + dF[1] ** 2 + dF[2] ** 2 - omega**2 * norm2
@@ -48,11 +55,13 @@ def force_extrema(primitive: Primitive, i: int, mass: float, damping: float, ome
     return float(np.sqrt(n2.max())), float(np.sqrt(max(n2.min(), 0.0))), float(rate(times).max())
 
 
-def force_values(primitive: Primitive, i: int, t: float, mass: float, damping: float):
+def force_values(
+    primitive: Primitive, i: int, t: float, mass: float, damping: float, offset=(0, 0, 0)
+):
     """(‖F(t)‖, ‖Ḟ(t)‖) of candidate i."""
-    p = axis_polynomials(primitive, i)
-    F = np.array([(mass * pk.deriv(2) + damping * pk.deriv(1))(t) for pk in p])
-    dF = np.array([(mass * pk.deriv(3) + damping * pk.deriv(2))(t) for pk in p])
+    polys = _force_polynomials(primitive, i, mass, damping, offset)
+    F = np.array([f(t) for f in polys])
+    dF = np.array([f.deriv()(t) for f in polys])
     return float(np.linalg.norm(F)), float(np.linalg.norm(dF))
 
 
@@ -115,11 +124,12 @@ def clearance_at(
     return best
 
 
-def thrust_and_rate_extrema(primitive: Primitive, i: int, mass: float, damping: float):
+def thrust_and_rate_extrema(
+    primitive: Primitive, i: int, mass: float, damping: float, offset=(0, 0, 0)
+):
     """(max ‖F‖, min ‖F‖, max ‖Ḟ‖/‖F‖) of candidate i on [0, T] (samples + analytic extrema)."""
     T = float(primitive.duration[i])
-    p = axis_polynomials(primitive, i)
-    F = [mass * pk.deriv(2) + damping * pk.deriv(1) for pk in p]
+    F = _force_polynomials(primitive, i, mass, damping, offset)
     dF = [f.deriv() for f in F]
     n2 = F[0] ** 2 + F[1] ** 2 + F[2] ** 2
     r2 = dF[0] ** 2 + dF[1] ** 2 + dF[2] ** 2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -133,15 +134,33 @@ def _cruise(speed, T=2.0):
 
 
 def test_straight_cruise_needs_constant_thrust():
-    m, d = LIMITS.mass, LIMITS.damping
-    fine = check_inputs(_cruise(0.5), LIMITS)  # F = d v = 2.7 N, no rotation
+    neutral = dataclasses.replace(LIMITS, force_offset=(0.0, 0.0, 0.0))  # F = d v exactly
+    m, d = neutral.mass, neutral.damping
+    fine = check_inputs(_cruise(0.5), neutral)  # F = d v = 2.7 N, no rotation
     assert fine.outcome.tolist() == [Outcome.FEASIBLE]
     assert np.isnan(fine.witness_time).all()
-    too_fast = check_inputs(_cruise(LIMITS.f_max / d * 1.01), LIMITS)
+    too_fast = check_inputs(_cruise(neutral.f_max / d * 1.01), neutral)
     assert too_fast.outcome.tolist() == [Outcome.INFEASIBLE_THRUST_HIGH]
-    too_slow = check_inputs(_cruise(LIMITS.f_min / d * 0.9), LIMITS)
+    too_slow = check_inputs(_cruise(neutral.f_min / d * 0.9), neutral)
     assert too_slow.outcome.tolist() == [Outcome.INFEASIBLE_THRUST_LOW]
     assert m > 0
+
+
+def test_net_buoyancy_is_part_of_the_required_force():
+    """hippo3 is 1 % positively buoyant: holding depth at rest needs f_b = (B − W) e_z down."""
+    f_b = np.asarray(LIMITS.force_offset)
+    assert f_b[2] == pytest.approx(0.01 * HIPPO3.mass * HIPPO3.gravity) and f_b[2] > 0
+    still = generate(
+        [1, 2, 0.7], np.zeros(3), np.zeros(3), [1, 2, 0.7], np.zeros(3), np.zeros(3), 2
+    )
+    np.testing.assert_allclose(
+        force(still, [[0.0, 1.0]], LIMITS.mass, LIMITS.damping, f_b)[0], [f_b, f_b]
+    )
+    # ‖f_b‖ ≈ 0.23 N is below f_min: hovering still is not a plan the checks accept
+    assert check_inputs(still, LIMITS).outcome.tolist() == [Outcome.INFEASIBLE_THRUST_LOW]
+    # a slow cruise at d v = f_min sits on the limit without buoyancy and above it with it
+    cruise = _cruise(LIMITS.f_min / LIMITS.damping * 1.001)
+    assert check_inputs(cruise, LIMITS).outcome.tolist() == [Outcome.FEASIBLE]
 
 
 def test_body_rate_check_is_on():
@@ -171,7 +190,9 @@ def test_start_at_rest_without_thrust_is_infeasible():
     )
     res = check_inputs(prim, LIMITS)
     assert res.outcome.tolist() == [Outcome.INFEASIBLE_THRUST_LOW]
-    f_witness = np.linalg.norm(force(prim, res.witness_time, LIMITS.mass, LIMITS.damping))
+    f_witness = np.linalg.norm(
+        force(prim, res.witness_time, LIMITS.mass, LIMITS.damping, LIMITS.force_offset)
+    )
     assert f_witness < LIMITS.f_min  # F(0) = 0: the planner must seed a0 with some thrust
 
 
@@ -183,7 +204,7 @@ def test_start_at_rest_without_thrust_is_infeasible():
 def _assert_sound(prim: Primitive, res: CheckResult, lim: FeasibilityLimits) -> None:
     m, d, w = lim.mass, lim.damping, lim.omega_max
     for i, code in enumerate(res.outcome):
-        fmax, fmin, rate = ref.force_extrema(prim, i, m, d, w)
+        fmax, fmin, rate = ref.force_extrema(prim, i, m, d, w, lim.force_offset)
         scale = fmax**2 * (1 + w**2)
         if code == Outcome.FEASIBLE:
             assert fmax <= lim.f_max * (1 + REL), (i, fmax)
@@ -192,7 +213,7 @@ def _assert_sound(prim: Primitive, res: CheckResult, lim: FeasibilityLimits) -> 
         elif code >= Outcome.INFEASIBLE_RATES:
             t = float(res.witness_time[i])
             assert 0.0 <= t <= prim.duration[i]
-            f, df = ref.force_values(prim, i, t, m, d)
+            f, df = ref.force_values(prim, i, t, m, d, lim.force_offset)
             if code == Outcome.INFEASIBLE_THRUST_HIGH:
                 assert f > lim.f_max and fmax > lim.f_max
             elif code == Outcome.INFEASIBLE_THRUST_LOW:
@@ -346,7 +367,9 @@ def test_limits_set_just_beside_the_true_extremum(data, which):
     p0, v0, a0, pf, vf, af, T, free_af = data
     prim = generate(p0, v0, a0, pf, vf, np.where(free_af, np.nan, af), T)
     m, d = LIMITS.mass, LIMITS.damping
-    ext = [ref.thrust_and_rate_extrema(prim, i, m, d) for i in range(len(prim))]
+    ext = [
+        ref.thrust_and_rate_extrema(prim, i, m, d, LIMITS.force_offset) for i in range(len(prim))
+    ]
     fmax = np.array([e[0] for e in ext])
     fmin = np.array([e[1] for e in ext])
     wmax = np.array([e[2] for e in ext])
@@ -380,7 +403,8 @@ def test_limits_set_just_beside_the_true_extremum(data, which):
 def test_a_thrust_exactly_at_its_limit_stays_indeterminable_and_bounded():
     """Pathological batch (‖F‖ = f_max for the whole horizon): undecided, within budget."""
     n = 2000
-    speed = LIMITS.f_max / LIMITS.damping
+    f_b = LIMITS.force_offset[2]  # cruise along x: ‖F‖² = (d v)² + f_b²
+    speed = float(np.sqrt(LIMITS.f_max**2 - f_b**2)) / LIMITS.damping
     v = np.array([speed, 0.0, 0.0])
     p0 = np.array([0.5, 2.0, 0.7])
     prim = generate(p0, v, np.zeros(3), p0 + 5.0 * v, v, np.zeros(3), np.full(n, 5.0))
