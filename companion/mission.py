@@ -24,10 +24,11 @@ returns the setpoint to send plus a log record. Phases (docs/design.md §10):
 * ``ABORTED`` — no plan for too long, a missed pass, or the mission timeout: neutral, done.
 
 **Catch test** (the simulator's, seen through the estimate; docs/design.md §13): the nose tip
-crosses the estimated ring plane in the direction of the normal, the hull's section stays inside
-the opening with a margin of ``catch_sigma`` standard deviations of the estimate
-(ρ + hull_radius + k σ < inner radius), and the tip's velocity relative to the ring is within
-``max_approach_angle`` of the normal.
+crosses the estimated ring plane in the direction of the normal, inside the opening with a
+margin of ``catch_sigma`` standard deviations of the estimate in the ring plane
+(ρ + k σ < inner radius), and the tip's velocity relative to the ring is within
+``max_approach_angle`` of the normal. (The hull's own clearance of the rim is the sampler's
+business: it aims the tip at a disc of radius inner − hull_radius − catch_margin.)
 
 Units SI, world NED, body FRD, quaternions (w, x, y, z).
 """
@@ -438,12 +439,10 @@ class RingCatchingMission:
         radial = float(np.linalg.norm(offset - side * normal))
         cov = np.asarray(ring.covariances[0])
         sigma = math.sqrt(max(float(np.trace(cov) - normal @ cov @ normal), 0.0))
-        reach = radial + vehicle_params.hull_radius + self.params.catch_sigma * sigma
+        reach = radial + self.params.catch_sigma * sigma
         if reach >= self.planner.ring.inner_radius:
-            return (
-                False,
-                f"hull {reach:.3f} m from the centre (opening {self.planner.ring.inner_radius} m)",
-            )
+            inner = self.planner.ring.inner_radius
+            return False, f"nose {reach:.3f} m from the centre (opening {inner} m)"
         rel = np.asarray(vehicle.velocity) - np.asarray(ring.velocities[0])
         speed = float(np.linalg.norm(rel))
         along = float(rel @ normal)

@@ -58,7 +58,7 @@ class CampaignParams:
     """Largest tilt of the ring normal from the tank's long axis [rad]."""
     ring_margin: float = 0.35
     """Distance kept between the ring centre and every wall, over the whole motion [m]."""
-    behind_margin: float = 0.8
+    behind_margin: float = 1.0
     """Water kept behind the ring (along +y) over the whole motion [m]."""
     ring_y_min: float = 2.0
     """The ring centre stays at y ≥ this [m] (the far part of the tank)."""

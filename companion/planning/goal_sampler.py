@@ -78,7 +78,7 @@ class GoalSamplingParams:
     """Approach directions on the cap (the first along the normal)."""
     cap_angle: float = math.radians(25.0)
     """Half-angle of the cap of approach directions around the ring normal [rad]."""
-    end_speeds: tuple[float, ...] = (0.3, 0.6, 0.9)
+    end_speeds: tuple[float, ...] = (0.2, 0.35, 0.5)
     """End speeds along the approach direction [m/s]."""
     end_thrusts: tuple[float, ...] = (2.0, 4.0, 6.0)
     """End thrust along the approach direction [N] (ignored with free_end_acceleration)."""

@@ -66,7 +66,7 @@ class PlannerParams:
     (for a rest-to-rest move over Δp the optimum horizon is (3600 Δp² / w)^(1/6))."""
     check_obstacles: bool = True
     """Check the configured obstacles (turn off only for open-water experiments)."""
-    pass_length: float = 0.5
+    pass_length: float = 0.45
     """Distance [m] the nose travels past the ring plane, relative to the ring, before the
     thrust is cut after a catch (hull length plus margin: the tail must clear the rim)."""
     coast_factor: float = 1.6
