@@ -220,7 +220,7 @@ class CameraCounters:
 class SimulatedCamera:
     """Captures frames on the vehicle's clock and delivers the detections after the latency.
 
-    A :class:`~sitl.mavlink_vehicle.Sensor`: call :meth:`update` after each simulation step
+    A :class:`~sitl.mavlink.vehicle.Sensor`: call :meth:`update` after each simulation step
     (the vehicle thread does). ``ring_pose`` reads the true ring pose from the world;
     ``clock_origin`` + vehicle time is the ``stamp`` written into each detection. Detections go
     as UDP datagrams to ``destination``, or, with ``deliver``, to that callback instead (no

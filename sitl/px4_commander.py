@@ -1,6 +1,6 @@
 """PX4's commander as the SITL stand-in needs it: arming, flight modes, offboard and its loss.
 
-Pure state machine, no I/O: the MAVLink endpoint (:mod:`sitl.mavlink_vehicle`) feeds it
+Pure state machine, no I/O: the MAVLink endpoint (:mod:`sitl.mavlink`) feeds it
 decoded commands and setpoints together with the *vehicle* time (simulation seconds) and turns
 the :class:`~sitl.px4_commander.MavResult` it returns into COMMAND_ACKs. What it reproduces
 (DESIGN.md §8):

@@ -5,7 +5,7 @@
 - :class:`sitl.sim.Simulation` for the scenario (tank, ring motion, obstacles, start state),
   its attitude controller fed with the *live* PX4 parameters (UUV_* gains: a PARAM_SET takes
   effect at the next control step; invalid values are refused and keep the old value);
-- :class:`sitl.mavlink_vehicle.MavlinkVehicle` serving the parameters of ``px4_params/``;
+- :class:`sitl.mavlink.vehicle.MavlinkVehicle` serving the parameters of ``px4_params/``;
 - optionally :class:`sitl.camera.SimulatedCamera` sending ring detections to a UDP address,
   stamped on the wall clock (``time.time()`` at start + vehicle time).
 
@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from companion.params import ConfigError, load_toml, section_from_mapping
 from sitl.attitude_control import PX4_NAMES, AttitudeGains
 from sitl.camera import CameraParams, SimulatedCamera, parse_detection_url
-from sitl.mavlink_vehicle import MavlinkVehicle, MavlinkVehicleConfig
+from sitl.mavlink.vehicle import MavlinkVehicle, MavlinkVehicleConfig
 from sitl.param_table import ParamTable, load_param_table
 from sitl.scenario import Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation, StepReport

@@ -39,7 +39,8 @@ from companion.model import rotations
 from companion.runtime.px4_param_file import ParamFile
 from companion.tools.run_command import free_udp_port
 from sitl.dynamics import VehicleState
-from sitl.mavlink_vehicle import MavlinkVehicle, MavlinkVehicleConfig, parse_mavlink_url
+from sitl.mavlink.transport import parse_mavlink_url
+from sitl.mavlink.vehicle import MavlinkVehicle, MavlinkVehicleConfig
 from sitl.param_table import load_param_table
 from sitl.runner import DEFAULT_PARAM_FILE, StandIn, create_stand_in, make_setpoint
 from sitl.sim import Simulation
