@@ -23,7 +23,7 @@ from companion.runtime.service import run_service
 from companion.runtime.step_log import read_jsonl
 from companion.tools.run_command import free_udp_port
 from sitl.runner import create_stand_in
-from tests.sitl.mavlink_peer import RawClient
+from tests.sitl.mavlink.peer import RawClient
 
 pytestmark = pytest.mark.integration
 

@@ -18,7 +18,7 @@ from companion.estimation.detection_format import decode
 from companion.params import ConfigError
 from sitl.camera import CameraParams
 from sitl.runner import SitlConfig, create_stand_in, format_status
-from tests.sitl.mavlink_peer import RawClient
+from tests.sitl.mavlink.peer import RawClient
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]

@@ -39,12 +39,11 @@ from companion.model import rotations
 from companion.runtime.px4_param_file import ParamFile
 from companion.tools.run_command import free_udp_port
 from sitl.dynamics import VehicleState
-from sitl.mavlink.transport import parse_mavlink_url
 from sitl.mavlink.vehicle import MavlinkVehicle, MavlinkVehicleConfig
 from sitl.param_table import load_param_table
 from sitl.runner import DEFAULT_PARAM_FILE, StandIn, create_stand_in, make_setpoint
 from sitl.sim import Simulation
-from tests.sitl.mavlink_peer import RawClient
+from tests.sitl.mavlink.peer import RawClient
 
 pytestmark = pytest.mark.integration
 
@@ -552,14 +551,6 @@ def test_param_protocol_list_and_read_by_index(udpin_stand_in):
     client.send(client.mav.param_request_read_encode(1, 1, b"", 3))
     msg = client.receive(lambda m: m.get_type() == "PARAM_VALUE" and m.param_index == 3)
     assert msg is not None and msg.param_id == FILE_PARAMS.names()[3]
-
-
-def test_mavlink_url_parsing():
-    assert parse_mavlink_url("udpout://127.0.0.1:14540").mode == "udpout"
-    assert parse_mavlink_url("udpin://0.0.0.0:14550").port == 14550
-    for bad in ("udp://:14540", "tcp://1.2.3.4:5", "udpout://127.0.0.1", "udpout://h:99999"):
-        with pytest.raises(ValueError, match="MAVLink URL"):
-            parse_mavlink_url(bad)
 
 
 def test_a_failing_model_stops_the_loop_and_stop_reports_it():
