@@ -7,9 +7,8 @@ returns the setpoint to send plus a log record. Phases (docs/design.md §10):
 * ``TRACKING`` — re-plan every step from the measured state (implicit feedback, thesis 3.6)
   towards the ring *predicted* at each horizon. Only horizons whose predicted centre lies
   inside the tank are offered (an extrapolated ring never leaves it). The start acceleration is
-  the one the applied thrust gives (docs/design.md §7). Once a plan is chosen whose arrival is
-  predicted with a 1σ uncertainty within ``prediction_sigma_limit``, its arrival time is a
-  deadline later steps may only bring forward; when nothing meets it the deadline may slip by
+  the one the applied thrust gives (docs/design.md §7). Once a plan is chosen its arrival time
+  is a deadline later steps may only bring forward; when nothing meets it the deadline may slip by
   at most ``deadline_slip`` per step and ``max_total_slip`` in all, and the committed end state
   (moved with the ring's prediction) is offered again every step, so the choice stays
   continuous. Without a feasible plan the last plan is flown on — closed loop, with the
@@ -80,9 +79,6 @@ class MissionParams:
     """Largest postponement [s] of the committed arrival in one step."""
     max_total_slip: float = 2.0
     """Largest postponement [s] of the committed arrival in all."""
-    prediction_sigma_limit: float = 0.15
-    """The arrival is committed to (a deadline) only when the ring's predicted position for it
-    has a 1σ uncertainty (√trace of its covariance) within this [m]."""
     catch_sigma: float = 1.0
     """Standard deviations of the ring estimate kept as margin in the catch test [-]."""
     max_approach_angle: float = math.radians(45.0)
@@ -102,7 +98,6 @@ class MissionParams:
         require_positive("mission.timeout", self.timeout)
         require_nonnegative("mission.deadline_slip", self.deadline_slip)
         require_nonnegative("mission.max_total_slip", self.max_total_slip)
-        require_positive("mission.prediction_sigma_limit", self.prediction_sigma_limit)
         require_nonnegative("mission.catch_sigma", self.catch_sigma)
         require_positive("mission.max_approach_angle", self.max_approach_angle)
         require_nonnegative("mission.pass_clearance", self.pass_clearance)
@@ -301,12 +296,7 @@ class RingCatchingMission:
             arrival = now + plan.horizon
             if self._deadline is not None and arrival > self._deadline:
                 self._slip += arrival - self._deadline
-            # commit to the arrival only once the ring's prediction for it is certain enough:
-            # before, each step re-chooses freely (the horizon shrinks as the vehicle closes in)
-            ring = self.estimator.predict(np.array([arrival]))
-            sigma = math.sqrt(float(np.trace(ring.covariances[0])))
-            if sigma <= self.params.prediction_sigma_limit or self._deadline is not None:
-                self._deadline = arrival
+            self._deadline = arrival
             self._commit(now, plan)
             record["source"] = "plan"
             command = self.controller.command(

@@ -37,7 +37,7 @@ def see_ring(mission, t, centre, normal=(0.0, 1.0, 0.0), seq=0):
 
 
 class PointMass:
-    """m̃ a = f x_B − d v with the commanded attitude reached at once (the planning model)."""
+    """m̃ a = f x_B − d v − f_b with the commanded attitude reached at once (the planning model)."""
 
     def __init__(self, position):
         self.p = np.asarray(position, dtype=float)
@@ -51,7 +51,10 @@ class PointMass:
         self.q = command.quaternion
         x_b = to_rotation_matrix(self.q)[:, 0]
         for _ in range(10):
-            a = (command.thrust * x_b - HIPPO3.planning_damping * self.v) / HIPPO3.planning_mass
+            f_b = np.asarray(HIPPO3.planning_force_offset)
+            a = (
+                command.thrust * x_b - HIPPO3.planning_damping * self.v - f_b
+            ) / HIPPO3.planning_mass
             self.v = self.v + a * dt / 10
             self.p = self.p + self.v * dt / 10
 

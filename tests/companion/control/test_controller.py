@@ -75,7 +75,13 @@ def test_command_thrust_inverts_the_thrust_curve():
     ctl = TrajectoryController(HIPPO3, ControllerParams(lookahead=0.3))
     prim = straight_line()
     cmd = ctl.command(prim, np.array([1.0, 0, 0, 0]))
-    force = required_force(prim, np.array([0.3]), HIPPO3.planning_mass, HIPPO3.planning_damping)[0]
+    force = required_force(
+        prim,
+        np.array([0.3]),
+        HIPPO3.planning_mass,
+        HIPPO3.planning_damping,
+        HIPPO3.planning_force_offset,
+    )[0]
     assert cmd.thrust == pytest.approx(np.linalg.norm(force), rel=1e-9)
     np.testing.assert_allclose(
         to_rotation_matrix(cmd.quaternion)[:, 0], force / np.linalg.norm(force)
@@ -137,5 +143,5 @@ def test_start_acceleration_is_consistent_with_the_applied_thrust():
     q = from_axis_angle([0.0, 1.0, 0.0], 0.4)
     v = np.array([0.2, -0.1, 0.05])
     a0 = start_acceleration(v, q, 3.0, HIPPO3)
-    force = HIPPO3.planning_mass * a0 + HIPPO3.planning_damping * v
+    force = HIPPO3.planning_mass * a0 + HIPPO3.planning_damping * v + HIPPO3.planning_force_offset
     np.testing.assert_allclose(force, 3.0 * to_rotation_matrix(q)[:, 0])

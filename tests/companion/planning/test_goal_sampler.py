@@ -45,8 +45,12 @@ def test_every_candidate_puts_the_nose_inside_the_ring_moving_through_it():
     assert np.all(cos_angle >= math.cos(params.cap_angle) - 1e-12)
     # vehicle CoG behind the tip along the body axis
     np.testing.assert_allclose(goals.position, goals.tip - HIPPO3.tip_length * goals.direction)
-    # required force F = m̃ a + d v is along the approach direction with the sampled thrust
-    force = HIPPO3.planning_mass * goals.acceleration + HIPPO3.planning_damping * goals.velocity
+    # required force F = m̃ a + d v + f_b is along the approach direction with the sampled thrust
+    force = (
+        HIPPO3.planning_mass * goals.acceleration
+        + HIPPO3.planning_damping * goals.velocity
+        + np.asarray(HIPPO3.planning_force_offset)
+    )
     magnitude = np.linalg.norm(force, axis=1)
     np.testing.assert_allclose(force, magnitude[:, None] * goals.direction, atol=1e-12)
     assert set(np.round(magnitude, 9)) == set(params.end_thrusts)

@@ -58,7 +58,9 @@ def test_plan_reaches_the_predicted_ring_with_a_flyable_primitive():
     assert_flyable(prim, planner.environment)
     # at the end the nose is at the sampled tip point, inside the ring predicted for that time
     k = int(np.argmin(np.abs(T - plan.horizon)))
-    tip = tip_position(prim, prim.duration, LIMITS.mass, LIMITS.damping, LIMITS.tip_length)[0]
+    tip = tip_position(
+        prim, prim.duration, LIMITS.mass, LIMITS.damping, LIMITS.tip_length, LIMITS.force_offset
+    )[0]
     np.testing.assert_allclose(tip, plan.tip, atol=1e-9)
     offset = tip - positions[k]
     assert abs(offset @ normals[k]) < 1e-9
@@ -113,7 +115,9 @@ def test_ring_against_the_wall_gives_no_feasible_plan():
     plan = planner.plan(at_rest(), positions, normals, T)
     assert plan.status is PlanStatus.NO_FEASIBLE
     assert plan.primitive is None and np.isnan(plan.cost)
-    assert plan.counts["FEASIBLE"] == 0 and plan.counts["INFEASIBLE_WALLS"] > 0
+    assert plan.counts["FEASIBLE"] == 0
+    # the pass and the stop behind the ring would reach the wall: the cheap stop check says so
+    assert plan.counts["INFEASIBLE_STOP"] > 0
 
 
 def test_starting_without_thrust_is_infeasible_at_t0():
