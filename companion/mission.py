@@ -67,7 +67,7 @@ class MissionParams:
 
     rate: float = 50.0
     """Control rate [Hz]: one plan and one setpoint per step."""
-    idle_thrust: float = 1.0
+    idle_thrust: float = 2.0
     """Forward thrust [N] while tracking without any plan (must exceed feasibility.f_min)."""
     max_no_plan_time: float = 1.5
     """Abort after this long [s] without a fresh feasible plan."""
@@ -89,6 +89,10 @@ class MissionParams:
     """Longest PASSING phase [s] (then the thrust is cut anyway)."""
     min_pass_speed: float = 0.2
     """Speed relative to the ring [m/s] kept at least while carrying the hull through."""
+    terminal_distance: float = 0.6
+    """Within this distance [m] in front of the ring plane (and half of it beyond the outer
+    radius off the axis) the mission stops re-planning and steers the hull onto the ring's
+    axis at the pass speed (terminal guidance)."""
 
     def __post_init__(self) -> None:
         require_positive("mission.rate", self.rate)
@@ -103,6 +107,7 @@ class MissionParams:
         require_nonnegative("mission.pass_clearance", self.pass_clearance)
         require_positive("mission.pass_timeout", self.pass_timeout)
         require_nonnegative("mission.min_pass_speed", self.min_pass_speed)
+        require_nonnegative("mission.terminal_distance", self.terminal_distance)
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], where: str = "mission") -> MissionParams:
@@ -153,6 +158,11 @@ class StepResult:
     phase: MissionPhase
     plan: Plan | None
     record: dict[str, Any]
+
+
+def plan_ok(plan: Plan | None) -> bool:
+    """Whether ``plan`` is a plan to fly."""
+    return plan is not None and plan.status is PlanStatus.OK and plan.primitive is not None
 
 
 class RingCatchingMission:
@@ -251,9 +261,18 @@ class RingCatchingMission:
             self.phase = MissionPhase.PASSING
             self._pass_start = now
             rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
-            self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
+            self._pass_speed = max(
+                float(rel @ normal), self._pass_speed, self.params.min_pass_speed
+            )
             self.reason = "nose passed through the ring"
             return self._pass(now, vehicle, q, record), None
+        if self._last_plan is not None and self._in_terminal_zone(vehicle, q, centre, normal):
+            if self._pass_start is None:
+                rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
+                self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
+                self._pass_start = now
+            record["source"] = "terminal"
+            return self._steer_through(vehicle, q, centre, normal, ring_now.velocities[0]), None
         start = StartState(
             position=np.asarray(vehicle.position, dtype=np.float64),
             velocity=np.asarray(vehicle.velocity, dtype=np.float64),
@@ -262,23 +281,31 @@ class RingCatchingMission:
             ),
         )
         plan = None
-        horizons = self._step_horizons(now, 0.0)
-        if horizons is not None:
-            plan = self._plan(start, now, horizons)
-        if (plan is None or plan.status is not PlanStatus.OK) and self._deadline is not None:
-            # the vehicle lags its committed arrival (model mismatch): let it slip, a little
-            slip = min(self.params.deadline_slip, self.params.max_total_slip - self._slip)
-            relaxed = self._step_horizons(now, slip) if slip > 0.0 else None
-            if relaxed is None and self._slip >= self.params.max_total_slip:
-                self._release_commitment()  # slipped too far: start afresh
-                relaxed = self._step_horizons(now, 0.0)
-            if relaxed is not None:
-                elapsed = 0.0 if plan is None else plan.calculation_duration
-                plan = self._plan(start, now, relaxed)
-                plan = dataclasses.replace(
-                    plan, calculation_duration=plan.calculation_duration + elapsed
-                )
+        attempts = 0
+        for attempt in ("deadline", "slip", "afresh"):
+            if attempt != "deadline" and (self._deadline is None or plan_ok(plan)):
+                break
+            if attempt == "slip":
+                # the vehicle lags its committed arrival (model mismatch): let it slip, a little
+                slip = min(self.params.deadline_slip, self.params.max_total_slip - self._slip)
+                if slip <= 0.0:
+                    continue
+                horizons = self._step_horizons(now, slip)
                 record["deadline_relaxed"] = True
+            else:
+                if attempt == "afresh":
+                    self._release_commitment()  # nothing near the old arrival: start afresh
+                    record["commitment_released"] = True
+                horizons = self._step_horizons(now, 0.0)
+            if horizons is None:
+                continue
+            elapsed = 0.0 if plan is None else plan.calculation_duration
+            plan = self._plan(start, now, horizons)
+            plan = dataclasses.replace(
+                plan, calculation_duration=plan.calculation_duration + elapsed
+            )
+            attempts += 1
+        record["planner_calls"] = attempts
         if plan is not None:
             record["plan"] = {
                 "status": plan.status.name,
@@ -461,7 +488,32 @@ class RingCatchingMission:
         ):
             return self._finish(MissionPhase.CAUGHT, "nose passed through the ring", q)
         record["source"] = "passing"
-        v_des = ring_v + self._pass_speed * normal
+        return self._steer_through(vehicle, q, centre, normal, ring_v)
+
+    def _in_terminal_zone(
+        self, vehicle: VehicleSnapshot, q: FloatArray, centre: FloatArray, normal: FloatArray
+    ) -> bool:
+        """Whether the nose is in front of the ring plane, near its axis (terminal guidance)."""
+        v_params = self.controller.vehicle
+        tip = np.asarray(vehicle.position) + v_params.tip_length * to_rotation_matrix(q)[:, 0]
+        offset = tip - centre
+        side = float(offset @ normal)
+        radial = float(np.linalg.norm(offset - side * normal))
+        reach = self.planner.ring.outer_radius + self.params.terminal_distance / 2.0
+        return -self.params.terminal_distance <= side < 0.0 and radial < reach
+
+    def _steer_through(
+        self,
+        vehicle: VehicleSnapshot,
+        q: FloatArray,
+        centre: FloatArray,
+        normal: FloatArray,
+        ring_velocity: FloatArray,
+    ) -> AttitudeThrustCommand:
+        """Fly along the ring's axis at the pass speed relative to the ring, the CoG steered
+        onto the axis: F = d v_des + f_b + feedback (the hull follows the nose through)."""
+        v_params = self.controller.vehicle
+        v_des = ring_velocity + self._pass_speed * normal
         to_axis = centre - np.asarray(vehicle.position)
         lateral = to_axis - float(to_axis @ normal) * normal
         force = (

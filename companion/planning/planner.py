@@ -61,7 +61,7 @@ FloatArray = NDArray[np.float64]
 class PlannerParams:
     """The ``[planner]`` table."""
 
-    duration_weight: float = 10.0
+    duration_weight: float = 3.0
     """Weight w of the horizon in the selection cost J + w T [m²/s⁶]; > 0 prefers early catches
     (for a rest-to-rest move over Δp the optimum horizon is (3600 Δp² / w)^(1/6))."""
     check_obstacles: bool = True
