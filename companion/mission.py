@@ -374,17 +374,40 @@ class RingCatchingMission:
     def _plan(self, start: StartState, now: float, horizons: FloatArray) -> Plan:
         """One planner call towards the ring predicted at now + horizons."""
         assert self.start_time is not None
-        prediction = self.estimator.predict(now + horizons)
+        positions, normals, velocities = self._shrunk_prediction(now, horizons)
         return self.planner.plan(
             start,
-            prediction.positions,
-            prediction.normals,
+            positions,
+            normals,
             horizons,
             rotation=(self.steps * _GOLDEN) % (2 * math.pi),
             environment_time=now - self.start_time,
-            ring_velocities=prediction.velocities,
+            ring_velocities=velocities,
             extra_goals=self._committed_goal(now),
         )
+
+    def _shrunk_prediction(
+        self, now: float, horizons: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Ring centres, normals, velocities (K, 3) at now + horizons, the motion since now
+        shrunk by how well the ring's velocity is known.
+
+        The filter's velocity is noisy (σ_v ≈ 0.1 m/s after a second); extrapolated over a few
+        seconds a static ring's noise becomes 0.2–0.3 m of invented motion that the cheapest
+        candidate then exploits. The extrapolation is kept only where the ring's speed is
+        significant, ‖v‖² > σ_v² (σ_v² from the growth of the prediction covariance); a ring
+        whose motion is within its noise is predicted where it is now.
+        """
+        prediction = self.estimator.predict(np.concatenate([[now], now + horizons]))
+        p0, c0 = prediction.positions[0], prediction.covariances[0]
+        v = prediction.velocities[1:]  # (K, 3)
+        T = np.maximum(horizons, 1e-3)
+        growth = np.trace(prediction.covariances[1:], axis1=1, axis2=2) - np.trace(c0)
+        var_v = np.maximum(growth, 0.0) / T**2  # (K,) ≈ trace of the velocity covariance
+        speed2 = np.einsum("ki,ki->k", v, v)
+        w = (speed2 > var_v).astype(np.float64)  # motion only where it is significant
+        positions = p0 + w[:, None] * (prediction.positions[1:] - p0)
+        return positions, prediction.normals[1:], w[:, None] * v
 
     def _step_horizons(self, now: float, slip: float) -> FloatArray | None:
         """This step's horizons [s]: the grid, capped by the committed arrival (+ ``slip``),
