@@ -131,13 +131,19 @@ def test_wilson_interval_and_classes():
 
 
 def test_a_small_campaign_on_a_local_dask_cluster():
-    """Four lock-step runs on two worker processes: every run classified, tables consistent."""
+    """Twelve lock-step runs of seed 0 on two worker processes (the campaign is deterministic).
+
+    Asserts what the mission reliably reaches today (2 of 12 caught without contact, no false
+    catch); the issue's target (>= 95 %, no contact) is not reached yet — see the README.
+    """
     seen = []
-    results = run_cases(4, seed=0, max_time=12.0, workers=2, progress=lambda *a: seen.append(a))
-    assert [r["row"]["index"] for r in results] == [0, 1, 2, 3] and len(seen) == 4
+    results = run_cases(12, seed=0, max_time=20.0, workers=2, progress=lambda *a: seen.append(a))
+    assert [r["row"]["index"] for r in results] == list(range(12)) and len(seen) == 12
     rows = [r["row"] for r in results]
     assert all(r["class"] in FAILURE_CLASSES for r in rows)
-    assert [r["motion"] for r in rows] == [generate_case(i, 0).factors["motion"] for i in range(4)]
+    assert [r["motion"] for r in rows] == [generate_case(i, 0).factors["motion"] for i in range(12)]
     table = breakdown(rows)
-    assert table[0]["runs"] == 4 and table[0]["caught"] == sum(r["class"] == "caught" for r in rows)
-    assert all(r["class"] != "false catch" for r in rows)
+    caught = sum(r["class"] == "caught" for r in rows)
+    assert table[0]["runs"] == 12 and table[0]["caught"] == caught
+    assert caught >= 2
+    assert not [r for r in rows if r["class"] == "false catch"]

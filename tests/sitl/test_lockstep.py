@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from companion.model.environment import Environment
 from sitl.lockstep import companion_config_for, run_closed_loop
-from sitl.scenario import load_scenario
+from sitl.scenario import InitialState, load_scenario
+from sitl.world import RingMotion, RingParams
 
 
 @pytest.mark.parametrize("scenario", ["default", "obstacles"])
@@ -42,3 +45,18 @@ def test_the_companion_is_told_the_tank_and_ring_size_not_the_motion():
     default = companion_config_for(load_scenario("default")).environment
     assert default.spheres == () and default.cylinders == ()
     assert default.tank == Environment().tank
+
+
+def test_level_start_ring_0_6_m_deeper_is_caught():
+    """The easiest depth change: a static ring 0.6 m below a level vehicle (regression)."""
+    base = load_scenario("static")
+    scenario = dataclasses.replace(
+        base,
+        name="deeper",
+        ring=RingParams(0.2, 0.25, RingMotion(center=(1.0, 2.5, 1.1), normal=(0.0, 1.0, 0.0))),
+        start=InitialState(position=(1.0, 0.5, 0.5), quaternion=base.start.quaternion),
+    )
+    result = run_closed_loop(scenario, keep_records=False)
+    assert result.caught and result.phase == "CAUGHT", result.summary()
+    assert result.wall_collisions == result.obstacle_collisions == 0
+    # the hull still grazes the rim on this pass (the campaign counts it as a contact)
