@@ -1,19 +1,28 @@
-"""Ring-detection input: an asyncio UDP listener for the version-1 detection datagrams.
+"""Ring-detection input: UDP detection datagrams received in a thread of their own.
 
-Each datagram goes through, in this order (the cheapest checks first, so that a flood of
-garbage costs as little as possible):
+The socket is served by a receiver thread, not by the asyncio loop, so that a flood of
+datagrams costs the control loop nothing but the GIL the thread briefly holds: the thread
+drains the socket in bursts (one ``select`` per burst), and only valid detections cross to
+the loop (``call_soon_threadsafe``), where they are fused. Each datagram goes through, in
+this order, cheapest first:
 
-1. a token-bucket rate limit (``max_rate`` datagrams/s, bursts of ``burst``) on the loop's
-   monotonic clock — excess datagrams are dropped unread and counted ``rate_limited``;
-2. :func:`companion.estimation.detection_format.decode` — size, UTF-8, JSON, schema version, fields,
-   types, finite numbers, ranges, unit normal, covariance; counted by its
-   :class:`~companion.estimation.detection_format.RejectReason` value;
-3. timestamp plausibility against the receiver's clock (injectable, default ``time.time``,
+1. the sender: with ``source`` set (the camera's fixed HOST:PORT) the socket is
+   ``connect()``-ed to it and the kernel drops every other datagram before we see it;
+   otherwise a sender outside ``allowed_senders`` (networks; default: loopback only) is
+   dropped unread and counted ``sender_not_allowed``;
+2. a token bucket *per sender* (``max_rate`` datagrams/s, bursts of ``burst``): excess
+   datagrams are dropped unread and counted ``rate_limited``, so one noisy sender cannot
+   starve the camera. At most ``max_senders`` buckets are kept; a new sender replaces the one
+   with the fewest accepted detections (a flood from rotating ports cannot evict the camera);
+3. :func:`companion.estimation.detection_format.decode` — size, UTF-8, JSON,
+   schema version, fields, types, finite numbers, ranges, unit normal, covariance; counted by
+   its :class:`~companion.estimation.detection_format.RejectReason` value;
+4. timestamp plausibility against the receiver's clock (injectable, default ``time.time``,
    the clock the sender stamps with): more than ``max_future`` ahead is ``stamp_in_future``,
    more than ``max_age`` behind is ``stamp_too_old``;
-4. the valid detection is handed to the ``on_detection(detection, received_at)`` callback
-   (``received_at`` on the same clock) and counted ``accepted``; if the callback raises, the
-   datagram is counted ``handler_error`` instead. Every datagram gets exactly one count.
+5. on the loop, the valid detection is handed to ``on_detection(detection, received_at)``
+   (``received_at`` on the same clock) and counted ``accepted``; if the callback raises, it is
+   counted ``handler_error`` instead. Every datagram that reaches us gets exactly one count.
 
 Nothing a sender can put in a datagram raises out of the listener: anything unexpected is
 counted ``internal_error``. Every reason is logged once (WARNING) and then only counted, so
@@ -25,7 +34,10 @@ from __future__ import annotations
 import asyncio
 import ipaddress
 import logging
+import os
+import select
 import socket
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -33,6 +45,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.estimation.detection_format import (
+    MAX_DATAGRAM_BYTES,
     DetectionFormatError,
     RejectReason,
     RingDetection,
@@ -44,6 +57,7 @@ from companion.params import ConfigError, require_positive, section_from_mapping
 log = logging.getLogger(__name__)
 
 ACCEPTED = "accepted"
+SENDER_NOT_ALLOWED = "sender_not_allowed"
 STAMP_IN_FUTURE = "stamp_in_future"
 STAMP_TOO_OLD = "stamp_too_old"
 RATE_LIMITED = "rate_limited"
@@ -54,6 +68,7 @@ SOCKET_ERROR = "socket_error"
 COUNTER_NAMES: tuple[str, ...] = (
     ACCEPTED,
     *(r.value for r in RejectReason),
+    SENDER_NOT_ALLOWED,
     STAMP_IN_FUTURE,
     STAMP_TOO_OLD,
     RATE_LIMITED,
@@ -65,6 +80,18 @@ COUNTER_NAMES: tuple[str, ...] = (
 
 DetectionCallback = Callable[[RingDetection, float], Any]
 """``on_detection(detection, received_at)``; ``received_at`` [s] on the listener's clock."""
+
+
+def _host_port(text: str, where: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    host = host.strip("[]")
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        raise ConfigError(f"{where} must be IP:PORT with an IP literal, got {text!r}") from None
+    if not sep or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ConfigError(f"{where} must be IP:PORT with a port in [1, 65535], got {text!r}")
+    return host, int(port)
 
 
 @dataclass(frozen=True)
@@ -79,10 +106,19 @@ class DetectionInputParams:
     """Accept stamps up to this far [s] ahead of the receiver's clock (clock skew)."""
     max_age: float = 1.0
     """Reject stamps older than this [s] against the receiver's clock."""
-    max_rate: float = 1000.0
-    """Datagrams per second admitted for parsing; the excess is dropped unread."""
-    burst: int = 100
-    """Datagrams admitted back to back before the rate limit applies."""
+    max_rate: float = 200.0
+    """Datagrams per second admitted for parsing *per sender*; the excess is dropped unread."""
+    burst: int = 50
+    """Datagrams of one sender admitted back to back before its rate limit applies."""
+    allowed_senders: tuple[str, ...] = ("127.0.0.0/8", "::1/128")
+    """Networks (CIDR or single addresses) datagrams may come from; others are dropped unread."""
+    source: str = ""
+    """``IP:PORT`` of the one sender to accept (the camera bound to a fixed port): the socket
+    is connected to it, so the kernel drops everything else. Empty: any allowed sender."""
+    max_senders: int = 8
+    """Senders tracked with a rate-limit bucket each."""
+    receive_buffer: int = 1 << 20
+    """Requested socket receive buffer [bytes] (the kernel caps it at net.core.rmem_max)."""
 
     def __post_init__(self) -> None:
         try:
@@ -98,8 +134,35 @@ class DetectionInputParams:
         require_positive("detections.max_future", self.max_future)
         require_positive("detections.max_age", self.max_age)
         require_positive("detections.max_rate", self.max_rate)
-        if isinstance(self.burst, bool) or not isinstance(self.burst, int) or self.burst < 1:
-            raise ConfigError(f"detections.burst must be an integer >= 1, got {self.burst!r}")
+        for name in ("burst", "max_senders", "receive_buffer"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"detections.{name} must be an integer >= 1, got {value!r}")
+        networks = self.networks  # validates
+        if not networks:
+            raise ConfigError("detections.allowed_senders must name at least one network")
+        if self.source:
+            host, _ = _host_port(self.source, "detections.source")
+            address = ipaddress.ip_address(host)
+            if not any(address in n for n in networks):
+                raise ConfigError(
+                    f"detections.source {self.source!r} is outside detections.allowed_senders"
+                )
+            if address.version != ipaddress.ip_address(self.host).version:
+                raise ConfigError("detections.source and detections.host differ in IP version")
+
+    @property
+    def networks(self) -> tuple[ipaddress.IPv4Network | ipaddress.IPv6Network, ...]:
+        """``allowed_senders`` parsed."""
+        out = []
+        for text in self.allowed_senders:
+            try:
+                out.append(ipaddress.ip_network(text, strict=False))
+            except ValueError:
+                raise ConfigError(
+                    f"detections.allowed_senders: {text!r} is not a network or address"
+                ) from None
+        return tuple(out)
 
     @classmethod
     def from_mapping(
@@ -118,25 +181,25 @@ def estimator_sink(estimator: RingEstimator) -> DetectionCallback:
     return sink
 
 
-class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, listener: DetectionListener) -> None:
-        self._listener = listener
+class _Bucket:
+    __slots__ = ("accepted", "refilled_at", "tokens")
 
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self._listener._receive(data)
+    def __init__(self, tokens: float, now: float) -> None:
+        self.tokens = tokens
+        self.refilled_at = now
+        self.accepted = 0
 
-    def error_received(self, exc: Exception) -> None:
-        self._listener._count(SOCKET_ERROR, str(exc))
 
-    def connection_lost(self, exc: Exception | None) -> None:
-        self._listener._closed.set()
+_BURST_READS = 256
+"""Datagrams read per wake-up before the stop flag is looked at again."""
 
 
 class DetectionListener:
     """Listen for detection datagrams and hand the valid ones to ``on_detection``.
 
     Use as ``async with DetectionListener(params, callback) as listener: ...`` or call
-    :meth:`start` and :meth:`close`. ``clock`` [s] is the clock detections are stamped with.
+    :meth:`start` and :meth:`close` (from the loop that should run ``on_detection``).
+    ``clock`` [s] is the clock detections are stamped with.
     """
 
     def __init__(
@@ -148,36 +211,56 @@ class DetectionListener:
         self.params = params if params is not None else DetectionInputParams()
         self._on_detection = on_detection
         self._clock = clock
+        self._networks = self.params.networks
         self._counts: Counter[str] = Counter()
+        self._counts_lock = threading.Lock()
         self._logged: set[str] = set()
-        self._transport: asyncio.DatagramTransport | None = None
-        self._closed = asyncio.Event()
-        self._tokens = float(self.params.burst)
-        self._refilled_at = 0.0
+        self._sock: socket.socket | None = None
+        self._wake_r = self._wake_w = -1
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._buckets: dict[Any, _Bucket] = {}
+        self._allowed_cache: dict[str, bool] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self.last_detection: RingDetection | None = None
         """The newest valid detection received (by arrival), or None."""
 
     # ---- lifecycle ----
     async def start(self) -> tuple[str, int]:
-        """Bind the socket; returns the bound (host, port)."""
-        if self._transport is not None:
+        """Bind the socket and start the receiver thread; returns the bound (host, port)."""
+        if self._sock is not None:
             raise RuntimeError("DetectionListener already started")
         self._loop = asyncio.get_running_loop()
-        self._refilled_at = self._loop.time()
         family = socket.AF_INET6 if ":" in self.params.host else socket.AF_INET
-        transport, _ = await self._loop.create_datagram_endpoint(
-            lambda: _Protocol(self), local_addr=(self.params.host, self.params.port), family=family
-        )
-        self._transport = transport
+        sock = socket.socket(family, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.params.receive_buffer)
+            sock.bind((self.params.host, self.params.port))
+            if self.params.source:
+                sock.connect(_host_port(self.params.source, "detections.source"))
+            sock.setblocking(False)
+        except BaseException:
+            sock.close()
+            raise
+        self._sock = sock
+        self._wake_r, self._wake_w = os.pipe2(os.O_CLOEXEC | os.O_NONBLOCK)
+        self._thread = threading.Thread(target=self._run, name="detections", daemon=True)
+        self._thread.start()
         return self.address
 
     async def close(self) -> None:
-        """Close the socket and wait until it is released (idempotent)."""
-        if self._transport is None:
+        """Stop the receiver thread and close the socket (idempotent)."""
+        if self._sock is None:
             return
-        self._transport.close()
-        await self._closed.wait()
+        self._stop.set()
+        os.write(self._wake_w, b"x")
+        if self._thread is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self._thread.join)
+            self._thread = None
+        self._sock.close()
+        os.close(self._wake_r)
+        os.close(self._wake_w)
+        self._sock = None
 
     async def __aenter__(self) -> DetectionListener:
         await self.start()
@@ -189,51 +272,100 @@ class DetectionListener:
     @property
     def address(self) -> tuple[str, int]:
         """The bound (host, port)."""
-        if self._transport is None:
+        if self._sock is None:
             raise RuntimeError("DetectionListener not started")
-        name = self._transport.get_extra_info("sockname")
+        name = self._sock.getsockname()
         return str(name[0]), int(name[1])
 
     @property
     def counts(self) -> dict[str, int]:
         """Datagrams by outcome: ``accepted`` and every rejection reason (all keys present)."""
-        return {name: self._counts[name] for name in COUNTER_NAMES}
+        with self._counts_lock:
+            return {name: self._counts[name] for name in COUNTER_NAMES}
 
     @property
     def received(self) -> int:
-        """Datagrams received in total (accepted or not; socket errors excluded)."""
-        return sum(v for k, v in self._counts.items() if k != SOCKET_ERROR)
+        """Datagrams counted in total (accepted or not; socket errors excluded)."""
+        with self._counts_lock:
+            return sum(v for k, v in self._counts.items() if k != SOCKET_ERROR)
 
-    # ---- per datagram ----
+    # ---- counting (any thread) ----
     def _count(self, reason: str, detail: str = "") -> None:
-        self._counts[reason] += 1
-        if reason not in self._logged and reason != ACCEPTED:
-            self._logged.add(reason)
+        with self._counts_lock:
+            self._counts[reason] += 1
+            first = reason not in self._logged and reason != ACCEPTED
+            if first:
+                self._logged.add(reason)
+        if first:
             log.warning(
                 "detection datagram rejected (%s) %s; further ones only counted", reason, detail
             )
 
-    def _admit(self) -> bool:
-        assert self._loop is not None
-        now = self._loop.time()
-        rate, burst = self.params.max_rate, float(self.params.burst)
-        self._tokens = min(burst, self._tokens + (now - self._refilled_at) * rate)
-        self._refilled_at = now
-        if self._tokens < 1.0:
-            return False
-        self._tokens -= 1.0
-        return True
+    # ---- the receiver thread ----
+    def _run(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        while not self._stop.is_set():
+            try:
+                readable, _, _ = select.select([sock, self._wake_r], [], [])
+            except OSError as exc:  # pragma: no cover - the socket went away under us
+                self._count(SOCKET_ERROR, str(exc))
+                return
+            if sock not in readable:
+                continue
+            for _ in range(_BURST_READS):
+                try:
+                    data, addr = sock.recvfrom(MAX_DATAGRAM_BYTES + 1)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as exc:  # e.g. ICMP errors reported on a connected socket
+                    self._count(SOCKET_ERROR, str(exc))
+                    break
+                try:
+                    self._handle(data, addr)
+                except Exception as exc:  # never let a datagram take the listener down
+                    self._count(INTERNAL_ERROR, repr(exc)[:120])
 
-    def _receive(self, data: bytes) -> None:
-        try:
-            self._handle(data)
-        except Exception as exc:  # never let a datagram take the listener down
-            self._count(INTERNAL_ERROR, repr(exc)[:120])
+    def _allowed(self, host: str) -> bool:
+        allowed = self._allowed_cache.get(host)
+        if allowed is None:
+            address = ipaddress.ip_address(host.split("%")[0])
+            allowed = any(address in network for network in self._networks)
+            if len(self._allowed_cache) > 1024:
+                self._allowed_cache.clear()
+            self._allowed_cache[host] = allowed
+        return allowed
 
-    def _handle(self, data: bytes) -> None:
-        if not self._admit():
+    def _bucket(self, sender: Any, now: float) -> _Bucket:
+        bucket = self._buckets.get(sender)
+        if bucket is None:
+            if len(self._buckets) >= self.params.max_senders:
+                # replace the sender with the fewest accepted detections (the least recently
+                # refilled among equals): flood sockets never displace the camera
+                victim = min(
+                    self._buckets,
+                    key=lambda k: (self._buckets[k].accepted, self._buckets[k].refilled_at),
+                )
+                del self._buckets[victim]
+            bucket = self._buckets[sender] = _Bucket(float(self.params.burst), now)
+        return bucket
+
+    def _handle(self, data: bytes, addr: Any) -> None:
+        if not self._allowed(addr[0]):
+            self._count(SENDER_NOT_ALLOWED, str(addr[0]))
+            return
+        sender = (addr[0], addr[1])
+        now_mono = time.monotonic()
+        bucket = self._bucket(sender, now_mono)
+        bucket.tokens = min(
+            float(self.params.burst),
+            bucket.tokens + (now_mono - bucket.refilled_at) * self.params.max_rate,
+        )
+        bucket.refilled_at = now_mono
+        if bucket.tokens < 1.0:
             self._count(RATE_LIMITED)
             return
+        bucket.tokens -= 1.0
         now = self._clock()
         try:
             detection = decode(data)
@@ -246,10 +378,19 @@ class DetectionListener:
         if detection.stamp < now - self.params.max_age:
             self._count(STAMP_TOO_OLD, f"{now - detection.stamp:.3f} s old")
             return
+        bucket.accepted += 1
+        assert self._loop is not None
+        try:
+            self._loop.call_soon_threadsafe(self._deliver, detection, now)
+        except RuntimeError:  # the loop is closed: we are shutting down
+            self._count(INTERNAL_ERROR, "event loop closed")
+
+    # ---- on the loop ----
+    def _deliver(self, detection: RingDetection, received_at: float) -> None:
         self.last_detection = detection
         if self._on_detection is not None:
             try:
-                self._on_detection(detection, now)
+                self._on_detection(detection, received_at)
             except Exception as exc:
                 self._count(HANDLER_ERROR, repr(exc)[:120])
                 return
