@@ -24,8 +24,10 @@ from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry
 from companion.planning.planner import PlannerParams
 from companion.runtime.detections import DetectionInputParams
 from companion.runtime.link import LinkParams
+from companion.runtime.preflight import PreflightParams
 from companion.runtime.service_params import ServiceParams
 from companion.runtime.toml_writer import dumps
+from companion.runtime.watchdog import WatchdogParams
 
 
 @dataclass(frozen=True)
@@ -55,7 +57,11 @@ class CompanionConfig:
     mission: MissionParams = field(default_factory=MissionParams)
     """``[mission]``: control rate, idle thrust, abort conditions."""
     service: ServiceParams = field(default_factory=ServiceParams)
-    """``[service]``: arming and the run log directory."""
+    """``[service]``: arming policy, run log and lock directories."""
+    preflight: PreflightParams = field(default_factory=PreflightParams)
+    """``[preflight]``: PX4 parameters checked before arming."""
+    watchdog: WatchdogParams = field(default_factory=WatchdogParams)
+    """``[watchdog]``: what a stalled control loop may cost."""
 
     def __post_init__(self) -> None:
         limits = self.feasibility.resolve(self.vehicle)  # validates the derived limits too
@@ -63,6 +69,11 @@ class CompanionConfig:
             raise ConfigError(
                 f"mission.idle_thrust ({self.mission.idle_thrust} N) must exceed the thrust "
                 f"limit f_min ({limits.f_min:.3g} N): otherwise no plan can start from it"
+            )
+        if self.watchdog.timeout < 2.0 / self.mission.rate:
+            raise ConfigError(
+                f"watchdog.timeout ({self.watchdog.timeout} s) must be at least two control "
+                f"periods (2 / mission.rate = {2.0 / self.mission.rate:.3g} s)"
             )
 
     @classmethod

@@ -16,6 +16,17 @@ The scalar thrust goes to PX4's ``thrust_body[0]`` (forward) on a submarine.
 Link loss: no estimate for ``telemetry_timeout`` seconds, or MAVSDK reporting the system
 disconnected, raises :class:`LinkLost` from :meth:`MavsdkLink.latest_estimate`; PX4's own
 offboard-loss failsafe (COM_OF_LOSS_T, COM_OBL_RC_ACT) then takes the vehicle to safety.
+
+Commands use MAVSDK's blocking plugins (``mavsdk.plugins.*``, ctypes over libcmavsdk) run in
+executor threads — exactly what ``mavsdk.asyncio``'s wrappers do — so that
+:meth:`MavsdkLink.emergency_stop` can use the *same* Offboard plugin from another thread (the
+watchdog's, :mod:`companion.runtime.watchdog`) while the event loop is stalled. A lock and a
+latch order the two: after an emergency stop every further setpoint is refused.
+
+PX4's clock: every estimate carries ODOMETRY's ``time_usec`` (PX4's time since boot);
+:attr:`MavsdkLink.px4_boot_time` is the wall-clock time of PX4's boot estimated from it
+(the smallest receive time minus PX4 time seen: the offset with the least transport delay),
+which lines the run log up with PX4's ULog.
 """
 
 from __future__ import annotations
@@ -24,6 +35,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
@@ -92,6 +104,8 @@ class VehicleEstimate:
     """(4,) w, x, y, z body FRD → world NED."""
     angular_velocity: FloatArray
     """(3,) [rad/s] body FRD."""
+    px4_time: float = math.nan
+    """PX4's timestamp of the odometry [s since PX4 boot] (NaN if the autopilot sent none)."""
 
 
 def euler_zyx_from_quaternion(q: FloatArray) -> tuple[float, float, float]:
@@ -144,17 +158,22 @@ class MavsdkLink:
         self._clock = clock
         self._mavsdk: Any = None
         self._system: Any = None
-        self._offboard: Any = None
-        self._action: Any = None
+        self._offboard: Any = None  # blocking mavsdk.plugins.offboard.Offboard (one instance)
+        self._action: Any = None  # blocking mavsdk.plugins.action.Action
+        self._param: Any = None  # mavsdk.asyncio ParamAsync
         self._telemetry: Any = None
         self._tasks: list[asyncio.Task[None]] = []
-        self._pose: tuple[float, FloatArray, FloatArray, FloatArray] | None = None
+        self._pose: tuple[float, FloatArray, FloatArray, FloatArray, float] | None = None
         self._velocity: tuple[float, FloatArray] | None = None
         self.armed = False
         self.flight_mode = "UNKNOWN"
         self.connected = False
         self.offboard_started = False
+        self.px4_boot_time: float | None = None
+        """Wall-clock time [s] of PX4's boot (``time.time() - px4_time``, smallest seen)."""
         self._estimate_event = asyncio.Event()
+        self._setpoint_lock = threading.Lock()
+        self._latched = False
 
     # ---- lifecycle ----
     async def __aenter__(self) -> MavsdkLink:
@@ -167,9 +186,10 @@ class MavsdkLink:
     async def connect(self) -> None:
         """Connect, find the autopilot and start the telemetry subscriptions."""
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-        from mavsdk.asyncio.plugins.action import ActionAsync
-        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.param import ParamAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+        from mavsdk.plugins.action import Action
+        from mavsdk.plugins.offboard import Offboard
 
         route_mavsdk_logging()
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
@@ -185,8 +205,10 @@ class MavsdkLink:
             )
         self._system = system
         self.connected = True
-        self._offboard = OffboardAsync(system)
-        self._action = ActionAsync(system)
+        # the blocking plugins on the wrapped system, as mavsdk.asyncio's wrappers build them
+        self._offboard = Offboard(system._system)
+        self._action = Action(system._system)
+        self._param = ParamAsync(system)
         self._telemetry = TelemetryAsync(system)
         rate = self.params.telemetry_rate
         for setter in ("set_rate_odometry", "set_rate_position_velocity_ned"):
@@ -207,8 +229,10 @@ class MavsdkLink:
                 await task
         self._tasks.clear()
         if self._mavsdk is not None:
-            self._mavsdk.destroy()
-            self._mavsdk = None
+            with self._setpoint_lock:  # never destroy under a running emergency stop
+                self._latched = True
+                self._mavsdk.destroy()
+                self._mavsdk = None
 
     def _spawn(self, coro: Any) -> None:
         self._tasks.append(asyncio.get_running_loop().create_task(coro))
@@ -233,7 +257,12 @@ class MavsdkLink:
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(p)) and np.all(np.isfinite(w))):
                 raise ValueError("non-finite odometry")
             q /= np.linalg.norm(q)
-            self._pose = (self._clock(), p, q, w)
+            px4_time = int(odo.time_usec) / 1e6 if int(odo.time_usec) > 0 else math.nan
+            if math.isfinite(px4_time):
+                boot = time.time() - px4_time
+                if self.px4_boot_time is None or boot < self.px4_boot_time:
+                    self.px4_boot_time = boot
+            self._pose = (self._clock(), p, q, w, px4_time)
             self._notify()
 
         await self._consume(self._telemetry.subscribe_odometry(), handle)
@@ -270,7 +299,7 @@ class MavsdkLink:
             raise LinkLost("autopilot disconnected")
         if self._pose is None or self._velocity is None:
             raise LinkLost("no vehicle estimate received yet")
-        stamp, p, q, w = self._pose
+        stamp, p, q, w, px4_time = self._pose
         v_stamp, v = self._velocity
         age = self._clock() - min(stamp, v_stamp)
         if age > self.params.telemetry_timeout:
@@ -278,8 +307,13 @@ class MavsdkLink:
                 f"vehicle estimate is {age:.2f} s old (limit {self.params.telemetry_timeout} s)"
             )
         return VehicleEstimate(
-            stamp=stamp, position=p, velocity=v, quaternion=q, angular_velocity=w
+            stamp=stamp, position=p, velocity=v, quaternion=q, angular_velocity=w, px4_time=px4_time
         )
+
+    def latest_quaternion(self) -> FloatArray | None:
+        """The newest attitude (4,), however old (any thread; None before the first one)."""
+        pose = self._pose
+        return None if pose is None else pose[2].copy()
 
     async def wait_for_estimate(self) -> VehicleEstimate:
         """Wait (up to estimate_timeout) for the first complete estimate."""
@@ -289,45 +323,120 @@ class MavsdkLink:
             raise LinkLost(f"no vehicle estimate within {self.params.estimate_timeout} s") from exc
         return self.latest_estimate()
 
+    # ---- parameters ----
+    async def read_param(self, name: str, integer: bool) -> int | float:
+        """One PX4 parameter (``integer``: an INT32 one); LinkError with MAVSDK's reason."""
+        if integer:
+            return int(await self._call(self._param.get_param_int(name), f"read {name}"))
+        return float(await self._call(self._param.get_param_float(name), f"read {name}"))
+
     # ---- commands ----
     async def arm(self) -> None:
         """Arm the vehicle; LinkError with PX4's reason if refused."""
-        await self._call(self._action.arm(), "arm")
+        self._refuse_if_latched("arm")
+        await self._blocking(self._action.arm, "arm")
 
     async def disarm(self) -> None:
         """Disarm the vehicle."""
-        await self._call(self._action.disarm(), "disarm")
+        await self._blocking(self._action.disarm, "disarm")
 
     async def start_offboard(self, first: AttitudeThrustCommand) -> None:
         """Set the first setpoint, then switch PX4 to offboard."""
         await self.send(first)
-        await self._call(self._offboard.start(), "offboard start")
+        self._refuse_if_latched("offboard start")
+        await self._blocking(self._offboard.start, "offboard start")
         self.offboard_started = True
 
     async def send(self, command: AttitudeThrustCommand) -> None:
         """Send one attitude + thrust setpoint (MAVSDK repeats the last one at 20 Hz)."""
-        from mavsdk.asyncio.plugins.offboard import Attitude
+        attitude = _mavsdk_attitude(command)
 
-        thrust = float(np.clip(command.thrust_command, 0.0, 1.0))
-        if not math.isfinite(thrust) or not np.all(np.isfinite(command.quaternion)):
-            raise ValueError(f"refusing to send a non-finite setpoint: {command}")
-        roll, pitch, yaw = euler_zyx_from_quaternion(command.quaternion)
-        attitude = Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), thrust)
-        await self._call(self._offboard.set_attitude(attitude), "set_attitude")
+        def set_attitude() -> None:
+            with self._setpoint_lock:
+                self._refuse_if_latched("set_attitude")
+                self._offboard.set_attitude(attitude)
+
+        await self._blocking(set_attitude, "set_attitude")
 
     async def stop_offboard(self) -> None:
         """Leave offboard (PX4 holds); safe to call when offboard never started."""
         if not self.offboard_started:
             return
-        await self._call(self._offboard.stop(), "offboard stop")
+        await self._blocking(self._offboard.stop, "offboard stop")
         self.offboard_started = False
+
+    @property
+    def latched(self) -> bool:
+        """Whether :meth:`emergency_stop` ran (setpoints and arming are refused since)."""
+        return self._latched
+
+    def emergency_stop(
+        self, neutral: AttitudeThrustCommand | None, disarm: bool
+    ) -> list[tuple[str, str]]:
+        """From any thread, blocking: neutral setpoint, offboard stop, disarm (if ``disarm``).
+
+        Latches the link first, so that no later :meth:`send` overwrites the neutral setpoint.
+        Returns (step, outcome) pairs; every step is tried even if an earlier one failed.
+        """
+        outcomes: list[tuple[str, str]] = []
+        with self._setpoint_lock:
+            if self._latched or self._offboard is None:
+                return [("emergency_stop", "skipped: link closed or already stopped")]
+            self._latched = True
+            if neutral is not None:
+                outcomes.append(
+                    ("neutral_setpoint", _outcome(self._offboard.set_attitude, neutral))
+                )
+        if self.offboard_started:
+            outcome = _outcome(self._offboard.stop)
+            outcomes.append(("offboard_stopped", outcome))
+            if outcome == "ok":
+                self.offboard_started = False
+        if disarm:
+            outcomes.append(("disarmed", _outcome(self._action.disarm)))
+        return outcomes
+
+    def _refuse_if_latched(self, what: str) -> None:
+        if self._latched:
+            raise LinkError(f"{what} refused: the link was made safe by an emergency stop")
+
+    async def _blocking(self, function: Callable[[], Any], what: str) -> Any:
+        """Run a blocking MAVSDK call in an executor thread (as ``mavsdk.asyncio`` does)."""
+        loop = asyncio.get_running_loop()
+        return await self._call(loop.run_in_executor(None, function), what)
 
     async def _call(self, awaitable: Any, what: str) -> Any:
         try:
             return await awaitable
+        except LinkError:
+            raise
         except Exception as exc:  # MAVSDK raises ActionError/OffboardError carrying a result
             result = getattr(getattr(exc, "result", None), "name", None)
             raise LinkError(f"{what} failed: {result or exc}") from exc
+
+
+def _mavsdk_attitude(command: AttitudeThrustCommand) -> Any:
+    """MAVSDK's Euler-degree Attitude of ``command`` (ValueError if it is not finite)."""
+    from mavsdk.plugins.offboard import Attitude
+
+    thrust = float(np.clip(command.thrust_command, 0.0, 1.0))
+    if not math.isfinite(thrust) or not np.all(np.isfinite(command.quaternion)):
+        raise ValueError(f"refusing to send a non-finite setpoint: {command}")
+    roll, pitch, yaw = euler_zyx_from_quaternion(command.quaternion)
+    return Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), thrust)
+
+
+def _outcome(function: Callable[..., Any], command: AttitudeThrustCommand | None = None) -> str:
+    """Run one blocking MAVSDK call: "ok" or the reason it failed."""
+    try:
+        if command is None:
+            function()
+        else:
+            function(_mavsdk_attitude(command))
+    except Exception as exc:
+        result = getattr(getattr(exc, "result", None), "name", None)
+        return f"failed: {result or exc!r}"
+    return "ok"
 
 
 def command_quaternion_after_mavsdk(command: AttitudeThrustCommand) -> FloatArray:

@@ -2,15 +2,24 @@
 
 :func:`run_service` is what the systemd unit (``hippo run``) and the SITL demo run. It
 
-1. opens the run log (every step, every event, the effective configuration);
-2. starts the detection listener feeding the ring estimator;
-3. connects to PX4 through MAVSDK, waits for a vehicle estimate, arms (if configured) and
-   starts offboard with a neutral setpoint;
-4. runs :class:`~companion.mission.RingCatchingMission` at the control rate on absolute time
-   (late steps are counted as overruns, never bunched up);
-5. ends in a safe state whatever happens — catch, abort, a lost link, a refused command,
-   SIGTERM/SIGINT (the ``stop`` event), an exception: a neutral setpoint, offboard stopped
-   (PX4 holds), disarmed if the service armed, sockets closed, logs flushed.
+1. takes the link's instance lock (:mod:`~companion.runtime.instance_lock`): a second
+   instance on the same link raises :class:`InstanceLocked` before touching anything;
+2. opens a fresh run log (refusing a used run directory): header, every step, every event,
+   the effective configuration — written by a thread of its own;
+3. starts the detection listener (its own receiver thread) feeding the ring estimator;
+4. connects to PX4 through MAVSDK, waits for a vehicle estimate (systemd: READY=1), runs the
+   PX4 preflight (:mod:`~companion.runtime.preflight`: wrong parameters end the run before
+   arming), then — by default — waits *disarmed* until the ring track is CONFIRMED (announced
+   once a second in the log and in the systemd STATUS), arms and starts offboard with a
+   neutral setpoint (``--no-arm``: waits for an operator to arm instead);
+5. runs :class:`~companion.mission.RingCatchingMission` at the control rate on absolute time
+   (late steps are counted as overruns, never bunched up); each step kicks the control-loop
+   watchdog (:mod:`~companion.runtime.watchdog`, a thread that makes the vehicle safe if the
+   steps stop) and pings systemd's watchdog (WATCHDOG=1);
+6. ends in a safe state whatever happens — catch, abort, a lost link, a refused command,
+   a failed preflight, a stalled loop, SIGTERM/SIGINT (the ``stop`` event), an exception: a
+   neutral setpoint, offboard stopped (PX4 holds), disarmed if the service armed, sockets
+   closed, logs flushed (systemd: STOPPING=1).
 
 The clock of the detections (wall time, ``time.time``) is the mission's clock; control periods
 are scheduled on the event loop's monotonic clock.
@@ -30,15 +39,25 @@ from typing import Any
 import numpy as np
 
 from companion.control.controller import TrajectoryController
-from companion.estimation.ring_estimator import RingEstimator
+from companion.estimation.ring_estimator import RingEstimator, TrackState
 from companion.mission import MissionPhase, RingCatchingMission, VehicleSnapshot
 from companion.planning.planner import Planner
 from companion.runtime.config import CompanionConfig
 from companion.runtime.detections import DetectionListener, estimator_sink
+from companion.runtime.instance_lock import InstanceLock, InstanceLocked
 from companion.runtime.link import LinkError, LinkLost, MavsdkLink
+from companion.runtime.preflight import run_preflight
+from companion.runtime.sd_notify import SystemdNotifier
 from companion.runtime.step_log import RunLog
+from companion.runtime.watchdog import ControlWatchdog
 
 log = logging.getLogger(__name__)
+
+__all__ = ["InstanceLocked", "ServiceSummary", "run_service"]
+
+
+class WatchdogTripped(RuntimeError):
+    """The control loop stalled and the watchdog made the vehicle safe."""
 
 
 @dataclass
@@ -54,6 +73,8 @@ class ServiceSummary:
     plan_times: list[float] = field(default_factory=list)
     detection_counts: dict[str, int] = field(default_factory=dict)
     estimator_counts: dict[str, int] = field(default_factory=dict)
+    preflight: dict[str, Any] | None = None
+    watchdog: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict for JSON output."""
@@ -69,6 +90,8 @@ class ServiceSummary:
             "plan_time_max_ms": float(times.max() * 1e3) if times.size else None,
             "detections": self.detection_counts,
             "estimator": self.estimator_counts,
+            "preflight": self.preflight,
+            "watchdog": self.watchdog,
         }
 
 
@@ -106,13 +129,43 @@ async def run_service(
     stop: asyncio.Event | None = None,
     run_directory: str | Path | None = None,
     clock: Callable[[], float] = time.time,
+    notifier: SystemdNotifier | None = None,
 ) -> ServiceSummary:
-    """Run one ring-catching mission to its end; always leaves the vehicle safe."""
-    stop = stop or asyncio.Event()
-    directory = (
-        Path(run_directory) if run_directory else new_run_directory(config.service.run_directory)
-    )
-    run_log = RunLog(directory, config_toml=config.to_toml())
+    """Run one ring-catching mission to its end; always leaves the vehicle safe.
+
+    Raises :class:`InstanceLocked` (another instance serves the link) or
+    :class:`~companion.runtime.step_log.RunDirectoryError` before anything is touched.
+    """
+    lock = InstanceLock(config.link.url, config.service.lock_directory or None)
+    lock.acquire()
+    try:
+        directory = (
+            Path(run_directory)
+            if run_directory
+            else new_run_directory(config.service.run_directory)
+        )
+        run_log = RunLog(directory, config_toml=config.to_toml())
+        try:
+            return await _run(
+                config,
+                stop or asyncio.Event(),
+                run_log,
+                clock,
+                notifier if notifier is not None else SystemdNotifier(None),
+            )
+        finally:
+            run_log.close()
+    finally:
+        lock.release()
+
+
+async def _run(
+    config: CompanionConfig,
+    stop: asyncio.Event,
+    run_log: RunLog,
+    clock: Callable[[], float],
+    notifier: SystemdNotifier,
+) -> ServiceSummary:
     mission = build_mission(config)
     listener = DetectionListener(config.detections, estimator_sink(mission.estimator), clock=clock)
     link = MavsdkLink(config.link)
@@ -122,26 +175,43 @@ async def run_service(
         steps=0,
         catch_time=None,
         overruns=0,
-        run_directory=str(directory),
+        run_directory=str(run_log.directory),
     )
-    armed_by_us = False
+    armed = {"by_us": False}
+    keepalive = _spawn_keepalive(notifier)
     try:
+        notifier.status("starting: detection input")
         host, port = await listener.start()
         run_log.event("detections_listening", host=host, port=port)
+        notifier.status(f"connecting to PX4 on {config.link.url}")
         await link.connect()
         run_log.event("connected", url=config.link.url)
-        estimate = await link.wait_for_estimate()
+        await link.wait_for_estimate()
+        run_log.update_header(px4_boot_time=link.px4_boot_time)
+        notifier.ready("linked to PX4")
+        if not await _preflight(config, link, run_log, notifier, summary):
+            return summary
         if config.service.arm:
+            if config.service.arm_when == "ring_confirmed" and not await _wait_for_ring(
+                config, mission, link, run_log, notifier, stop, clock
+            ):
+                return summary
+            notifier.status("arming")
             await link.arm()
-            armed_by_us = True
+            armed["by_us"] = True
             run_log.event("armed")
-        elif not await _wait_for_operator_arming(link, run_log, stop):
+        elif not await _wait_for_operator_arming(link, run_log, notifier, stop):
             mission.reason = "stopped (signal) before the vehicle was armed"
             return summary
         estimate = link.latest_estimate()
         await link.start_offboard(mission.controller.neutral(estimate.quaternion))
         run_log.event("offboard_started")
-        await _control_loop(config, mission, link, run_log, stop, clock, summary)
+        if keepalive is not None:  # from now on only the control steps ping systemd
+            keepalive.cancel()
+        await _control_loop(config, mission, link, run_log, stop, clock, summary, notifier, armed)
+    except WatchdogTripped as exc:
+        summary.reason = f"watchdog: {exc}"
+        log.error("watchdog: %s", exc)
     except (LinkLost, LinkError) as exc:
         summary.reason = f"link: {exc}"
         run_log.event("link_error", message=str(exc))
@@ -151,27 +221,117 @@ async def run_service(
         run_log.event("error", message=repr(exc))
         raise
     finally:
+        if keepalive is not None:
+            keepalive.cancel()
         summary.phase = mission.phase.name if mission.phase.terminal else summary.phase
         summary.reason = mission.reason or summary.reason
+        notifier.stopping(f"stopping: {summary.reason or summary.phase}")
         summary.steps = mission.steps
         summary.catch_time = (
             None
             if mission.catch_time is None or mission.start_time is None
             else mission.catch_time - mission.start_time
         )
-        await _make_safe(link, mission, run_log, armed_by_us and config.service.disarm_at_end)
+        await _make_safe(link, mission, run_log, armed["by_us"] and config.service.disarm_at_end)
         summary.detection_counts = listener.counts
         summary.estimator_counts = {str(k): v for k, v in mission.estimator.counts.items()}
         await listener.close()
         await link.close()
+        if link.px4_boot_time is not None:
+            run_log.update_header(px4_boot_time=link.px4_boot_time)
         run_log.event("finished", **summary.as_dict())
-        run_log.close()
     return summary
 
 
-async def _wait_for_operator_arming(link: MavsdkLink, run_log: RunLog, stop: asyncio.Event) -> bool:
+def _spawn_keepalive(notifier: SystemdNotifier) -> asyncio.Task[None] | None:
+    """WATCHDOG=1 from the event loop while there is no control loop (start-up, waiting)."""
+    interval = notifier.watchdog_interval
+    if interval is None:
+        return None
+
+    async def keepalive() -> None:
+        while True:
+            notifier.watchdog()
+            await asyncio.sleep(interval / 4)
+
+    return asyncio.get_running_loop().create_task(keepalive())
+
+
+async def _preflight(
+    config: CompanionConfig,
+    link: MavsdkLink,
+    run_log: RunLog,
+    notifier: SystemdNotifier,
+    summary: ServiceSummary,
+) -> bool:
+    """Check PX4's parameters; False (with the reason in ``summary``) if they are wrong."""
+    if not config.preflight.enabled:
+        run_log.event("preflight_skipped")
+        log.warning("PX4 preflight skipped (--skip-preflight)")
+        return True
+    notifier.status("preflight: reading PX4 parameters")
+    try:
+        report = await asyncio.wait_for(
+            run_preflight(config.preflight, link.read_param), config.preflight.timeout
+        )
+    except TimeoutError as exc:
+        raise LinkError(
+            f"preflight: PX4 parameters not read within {config.preflight.timeout} s"
+        ) from exc
+    summary.preflight = report.as_dict()
+    run_log.event("preflight", **report.as_dict())
+    if report.ok:
+        log.info("%s", report.summary())
+        return True
+    summary.reason = report.summary()
+    log.error("%s", report.summary())
+    return False
+
+
+async def _wait_for_ring(
+    config: CompanionConfig,
+    mission: RingCatchingMission,
+    link: MavsdkLink,
+    run_log: RunLog,
+    notifier: SystemdNotifier,
+    stop: asyncio.Event,
+    clock: Callable[[], float],
+) -> bool:
+    """Wait disarmed for a CONFIRMED ring track; False on timeout or ``stop`` (reason set)."""
+    loop = asyncio.get_running_loop()
+    start = next_announcement = loop.time()
+    timeout = config.service.ring_wait_timeout
+    while True:
+        link.latest_estimate()  # raises LinkLost if the vehicle goes silent meanwhile
+        track = mission.estimator.state(clock())
+        if track is TrackState.CONFIRMED:
+            run_log.event("ring_confirmed", waited=loop.time() - start)
+            return True
+        now = loop.time()
+        if now - start > timeout:
+            mission.reason = f"no confirmed ring track within {timeout:g} s (never armed)"
+            run_log.event("ring_wait_timeout", waited=now - start)
+            return False
+        if now >= next_announcement:
+            text = f"waiting disarmed for the ring: track {track.name}, {now - start:.0f} s"
+            log.info("%s", text)
+            run_log.event("waiting_for_ring", track=track.name, waited=now - start)
+            notifier.status(text)
+            next_announcement += 1.0
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), 0.05)
+        if stop.is_set():
+            mission.reason = "stopped (signal) before the ring was confirmed"
+            run_log.event("stopped")
+            return False
+
+
+async def _wait_for_operator_arming(
+    link: MavsdkLink, run_log: RunLog, notifier: SystemdNotifier, stop: asyncio.Event
+) -> bool:
     """Wait until someone else arms the vehicle; False if ``stop`` came first."""
     run_log.event("waiting_for_arming")
+    notifier.status("waiting for the operator to arm")
     while not link.armed:
         link.latest_estimate()  # raises LinkLost if the vehicle goes silent meanwhile
         with contextlib.suppress(TimeoutError):
@@ -183,6 +343,36 @@ async def _wait_for_operator_arming(link: MavsdkLink, run_log: RunLog, stop: asy
     return True
 
 
+def _start_watchdog(
+    config: CompanionConfig,
+    mission: RingCatchingMission,
+    link: MavsdkLink,
+    run_log: RunLog,
+    armed: dict[str, bool],
+    wake: Callable[[], None],
+) -> ControlWatchdog | None:
+    if not config.watchdog.enabled:
+        return None
+    limit = config.watchdog.timeout
+
+    def on_trip(stall: float) -> None:  # in the watchdog thread: no asyncio here
+        q = link.latest_quaternion()
+        neutral = mission.controller.neutral(q) if q is not None else None
+        disarm = armed["by_us"] and config.service.disarm_at_end
+        outcomes = link.emergency_stop(neutral, disarm=disarm)
+        run_log.event(
+            "watchdog_tripped",
+            stall=stall,
+            limit=limit,
+            actions={step: outcome for step, outcome in outcomes},
+        )
+        wake()
+
+    watchdog = ControlWatchdog(limit, on_trip)
+    watchdog.start()
+    return watchdog
+
+
 async def _control_loop(
     config: CompanionConfig,
     mission: RingCatchingMission,
@@ -191,48 +381,99 @@ async def _control_loop(
     stop: asyncio.Event,
     clock: Callable[[], float],
     summary: ServiceSummary,
+    notifier: SystemdNotifier,
+    armed: dict[str, bool],
 ) -> None:
     loop = asyncio.get_running_loop()
     period = 1.0 / config.mission.rate
     next_tick = loop.time()
-    while not stop.is_set():
-        estimate = link.latest_estimate()  # raises LinkLost when stale
-        if link.flight_mode not in ("OFFBOARD", "UNKNOWN") and mission.steps > config.mission.rate:
-            raise LinkError(f"PX4 left offboard (flight mode {link.flight_mode})")
-        result = mission.step(clock(), VehicleSnapshot.of(estimate))
-        await link.send(result.command)
-        result.record["estimate_age"] = loop.time() - estimate.stamp
-        run_log.step(result.record)
-        if result.plan is not None:
-            summary.plan_times.append(result.plan.calculation_duration)
-        if result.phase.terminal:
-            run_log.event(result.phase.name.lower(), reason=mission.reason)
-            break
-        next_tick += period
-        delay = next_tick - loop.time()
-        if delay < 0:  # overran: skip the missed ticks instead of bunching them up
-            summary.overruns += 1
-            next_tick = loop.time()
-            delay = 0.0
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stop.wait(), delay)
+    woken = asyncio.Event()
+
+    def wake() -> None:  # from the watchdog thread: end the wait for the next tick
+        loop.call_soon_threadsafe(woken.set)
+
+    watchdog = _start_watchdog(config, mission, link, run_log, armed, wake)
+    try:
+        while not stop.is_set():
+            if watchdog is not None and watchdog.tripped.is_set():
+                break
+            estimate = link.latest_estimate()  # raises LinkLost when stale
+            if (
+                link.flight_mode not in ("OFFBOARD", "UNKNOWN")
+                and mission.steps > config.mission.rate
+            ):
+                raise LinkError(f"PX4 left offboard (flight mode {link.flight_mode})")
+            result = mission.step(clock(), VehicleSnapshot.of(estimate))
+            await link.send(result.command)
+            if watchdog is not None:
+                watchdog.kick()
+            notifier.watchdog()
+            notifier.status(f"offboard: {result.phase.name.lower()}")
+            result.record["estimate_age"] = loop.time() - estimate.stamp
+            result.record["px4_time"] = estimate.px4_time
+            run_log.step(result.record)
+            if result.plan is not None:
+                summary.plan_times.append(result.plan.calculation_duration)
+            if result.phase.terminal:
+                run_log.event(result.phase.name.lower(), reason=mission.reason)
+                break
+            next_tick += period
+            delay = next_tick - loop.time()
+            if delay < 0:  # overran: skip the missed ticks instead of bunching them up
+                summary.overruns += 1
+                next_tick = loop.time()
+                delay = 0.0
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(_first(stop, woken), delay)
+    except LinkError:
+        if watchdog is None or not watchdog.tripped.is_set():
+            raise  # (a setpoint refused after the watchdog latched the link is the trip)
+    finally:
+        if watchdog is not None:
+            watchdog.stop()
+    if watchdog is not None and watchdog.tripped.is_set():
+        summary.watchdog = {
+            "stall": watchdog.stall,
+            "limit": watchdog.timeout,
+            "reaction_time": watchdog.reacted_after,
+        }
+        raise WatchdogTripped(
+            f"no control step for {watchdog.stall:.3f} s (limit {watchdog.timeout:g} s): "
+            "neutral setpoint, offboard stopped"
+            + (", disarmed" if armed["by_us"] and config.service.disarm_at_end else "")
+        )
     if stop.is_set():
         mission.reason = mission.reason or "stopped (signal)"
         run_log.event("stopped")
 
 
+async def _first(*events: asyncio.Event) -> None:
+    """Wait until any of ``events`` is set."""
+    waiters = [asyncio.ensure_future(e.wait()) for e in events]
+    try:
+        await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for w in waiters:
+            w.cancel()
+
+
 async def _make_safe(
     link: MavsdkLink, mission: RingCatchingMission, run_log: RunLog, disarm: bool
 ) -> None:
-    """Neutral setpoint, offboard stop, disarm; each step tried even if an earlier one fails."""
+    """Neutral setpoint, offboard stop, disarm; each step tried even if an earlier one fails.
+
+    After a watchdog trip the link is latched (the neutral setpoint is already set): only what
+    the watchdog could not do is tried again.
+    """
     steps: list[tuple[str, Any]] = []
-    try:
-        estimate = link.latest_estimate()
-        steps.append(
-            ("neutral_setpoint", link.send(mission.controller.neutral(estimate.quaternion)))
-        )
-    except (LinkLost, LinkError):
-        pass
+    if not link.latched:
+        try:
+            estimate = link.latest_estimate()
+            steps.append(
+                ("neutral_setpoint", link.send(mission.controller.neutral(estimate.quaternion)))
+            )
+        except (LinkLost, LinkError):
+            pass
     if link.offboard_started:
         steps.append(("offboard_stopped", link.stop_offboard()))
     if disarm and link.armed:

@@ -2,8 +2,11 @@
 
 ``hippo run`` is what the systemd unit starts on the vehicle: the configuration file, with a
 few command-line overrides, and SIGTERM/SIGINT as the stop signal (the vehicle is then made
-safe before the process exits). Exit status: 0 ring caught, 3 mission aborted or stopped,
-1 link failure, 2 bad configuration or arguments.
+safe before the process exits); systemd's notify protocol when ``$NOTIFY_SOCKET`` is set.
+Exit status: 0 ring caught, 3 mission aborted, stopped or made safe by the watchdog, 1 link
+failure or another instance already on the link (one line, nothing touched), 2 bad
+configuration, arguments, a used run directory or a failed PX4 preflight (offending values
+listed).
 
 ``hippo demo`` starts the SITL stand-in (``hippo sitl``) as a child process on free loopback
 ports, runs the service against it through real MAVSDK and prints a summary. Everything it
@@ -29,9 +32,11 @@ from typing import Any
 
 from companion.runtime.blas_threads import limit_blas_threads
 from companion.runtime.config import CompanionConfig, load_config
+from companion.runtime.step_log import RunDirectoryError
 
 EXIT_CAUGHT = 0
 EXIT_LINK = 1
+EXIT_CONFIG = 2
 EXIT_ABORTED = 3
 
 
@@ -44,6 +49,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--run-dir", default=None, help="log directory of this run")
     parser.add_argument("--no-arm", action="store_true", help="do not arm (an operator does)")
+    parser.add_argument(
+        "--skip-preflight",
+        action="store_true",
+        help="do not compare PX4's parameters with [preflight] param_file before arming",
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     _add_log_level(parser)
 
@@ -87,19 +97,26 @@ def configured(args: argparse.Namespace) -> CompanionConfig:
         )
     if args.no_arm:
         config = dataclasses.replace(config, service=dataclasses.replace(config.service, arm=False))
+    if getattr(args, "skip_preflight", False):
+        config = dataclasses.replace(
+            config, preflight=dataclasses.replace(config.preflight, enabled=False)
+        )
     return config
 
 
 async def _serve(config: CompanionConfig, run_dir: str | None) -> Any:
+    from companion.runtime.sd_notify import SystemdNotifier
     from companion.runtime.service import run_service
 
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    notifier = SystemdNotifier.from_environment()
     try:
-        return await run_service(config, stop=stop, run_directory=run_dir)
+        return await run_service(config, stop=stop, run_directory=run_dir, notifier=notifier)
     finally:
+        notifier.close()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
 
@@ -109,7 +126,20 @@ def _exit_status(summary: Any) -> int:
         return EXIT_CAUGHT
     if summary.reason.startswith("link"):
         return EXIT_LINK
+    if summary.reason.startswith("preflight"):
+        return EXIT_CONFIG
     return EXIT_ABORTED
+
+
+def _serve_or_refuse(config: CompanionConfig, run_dir: str | None) -> Any:
+    """The service's summary, or None after one line on stderr if the link is taken."""
+    from companion.runtime.instance_lock import InstanceLocked
+
+    try:
+        return asyncio.run(_serve(config, run_dir))
+    except InstanceLocked as exc:
+        print(f"hippo: {exc}", file=sys.stderr)
+        return None
 
 
 def _report(summary: Any, as_json: bool, simulator: dict[str, int] | None = None) -> None:
@@ -132,8 +162,12 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``hippo run``."""
     _setup_logging(args.log_level)
     config = configured(args)
-    summary = asyncio.run(_serve(config, args.run_dir))
+    summary = _serve_or_refuse(config, args.run_dir)
+    if summary is None:
+        return EXIT_LINK
     _report(summary, args.json)
+    if summary.reason.startswith("preflight"):
+        print(f"hippo: refusing to arm: {summary.reason}", file=sys.stderr)
     return _exit_status(summary)
 
 
@@ -176,6 +210,10 @@ def demo(args: argparse.Namespace) -> int:
         args.run_dir
         or Path(config.service.run_directory) / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     )
+    if run_dir.exists() and any(run_dir.iterdir()):
+        raise RunDirectoryError(
+            f"run directory {run_dir} already holds a run (not empty); choose a new --run-dir"
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
     duration = config.mission.timeout + 30.0
     command = [
@@ -199,7 +237,9 @@ def demo(args: argparse.Namespace) -> int:
         f"hippo demo: stand-in pid {stand_in.pid} (scenario {args.scenario!r}), logs in {run_dir}"
     )
     try:
-        summary = asyncio.run(_serve(config, str(run_dir / "companion")))
+        summary = _serve_or_refuse(config, str(run_dir / "companion"))
+        if summary is None:
+            return EXIT_LINK
         time.sleep(1.0)  # the vehicle coasts on: let the simulator see the pass (or the miss)
     finally:
         stand_in.send_signal(signal.SIGTERM)

@@ -26,6 +26,8 @@ def test_defaults_are_valid_and_every_section_is_a_table(tmp_path):
         "link",
         "mission",
         "service",
+        "preflight",
+        "watchdog",
     ]
     path = tmp_path / "c.toml"
     path.write_text(config.to_toml())
