@@ -365,3 +365,102 @@ async def test_fuzzed_datagrams_never_raise_and_are_counted_by_reason(
         await wait_received(listener, len(items) + 1)
         assert listener.counts["accepted"] == expected["accepted"] + 1
         assert not errors
+
+
+# ---------------------------------------------------------------------------- senders
+
+
+@pytest.mark.asyncio
+async def test_senders_outside_the_allowed_networks_are_dropped_unread() -> None:
+    params = DetectionInputParams(port=0, allowed_senders=("10.0.0.0/8",))
+    async with listening(params) as (listener, sender, errors):
+        for seq in range(5):
+            sender.sendto(dumps(valid_obj(seq=seq)), listener.address)
+        await wait_received(listener, 5)
+        assert listener.counts["sender_not_allowed"] == 5 and listener.counts["accepted"] == 0
+        assert not errors
+
+
+@pytest.mark.asyncio
+async def test_a_fixed_source_is_the_only_sender_the_kernel_lets_through() -> None:
+    camera = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    camera.bind(("127.0.0.1", 0))
+    source = f"127.0.0.1:{camera.getsockname()[1]}"
+    try:
+        async with listening(DetectionInputParams(port=0, source=source)) as (
+            listener,
+            other,
+            errors,
+        ):
+            for _ in range(20):
+                other.sendto(b"garbage", listener.address)  # another local process
+            camera.sendto(dumps(valid_obj(seq=1)), listener.address)
+            await wait_received(listener, 1)
+            other.sendto(b"garbage", listener.address)
+            camera.sendto(dumps(valid_obj(seq=2)), listener.address)
+            await wait_received(listener, 2)
+            # the other sender's datagrams never reached us: not even counted
+            assert listener.received == 2 == listener.counts["accepted"]
+            assert not errors
+    finally:
+        camera.close()
+
+
+@pytest.mark.asyncio
+async def test_a_noisy_sender_is_limited_by_its_own_bucket_not_the_cameras() -> None:
+    params = DetectionInputParams(port=0, max_rate=0.01, burst=10)
+    camera = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        async with listening(params) as (listener, noisy, errors):
+            for round_ in range(10):
+                for _ in range(100):
+                    noisy.sendto(b"\x00" * 32, listener.address)
+                camera.sendto(dumps(valid_obj(seq=round_)), listener.address)
+                await wait_received(listener, 101 * (round_ + 1))  # drained before the next
+            counts = listener.counts
+            assert counts["accepted"] == 10  # the camera's own bucket: 10 of 10
+            assert counts["rate_limited"] == 1000 - 10 and counts["not_json"] == 10
+            assert not errors
+    finally:
+        camera.close()
+
+
+@pytest.mark.asyncio
+async def test_senders_rotating_ports_cannot_evict_the_camera() -> None:
+    params = DetectionInputParams(port=0, max_rate=0.01, burst=3, max_senders=2)
+    camera = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        async with listening(params) as (listener, _, errors):
+            camera.sendto(dumps(valid_obj(seq=0)), listener.address)
+            await wait_received(listener, 1)
+            for _ in range(20):  # a new source port each time: fresh full buckets
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rotating:
+                    rotating.sendto(b"x", listener.address)
+            await wait_received(listener, 21)
+            for seq in (1, 2):  # the camera's bucket (2 tokens left) survived
+                camera.sendto(dumps(valid_obj(seq=seq)), listener.address)
+            camera.sendto(dumps(valid_obj(seq=3)), listener.address)  # over its burst
+            await wait_received(listener, 24)
+            counts = listener.counts
+            assert counts["accepted"] == 3 and counts["rate_limited"] == 1
+            assert counts["not_json"] == 20
+            assert not errors
+    finally:
+        camera.close()
+
+
+def test_sender_params_are_validated() -> None:
+    cases: list[tuple[dict[str, Any], str]] = [
+        ({"allowed_senders": []}, "at least one network"),
+        ({"allowed_senders": ["localhost"]}, "not a network"),
+        ({"source": "127.0.0.1"}, "IP:PORT"),
+        ({"source": "camera:5000"}, "IP literal"),
+        ({"source": "192.168.1.2:5000"}, "outside detections.allowed_senders"),
+        ({"source": "[::1]:5000"}, "IP version"),
+        ({"max_senders": 0}, "max_senders"),
+    ]
+    for table, message in cases:
+        with pytest.raises(ConfigError, match=message):
+            DetectionInputParams.from_mapping(table)
+    ok = DetectionInputParams.from_mapping({"source": "127.0.0.1:6000"})
+    assert ok.source == "127.0.0.1:6000"
