@@ -224,6 +224,9 @@ class DetectionListener:
         self._loop: asyncio.AbstractEventLoop | None = None
         self.last_detection: RingDetection | None = None
         """The newest valid detection received (by arrival), or None."""
+        self.seq_span: tuple[int, int] | None = None
+        """(lowest, highest) sender sequence number accepted: with one camera,
+        ``highest - lowest + 1 - accepted`` detections were lost on the way or rejected."""
 
     # ---- lifecycle ----
     async def start(self) -> tuple[str, int]:
@@ -305,13 +308,14 @@ class DetectionListener:
     def _run(self) -> None:
         sock = self._sock
         assert sock is not None
+        fd = sock.fileno()
         while not self._stop.is_set():
             try:
-                readable, _, _ = select.select([sock, self._wake_r], [], [])
+                readable, _, _ = select.select([fd, self._wake_r], [], [])
             except OSError as exc:  # pragma: no cover - the socket went away under us
                 self._count(SOCKET_ERROR, str(exc))
                 return
-            if sock not in readable:
+            if fd not in readable:
                 continue
             for _ in range(_BURST_READS):
                 try:
@@ -388,6 +392,9 @@ class DetectionListener:
     # ---- on the loop ----
     def _deliver(self, detection: RingDetection, received_at: float) -> None:
         self.last_detection = detection
+        span = self.seq_span
+        seq = detection.seq
+        self.seq_span = (seq, seq) if span is None else (min(span[0], seq), max(span[1], seq))
         if self._on_detection is not None:
             try:
                 self._on_detection(detection, received_at)

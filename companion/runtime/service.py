@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import time
 from collections.abc import Callable
@@ -75,6 +76,8 @@ class ServiceSummary:
     estimator_counts: dict[str, int] = field(default_factory=dict)
     preflight: dict[str, Any] | None = None
     watchdog: dict[str, Any] | None = None
+    detection_seq_span: int | None = None
+    """Detections the camera numbered between the first and the last accepted one."""
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict for JSON output."""
@@ -92,6 +95,7 @@ class ServiceSummary:
             "estimator": self.estimator_counts,
             "preflight": self.preflight,
             "watchdog": self.watchdog,
+            "detection_seq_span": self.detection_seq_span,
         }
 
 
@@ -191,6 +195,10 @@ async def _run(
         notifier.ready("linked to PX4")
         if not await _preflight(config, link, run_log, notifier, summary):
             return summary
+        # everything allocated so far lives for the run: out of the collector's way, so that
+        # a full collection in the control loop stays short (one took ~50 ms otherwise)
+        gc.collect()
+        gc.freeze()
         if config.service.arm:
             if config.service.arm_when == "ring_confirmed" and not await _wait_for_ring(
                 config, mission, link, run_log, notifier, stop, clock
@@ -221,6 +229,7 @@ async def _run(
         run_log.event("error", message=repr(exc))
         raise
     finally:
+        gc.unfreeze()  # the run's objects may be collected again
         if keepalive is not None:
             keepalive.cancel()
         summary.phase = mission.phase.name if mission.phase.terminal else summary.phase
@@ -234,6 +243,8 @@ async def _run(
         )
         await _make_safe(link, mission, run_log, armed["by_us"] and config.service.disarm_at_end)
         summary.detection_counts = listener.counts
+        if listener.seq_span is not None:
+            summary.detection_seq_span = listener.seq_span[1] - listener.seq_span[0] + 1
         summary.estimator_counts = {str(k): v for k, v in mission.estimator.counts.items()}
         await listener.close()
         await link.close()

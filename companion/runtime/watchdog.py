@@ -54,9 +54,11 @@ class WatchdogParams:
 
     enabled: bool = True
     """Run the watchdog thread while the vehicle is in offboard under the service."""
-    timeout: float = 0.25
-    """No control step for this long [s] makes the vehicle safe (> 2 control periods; well
-    below PX4's COM_OF_LOSS_T, which MAVSDK's 20 Hz re-send keeps from ever firing)."""
+    timeout: float = 0.3
+    """No control step for this long [s] makes the vehicle safe: 15 periods at 50 Hz, below
+    PX4's COM_OF_LOSS_T (0.5 s, which MAVSDK's 20 Hz re-send keeps from ever firing). Tighter
+    values trip on a loaded 2-core machine (single steps of 0.25 s were seen with another
+    process saturating a core); on the vehicle, with its own core, 0.1 s is realistic."""
 
     def __post_init__(self) -> None:
         require_positive("watchdog.timeout", self.timeout)

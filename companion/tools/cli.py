@@ -23,6 +23,10 @@ BENCHMARKS = {
     ),
     "sitl": ("sitl.bench", "simulation speed and attitude step responses"),
     "stand-in": ("sitl.bench_stand_in", "stand-in loop speed, MAVLink round trips, CPU"),
+    "flood": (
+        "companion.tools.bench.detection_flood",
+        "ring catching while another process floods the detection port",
+    ),
 }
 
 
