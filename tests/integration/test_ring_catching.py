@@ -8,9 +8,12 @@ really pass through the ring?) comes from the simulation itself, not from the co
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import json
+import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -131,11 +134,19 @@ async def test_no_autopilot_is_a_clear_link_error(tmp_path):
 def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
     stand_in_and_config, tmp_path
 ):
-    """The systemd path: ``hippo run`` as a process, stopped with SIGTERM mid-mission."""
+    """The systemd path: ``hippo run`` as a process, stopped with SIGTERM mid-mission.
+
+    As under ``Type=notify``: $NOTIFY_SOCKET names a socket of the test's own and
+    $WATCHDOG_USEC asks for pings (WatchdogSec=1s).
+    """
     stand_in, config = stand_in_and_config
     config_file = tmp_path / "companion.toml"
     config_file.write_text(config.to_toml())
     run_dir = tmp_path / "run"
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify"))
+    notify.setblocking(False)
+    env = dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify"), WATCHDOG_USEC="1000000")
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -151,6 +162,7 @@ def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        env=env,
     )
     try:
         deadline = time.monotonic() + 20
@@ -164,7 +176,16 @@ def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+    messages = []
+    with contextlib.suppress(BlockingIOError):
+        while True:
+            messages.append(notify.recv(4096).decode())
+    notify.close()
     assert proc.returncode == 3, err
+    assert messages[0].startswith("STATUS=starting")
+    assert "READY=1\nSTATUS=linked to PX4" in messages
+    assert messages.count("WATCHDOG=1") >= 2  # a mission second at half of WatchdogSec
+    assert messages[-1].startswith("STOPPING=1\nSTATUS=stopping: stopped (signal)")
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["reason"] == "stopped (signal)"
     time.sleep(0.3)
