@@ -117,6 +117,37 @@ def build_mission(config: CompanionConfig) -> RingCatchingMission:
     )
 
 
+def warm_up(config: CompanionConfig, steps: int = 5) -> float:
+    """Run a throwaway mission on synthetic data for a few steps; returns the seconds it took.
+
+    The first planning step pays one-off costs (lazily built tables, first calls into numpy
+    and scipy, allocator growth) that can exceed the watchdog's limit on a busy machine; paid
+    here, before arming, the first real step is as fast as any other.
+    """
+    from companion.estimation.detection_format import RingDetection
+
+    started = time.perf_counter()
+    mission = build_mission(config)
+    lower = np.asarray(config.environment.tank.lower, dtype=np.float64)
+    upper = np.asarray(config.environment.tank.upper, dtype=np.float64)
+    centre = 0.5 * (lower + upper)
+    ring = centre + np.array([0.0, 0.25 * (upper[1] - lower[1]), 0.0])
+    vehicle = VehicleSnapshot(
+        position=centre - np.array([0.0, 0.25 * (upper[1] - lower[1]), 0.0]),
+        velocity=np.zeros(3),
+        quaternion=np.array([np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)]),  # nose along +y
+        angular_velocity=np.zeros(3),
+    )
+    now = 1000.0
+    for seq in range(10):
+        stamp = now - 0.5 + 0.05 * seq
+        detection = RingDetection(stamp, ring, np.array([0.0, 1.0, 0.0]), seq=seq)
+        mission.estimator.add(detection, now=stamp)
+    for k in range(steps):
+        mission.step(now + k / config.mission.rate, vehicle)
+    return time.perf_counter() - started
+
+
 def new_run_directory(parent: str | Path) -> Path:
     """A fresh ``parent/YYYYmmdd-HHMMSS[-n]`` directory."""
     base = Path(parent) / time.strftime("%Y%m%d-%H%M%S")
@@ -195,6 +226,7 @@ async def _run(
         notifier.ready("linked to PX4")
         if not await _preflight(config, link, run_log, notifier, summary):
             return summary
+        run_log.event("warmed_up", seconds=warm_up(config))
         # everything allocated so far lives for the run: out of the collector's way, so that
         # a full collection in the control loop stays short (one took ~50 ms otherwise)
         gc.collect()
@@ -437,8 +469,9 @@ async def _control_loop(
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(_first(stop, woken), delay)
     except LinkError:
-        if watchdog is None or not watchdog.tripped.is_set():
-            raise  # (a setpoint refused after the watchdog latched the link is the trip)
+        if watchdog is None or not link.latched:
+            raise
+        watchdog.stop()  # a setpoint refused after the watchdog latched the link: the trip
     finally:
         if watchdog is not None:
             watchdog.stop()

@@ -54,11 +54,12 @@ class WatchdogParams:
 
     enabled: bool = True
     """Run the watchdog thread while the vehicle is in offboard under the service."""
-    timeout: float = 0.3
-    """No control step for this long [s] makes the vehicle safe: 15 periods at 50 Hz, below
-    PX4's COM_OF_LOSS_T (0.5 s, which MAVSDK's 20 Hz re-send keeps from ever firing). Tighter
-    values trip on a loaded 2-core machine (single steps of 0.25 s were seen with another
-    process saturating a core); on the vehicle, with its own core, 0.1 s is realistic."""
+    timeout: float = 0.5
+    """No control step for this long [s] makes the vehicle safe: the silence PX4 itself
+    tolerates on a lost setpoint stream (COM_OF_LOSS_T = 0.5 s in px4_params/), which
+    MAVSDK's 20 Hz re-send keeps from ever firing. On a laptop or a loaded 2-core machine
+    single steps of 0.3 s happen (a core saturated by other processes); the vehicle's
+    configuration, with a core of its own, uses 0.3 s."""
 
     def __post_init__(self) -> None:
         require_positive("watchdog.timeout", self.timeout)

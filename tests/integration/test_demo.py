@@ -27,3 +27,11 @@ def test_simulator_counts_come_from_the_last_status_line():
     )
     assert simulator_counts(text) == {"catches": 1, "ring_passes": 2, "contacts": 3}
     assert simulator_counts("no status") is None
+
+
+def test_a_used_run_directory_is_refused_before_anything_starts(tmp_path, capsys):
+    (tmp_path / "sitl.log").write_text("an earlier run\n")
+    assert main(["demo", "--run-dir", str(tmp_path)]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert (tmp_path / "sitl.log").read_text() == "an earlier run\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sitl.log"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import itertools
 import json
 import os
 import socket
@@ -266,7 +267,7 @@ async def test_arming_comes_after_the_confirmed_track(stand_in, ports, tmp_path)
     assert abs(header["px4_boot_time"] - (time.time() - stand_in.vehicle.status().time)) < 1.0
     steps = read_jsonl(run_dir / "steps.jsonl")
     px4 = [s["px4_time"] for s in steps]
-    assert all(b >= a for a, b in zip(px4, px4[1:])) and px4[0] > 0
+    assert all(b >= a for a, b in itertools.pairwise(px4)) and px4[0] > 0
     assert events(run_dir)[0]["event"] == "header"
 
 
@@ -361,3 +362,14 @@ def test_a_second_instance_on_the_same_link_exits_1_touching_nothing(stand_in, p
         probe.bind(("127.0.0.1", det_port))
     finally:
         probe.close()
+
+
+def test_hippo_run_refuses_a_used_run_directory_with_exit_2(ports, tmp_path):
+    run_dir = tmp_path / "used"
+    run_dir.mkdir()
+    (run_dir / "steps.jsonl").write_text('{"step": 1}\n')
+    done = _hippo_run(make_config(*ports, tmp_path), tmp_path, "--run-dir", str(run_dir))
+    assert done.returncode == 2
+    assert "already holds a run" in done.stderr.strip().splitlines()[-1]
+    assert sorted(p.name for p in run_dir.iterdir()) == ["steps.jsonl"]
+    assert (run_dir / "steps.jsonl").read_text() == '{"step": 1}\n'

@@ -69,7 +69,7 @@ def test_a_failing_action_still_counts_as_tripped(caplog):
 
 
 def test_params():
-    assert WatchdogParams().timeout == 0.3 and WatchdogParams().enabled
+    assert WatchdogParams().timeout == 0.5 and WatchdogParams().enabled
     with pytest.raises(ConfigError, match=r"watchdog\.timeout"):
         WatchdogParams.from_mapping({"timeout": 0.0})
     with pytest.raises(ConfigError, match="two control periods"):
