@@ -224,6 +224,8 @@ class DetectionListener:
         self._loop: asyncio.AbstractEventLoop | None = None
         self.last_detection: RingDetection | None = None
         """The newest valid detection received (by arrival), or None."""
+        self.cpu_seconds = 0.0
+        """CPU time the receiver thread used [s] (known once closed): the input's cost."""
         self.seq_span: tuple[int, int] | None = None
         """(lowest, highest) sender sequence number accepted: with one camera,
         ``highest - lowest + 1 - accepted`` detections were lost on the way or rejected."""
@@ -309,6 +311,12 @@ class DetectionListener:
         sock = self._sock
         assert sock is not None
         fd = sock.fileno()
+        try:
+            self._serve(sock, fd)
+        finally:
+            self.cpu_seconds = time.thread_time()
+
+    def _serve(self, sock: socket.socket, fd: int) -> None:
         while not self._stop.is_set():
             try:
                 readable, _, _ = select.select([fd, self._wake_r], [], [])

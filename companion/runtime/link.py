@@ -315,8 +315,11 @@ class MavsdkLink:
         pose = self._pose
         return None if pose is None else pose[2].copy()
 
-    async def wait_for_estimate(self) -> VehicleEstimate:
-        """Wait (up to estimate_timeout) for the first complete estimate."""
+    async def wait_for_estimate(self, fresh: bool = False) -> VehicleEstimate:
+        """Wait (up to estimate_timeout) for the first complete estimate (``fresh``: for the
+        next one from now, e.g. after the loop was busy with something else)."""
+        if fresh:
+            self._estimate_event.clear()
         try:
             await asyncio.wait_for(self._estimate_event.wait(), self.params.estimate_timeout)
         except TimeoutError as exc:

@@ -78,6 +78,8 @@ class ServiceSummary:
     watchdog: dict[str, Any] | None = None
     detection_seq_span: int | None = None
     """Detections the camera numbered between the first and the last accepted one."""
+    detection_cpu_seconds: float = 0.0
+    """CPU time of the detection receiver thread [s]."""
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict for JSON output."""
@@ -96,6 +98,7 @@ class ServiceSummary:
             "preflight": self.preflight,
             "watchdog": self.watchdog,
             "detection_seq_span": self.detection_seq_span,
+            "detection_cpu_seconds": self.detection_cpu_seconds,
         }
 
 
@@ -226,11 +229,13 @@ async def _run(
         notifier.ready("linked to PX4")
         if not await _preflight(config, link, run_log, notifier, summary):
             return summary
-        run_log.event("warmed_up", seconds=warm_up(config))
+        # off the loop, which keeps serving telemetry meanwhile
+        run_log.event("warmed_up", seconds=await asyncio.to_thread(warm_up, config))
         # everything allocated so far lives for the run: out of the collector's way, so that
         # a full collection in the control loop stays short (one took ~50 ms otherwise)
         gc.collect()
         gc.freeze()
+        await link.wait_for_estimate(fresh=True)
         if config.service.arm:
             if config.service.arm_when == "ring_confirmed" and not await _wait_for_ring(
                 config, mission, link, run_log, notifier, stop, clock
@@ -279,6 +284,7 @@ async def _run(
             summary.detection_seq_span = listener.seq_span[1] - listener.seq_span[0] + 1
         summary.estimator_counts = {str(k): v for k, v in mission.estimator.counts.items()}
         await listener.close()
+        summary.detection_cpu_seconds = listener.cpu_seconds
         await link.close()
         if link.px4_boot_time is not None:
             run_log.update_header(px4_boot_time=link.px4_boot_time)

@@ -1,7 +1,9 @@
 """The run log: one JSON object per line per control step, written off the control loop.
 
 A run directory holds ``header.json`` (what ran where: software version, git commit, host,
-hash of the configuration, PX4's boot time once known), ``steps.jsonl`` (the control steps),
+hash of the configuration, and once linked ``px4_boot_time``: PX4's boot on the wall clock,
+so that wall time = PX4 time + ``px4_boot_time``, which lines the log up with PX4's ULog),
+``steps.jsonl`` (the control steps, each with PX4's timestamp ``px4_time``),
 ``events.jsonl`` (state changes, errors, counters; its first record is the header) and
 ``config.toml`` (the effective configuration). Every run gets a directory of its own:
 :class:`RunLog` refuses an existing non-empty one (:class:`RunDirectoryError`).
@@ -160,7 +162,6 @@ def run_header(config_toml: str | None) -> dict[str, Any]:
             else None
         ),
         "px4_boot_time": None,
-        "px4_time_offset": None,
     }
 
 

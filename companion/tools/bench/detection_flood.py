@@ -8,9 +8,11 @@ bad fields) to the companion's detection port from its own socket, bounded in co
 
 Figures per run: caught (the simulator's ground truth), the share of the camera's good
 detections the companion accepted (accepted over the span of camera sequence numbers seen),
-control-loop overruns, planning time p95, and the flood actually delivered (datagrams and
-datagrams/s) with the listener's counters. ``python -m companion.tools.bench.detection_flood
-HOST PORT RATE COUNT`` is the flooding process itself.
+control-loop overruns, planning time p95, the flood actually delivered (datagrams and
+datagrams/s) with the listener's counters, and the CPU share of the detection receiver thread
+(its CPU time over the run's wall time: what the flood costs the companion's process).
+``python -m companion.tools.bench.detection_flood HOST PORT RATE COUNT`` is the flooding
+process itself.
 """
 
 from __future__ import annotations
@@ -140,7 +142,9 @@ def _one_run(args: argparse.Namespace, flooded: bool, directory: Path) -> dict[s
         )
     flood_sent = flood_seconds = 0.0
     try:
+        started = time.monotonic()
         summary = asyncio.run(run_service(config, run_directory=directory / "companion"))
+        elapsed = time.monotonic() - started
         time.sleep(1.0)  # the vehicle coasts on: let the simulator see the pass
     finally:
         if flooder is not None:
@@ -174,6 +178,7 @@ def _one_run(args: argparse.Namespace, flooded: bool, directory: Path) -> dict[s
         "flood_rate": flood_sent / flood_seconds if flood_seconds else 0.0,
         "flood_counted": sum(v for k, v in counts.items() if k != "accepted"),
         "rate_limited": counts.get("rate_limited", 0),
+        "input_cpu_share": summary.detection_cpu_seconds / elapsed,
     }
 
 
