@@ -166,6 +166,7 @@ def _one_run(args: argparse.Namespace, flooded: bool, directory: Path) -> dict[s
     times = np.asarray(summary.plan_times) if summary.plan_times else np.zeros(1)
     return {
         "phase": summary.phase,
+        "reason": summary.reason,
         "caught": int(truth.get("catches", 0)),
         "contacts": int(truth.get("contacts", 0)),
         "good_detections": span,
