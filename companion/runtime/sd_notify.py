@@ -44,6 +44,7 @@ class SystemdNotifier:
         self._last_ping = -float("inf")
         self._status: str | None = None
         self._failed = False
+        self._stopping = False
         self._sock: socket.socket | None = None
         if self.address is not None:
             self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
@@ -94,8 +95,9 @@ class SystemdNotifier:
             self.send(f"STATUS={text}")
 
     def watchdog(self) -> None:
-        """WATCHDOG=1, at most once per half of the watchdog timeout (no-op without one)."""
-        if self.watchdog_interval is None or self._sock is None:
+        """WATCHDOG=1, at most once per half of the watchdog timeout (no-op without one, and
+        after STOPPING=1: the stop is then bounded by the unit's TimeoutStopSec)."""
+        if self.watchdog_interval is None or self._sock is None or self._stopping:
             return
         now = self._clock()
         if now - self._last_ping >= 0.5 * self.watchdog_interval:
@@ -104,6 +106,7 @@ class SystemdNotifier:
 
     def stopping(self, status: str | None = None) -> None:
         """STOPPING=1: the service is shutting down."""
+        self._stopping = True
         lines = ["STOPPING=1"]
         if status is not None:
             lines.append(f"STATUS={status}")

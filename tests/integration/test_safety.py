@@ -250,6 +250,8 @@ async def test_arming_comes_after_the_confirmed_track(stand_in, ports, tmp_path)
 
     async def stop_once_tracking() -> None:
         await until(lambda: stand_in.vehicle.status().mode == "OFFBOARD", 30, "offboard")
+        steps = run_dir / "steps.jsonl"  # and one control step written (flushed once a second)
+        await until(lambda: steps.exists() and steps.stat().st_size > 0, 30, "a logged step")
         stop.set()
 
     stopper = asyncio.get_running_loop().create_task(stop_once_tracking())

@@ -58,6 +58,10 @@ def test_watchdog_pings_at_half_the_interval_from_the_callers_clock(notify_socke
         now[0] = t
         n.watchdog()
     assert received(sock) == ["WATCHDOG=1"] * 3  # at 100.0, 101.0, 102.0
+    n.stopping()
+    now[0] = 110.0
+    n.watchdog()  # shutting down: no more pings after STOPPING=1
+    assert received(sock) == ["STOPPING=1"]
 
 
 def test_environment_decides_socket_and_watchdog(tmp_path, notify_socket):
