@@ -72,7 +72,7 @@ class GoalSamplingParams:
     """Horizons, evenly spaced in [horizon_min, horizon_max]."""
     disc_count: int = 8
     """Tip points on the catch disc (Vogel spiral, the first at the centre)."""
-    catch_margin: float = 0.03
+    catch_margin: float = 0.08
     """Distance kept between the hull and the ring's inner edge [m]."""
     direction_count: int = 8
     """Approach directions on the cap (the first along the normal)."""
@@ -133,6 +133,7 @@ class GoalSet:
     direction: FloatArray  # (N, 3) unit approach direction = body x axis at the end
     horizon_index: IntArray  # (N,) index into the horizons of the prediction
     relative_speed: FloatArray  # (N,) end speed along the direction relative to the ring [m/s]
+    approach_angle: FloatArray  # (N,) angle between the direction and the ring normal [rad]
 
     def __len__(self) -> int:
         return int(self.duration.shape[0])
@@ -253,4 +254,7 @@ def sample_goals(
         direction=np.ascontiguousarray(d.reshape(n, 3)),
         horizon_index=horizon_index.reshape(n).astype(np.intp),
         relative_speed=np.broadcast_to(s[..., 0], shape[:-1]).reshape(n).astype(np.float64),
+        approach_angle=np.broadcast_to(
+            np.arccos(np.clip(cap[None, None, :, None, None, 2], -1.0, 1.0)), shape[:-1]
+        ).reshape(n),
     )

@@ -7,8 +7,9 @@ each (:mod:`companion.planning.primitive`), and the batch is filtered by the sou
 walls and extra half-spaces, thrust and body rates (:mod:`companion.planning.feasibility`), then
 obstacles for the survivors only (:mod:`companion.planning.collision`). Only candidates *proven*
 feasible are eligible; indeterminable ones are never flown. The cheapest by
-``J + duration_weight · T`` wins: the min-jerk cost J falls with T, the weight keeps the
-selection from always taking the longest horizon.
+``J + duration_weight · T + angle_weight · θ²`` wins: the min-jerk cost J falls with T, the
+duration weight keeps the selection from always taking the longest horizon; θ is the end
+direction's angle to the ring normal (aligned passes leave the hull the most room).
 
 **Stop check.** A candidate ends with the nose in the ring; the vehicle then carries the hull
 through (``pass_length`` [m] relative to the ring at the end speed) and coasts to rest with
@@ -66,6 +67,10 @@ class PlannerParams:
     (for a rest-to-rest move over Δp the optimum horizon is (3600 Δp² / w)^(1/6))."""
     check_obstacles: bool = True
     """Check the configured obstacles (turn off only for open-water experiments)."""
+    angle_weight: float = 1000.0
+    """Weight of the squared approach angle θ² [rad²] (end direction against the ring normal)
+    in the selection cost: aligned passes leave the hull the most room in the opening, the
+    wider cap stays on offer for going around obstacles."""
     pass_length: float = 0.45
     """Distance [m] the nose travels past the ring plane, relative to the ring, before the
     thrust is cut after a catch (hull length plus margin: the tail must clear the rim)."""
@@ -75,6 +80,7 @@ class PlannerParams:
 
     def __post_init__(self) -> None:
         require_nonnegative("planner.duration_weight", self.duration_weight)
+        require_nonnegative("planner.angle_weight", self.angle_weight)
         require_nonnegative("planner.pass_length", self.pass_length)
         require_nonnegative("planner.coast_factor", self.coast_factor)
 
@@ -253,7 +259,11 @@ class Planner:
                 counts=counts,
                 calculation_duration=self._clock() - t0,
             )
-        selection = prim.cost[alive] + self.params.duration_weight * prim.duration[alive]
+        selection = (
+            prim.cost[alive]
+            + self.params.duration_weight * prim.duration[alive]
+            + self.params.angle_weight * goals.approach_angle[alive] ** 2
+        )
         best = int(alive[int(np.argmin(selection))])
         self.last_goals = goals.take([best])
         return Plan(
