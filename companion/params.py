@@ -20,6 +20,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+import tomli_w
+
 T = TypeVar("T")
 
 
@@ -37,6 +39,23 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"config file not found: {path}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+
+
+def dumps_toml(document: Mapping[str, Any]) -> str:
+    """A nested mapping as a TOML document (tomli-w); keys whose value is None are left out.
+
+    TOML has no null: a key whose default is derived (e.g. from the vehicle) is simply absent,
+    and loading the text back gives the same None.
+    """
+
+    def without_none(value: Any) -> Any:
+        if isinstance(value, Mapping):
+            return {k: without_none(v) for k, v in value.items() if v is not None}
+        if isinstance(value, list | tuple):
+            return [without_none(v) for v in value]
+        return value
+
+    return tomli_w.dumps(without_none(document))
 
 
 def _unknown_key_error(where: str, key: str, known: list[str]) -> ConfigError:

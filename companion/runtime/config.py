@@ -18,14 +18,19 @@ from companion.estimation.ring_estimator import RingEstimatorParams
 from companion.mission import MissionParams
 from companion.model.environment import Environment
 from companion.model.vehicle import VehicleParams
-from companion.params import ConfigError, load_toml, section_from_mapping, section_to_mapping
+from companion.params import (
+    ConfigError,
+    dumps_toml,
+    load_toml,
+    section_from_mapping,
+    section_to_mapping,
+)
 from companion.planning.feasibility import FeasibilityConfig
 from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry
 from companion.planning.planner import PlannerParams
 from companion.runtime.detections import DetectionInputParams
 from companion.runtime.link import LinkParams
 from companion.runtime.service_params import ServiceParams
-from companion.runtime.toml_writer import dumps
 
 
 @dataclass(frozen=True)
@@ -86,7 +91,7 @@ class CompanionConfig:
 
     def to_toml(self) -> str:
         """The effective configuration as a TOML document (loads back to an equal config)."""
-        return dumps(self.to_mapping())
+        return dumps_toml(self.to_mapping())
 
 
 def load_config(path: str | Path | None) -> CompanionConfig:

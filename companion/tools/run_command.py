@@ -27,7 +27,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.runtime.blas_threads import limit_blas_threads
+from threadpoolctl import threadpool_limits
+
 from companion.runtime.config import CompanionConfig, load_config
 
 EXIT_CAUGHT = 0
@@ -58,7 +59,10 @@ def _add_log_level(parser: argparse.ArgumentParser) -> None:
 
 
 def _setup_logging(level: str) -> None:
-    limit_blas_threads(1)  # one BLAS thread: no stalls on a busy core (see blas_threads)
+    # One BLAS thread (numpy's and scipy's OpenBLAS, both loaded by the config import above):
+    # the planner's products are small, and a threaded BLAS call on a busy 2-core computer can
+    # stall a whole scheduler slice waiting for a descheduled worker: a missed control step.
+    threadpool_limits(limits=1, user_api="blas")
     logging.basicConfig(
         level=getattr(logging, level),
         stream=sys.stderr,

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from companion.control.controller import start_acceleration
 from companion.planning.collision import check_obstacles, check_walls, wall_planes
@@ -26,7 +27,6 @@ from companion.planning.feasibility import check_inputs
 from companion.planning.goal_sampler import sample_goals
 from companion.planning.planner import StartState
 from companion.planning.primitive import generate
-from companion.runtime.blas_threads import limit_blas_threads
 from companion.runtime.service import build_mission
 from sitl.analysis.report import Report
 from sitl.lockstep import companion_config_for, run_closed_loop
@@ -47,7 +47,7 @@ def _timed(fn: Callable[..., Any], *args: Any) -> tuple[float, Any]:
 
 def run(args: argparse.Namespace) -> Report:
     """Time every stage on the planning steps of one recorded closed-loop run."""
-    limit_blas_threads(1)
+    threadpool_limits(limits=1, user_api="blas")  # the figures are meant for one core
     scenario = load_scenario(args.scenario)
     config = companion_config_for(scenario)
     recorded = run_closed_loop(scenario, config, seed=args.seed, max_time=20.0)

@@ -19,6 +19,7 @@ import time
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from companion.model.environment import CylinderObstacle, Environment, SphereObstacle, Tank
 from companion.model.vehicle import HIPPO3, VehicleParams
@@ -33,7 +34,6 @@ from companion.planning.feasibility import (
     is_infeasible,
 )
 from companion.planning.primitive import FloatArray, generate
-from companion.runtime.blas_threads import limit_blas_threads
 from companion.tools.bench.timing import best_time, machine_info
 
 
@@ -150,7 +150,10 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
         raise ValueError("--obstacles must be >= 0")
     if args.repeats < 1:
         raise ValueError("--repeats must be >= 1")
-    blas_threads = limit_blas_threads(1)
+    threadpool_limits(limits=1, user_api="blas")  # the figures are meant for one core
+    blas_threads = max(
+        (p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"), default=None
+    )
     rng = np.random.default_rng(args.seed)
     limits = FeasibilityLimits.from_vehicle(vehicle)
     batch = realistic_candidates(rng, n, limits)

@@ -14,8 +14,7 @@ from companion.model.environment import (
     SphereObstacle,
     Tank,
 )
-from companion.params import ConfigError, section_to_mapping
-from companion.runtime.toml_writer import dumps
+from companion.params import ConfigError, dumps_toml, section_to_mapping
 
 
 def test_tank_walls_as_half_spaces_with_margin():
@@ -55,7 +54,7 @@ def test_environment_round_trips_through_toml():
         spheres=(SphereObstacle(center=(1.0, 2.0, 0.5), radius=0.15, name="ball"),),
         cylinders=(CylinderObstacle(center=(1.5, 1.0), radius=0.05, z_range=(0.0, 1.5)),),
     )
-    text = dumps({"environment": section_to_mapping(env)})
+    text = dumps_toml({"environment": section_to_mapping(env)})
     assert Environment.from_mapping(tomllib.loads(text)["environment"]) == env
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 
 import pytest
 
@@ -69,3 +70,26 @@ def test_typos_and_bad_values_name_the_key(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(ConfigError, match=message):
         load_config(path)
+
+
+def test_strings_that_need_quoting_survive_the_toml_round_trip(tmp_path):
+    # quotes, backslashes, a newline, a tab and non-ASCII: tomli-w escapes what TOML needs
+    awkward = 'C:\\runs\\"quoted" dir\nwith\ttab ü'
+    config = dataclasses.replace(
+        CompanionConfig(),
+        service=dataclasses.replace(CompanionConfig().service, run_directory=awkward),
+    )
+    path = tmp_path / "c.toml"
+    path.write_text(config.to_toml(), encoding="utf-8")
+    loaded = load_config(path)
+    assert loaded.service.run_directory == awkward
+    assert loaded == config
+
+
+def test_derived_keys_are_left_out_and_load_back_as_none():
+    # None (derived from the vehicle) has no TOML spelling: the key is absent from the dump
+    config = CompanionConfig()
+    none_keys = [k for k, v in config.to_mapping()["feasibility"].items() if v is None]
+    assert none_keys, "the default feasibility limits are derived from the vehicle"
+    dumped = tomllib.loads(config.to_toml())["feasibility"]
+    assert not set(none_keys) & set(dumped)
