@@ -5,14 +5,14 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 # mypy checks both packages: the numerical core and the edges (all must stay clean)
-MYPY_TARGETS := companion sitl
+MYPY_TARGETS := companion sitl px4_params
 
 .PHONY: venv demo test lint format typecheck bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --upgrade pip
-	$(BIN)/python -m pip install -e '.[test,analysis]'
+	$(BIN)/python -m pip install -e '.[sitl,analysis,test]'
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 import numpy as np
@@ -36,11 +37,12 @@ from numpy.typing import ArrayLike, NDArray
 from companion.model import rotations
 from companion.params import require_nonnegative, require_range
 from companion.runtime.px4_param_file import ParamFile
+from px4_params import param_file
 
 FloatArray = NDArray[np.float64]
 
-DEFAULT_PARAM_FILE = Path(__file__).resolve().parent.parent / "px4_params" / "hippocampus.params"
-"""The HippoCampus parameter file of this repository."""
+DEFAULT_PARAM_FILE = param_file()
+"""The HippoCampus parameter file (``px4_params/``, shipped as package data)."""
 
 
 @dataclass(frozen=True)
@@ -96,7 +98,7 @@ class AttitudeGains:
             raise ValueError(f"{params.source}: {exc}") from None
 
     @classmethod
-    def load(cls, path: str | Path = DEFAULT_PARAM_FILE) -> AttitudeGains:
+    def load(cls, path: str | Path | Traversable = DEFAULT_PARAM_FILE) -> AttitudeGains:
         """Gains from a QGroundControl ``.params`` file (default: the HippoCampus file)."""
         return cls.from_param_file(ParamFile.load(path))
 

@@ -14,6 +14,7 @@ import math
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 from companion.runtime.px4_param_file import ParamFile
@@ -170,6 +171,6 @@ def table_from_param_file(param_file: ParamFile, component_id: int = 1) -> Param
     return ParamTable(entries)
 
 
-def load_param_table(path: str | Path, component_id: int = 1) -> ParamTable:
+def load_param_table(path: str | Path | Traversable, component_id: int = 1) -> ParamTable:
     """Read a QGroundControl ``.params`` file into a :class:`ParamTable`."""
     return table_from_param_file(ParamFile.load(path), component_id)

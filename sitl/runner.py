@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.params import ConfigError, load_toml, section_from_mapping
+from px4_params import param_file
 from sitl.attitude_control import PX4_NAMES, AttitudeGains
 from sitl.camera import CameraParams, SimulatedCamera, parse_detection_url
 from sitl.mavlink_vehicle import MavlinkVehicle, MavlinkVehicleConfig
@@ -42,7 +43,7 @@ from sitl.param_table import ParamTable, load_param_table
 from sitl.scenario import Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation, StepReport
 
-DEFAULT_PARAM_FILE = Path(__file__).resolve().parent.parent / "px4_params" / "hippocampus.params"
+DEFAULT_PARAM_FILE = param_file()
 """The HippoCampus parameter set the stand-in serves by default."""
 
 

@@ -24,6 +24,7 @@ import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 
@@ -222,16 +223,20 @@ class ParamFile:
         return cls(entries, source)
 
     @classmethod
-    def load(cls, path: str | Path) -> ParamFile:
-        """Read and parse a ``.params`` file."""
-        path = Path(path)
+    def load(cls, path: str | Path | Traversable) -> ParamFile:
+        """Read and parse a ``.params`` file (a path, or a package resource)."""
+        source = Path(path) if isinstance(path, str) else path
         try:
-            text = path.read_text(encoding="utf-8")
+            text = source.read_text(encoding="utf-8")
         except FileNotFoundError:
-            raise ParamFileError(f"parameter file not found: {path}") from None
+            raise ParamFileError(f"parameter file not found: {source}") from None
+        except IsADirectoryError:
+            raise ParamFileError(f"{source}: is a directory, not a parameter file") from None
+        except PermissionError:
+            raise ParamFileError(f"{source}: permission denied") from None
         except UnicodeDecodeError as exc:
-            raise ParamFileError(f"{path}: not UTF-8 text: {exc}") from None
-        return cls.parse(text, str(path))
+            raise ParamFileError(f"{source}: not UTF-8 text: {exc}") from None
+        return cls.parse(text, str(source))
 
     def params(self) -> Iterator[Px4Param]:
         """The parameters in file order."""

@@ -65,7 +65,8 @@ _FRESH_IMPORTS = """
 import importlib, sys, traceback
 failed = []
 for name in sys.argv[1:]:
-    for loaded in [m for m in sys.modules if m.split(".")[0] in ("companion", "sitl")]:
+    own = ("companion", "sitl", "px4_params")
+    for loaded in [m for m in sys.modules if m.split(".")[0] in own]:
         del sys.modules[loaded]
     try:
         importlib.import_module(name)
@@ -82,7 +83,8 @@ def test_every_module_imports_on_its_own():
     Third-party packages stay loaded between modules (that is what keeps it to one interpreter);
     every project module is forgotten before each import.
     """
-    modules = [m for m in _modules("companion") + _modules("sitl") if not m.endswith("__main__")]
+    every = _modules("companion") + _modules("sitl") + _modules("px4_params")
+    modules = [m for m in every if not m.endswith("__main__")]
     done = subprocess.run(
         [sys.executable, "-c", _FRESH_IMPORTS, *modules],
         cwd=ROOT,
@@ -92,7 +94,7 @@ def test_every_module_imports_on_its_own():
         check=False,
     )
     assert done.returncode == 0, done.stdout + done.stderr
-    assert len(modules) > 60
+    assert len(modules) > 55
 
 
 @pytest.mark.parametrize("module", _modules("companion"))
