@@ -13,10 +13,12 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import tomllib
 import types
 import typing
 from collections.abc import Mapping
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -29,16 +31,31 @@ class ConfigError(ValueError):
     """A configuration value is missing, unknown, of the wrong type or out of range."""
 
 
-def load_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; syntax errors become :class:`ConfigError` naming the file."""
-    path = Path(path)
+def load_toml(path: str | Path | Traversable, what: str = "config file") -> dict[str, Any]:
+    """Parse a TOML file; every failure is one :class:`ConfigError` naming the file once.
+
+    ``what`` names the kind of file in the messages (``"scenario file"``, ...).
+    """
+    source = Path(path) if isinstance(path, str) else path
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError as exc:
-        raise ConfigError(f"config file not found: {path}") from exc
+        with source.open("rb") as fh:
+            data = fh.read()
+    except FileNotFoundError:
+        raise ConfigError(f"{what} not found: {source}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{source}: is a directory, not a {what}") from None
+    except PermissionError:
+        raise ConfigError(f"{source}: permission denied") from None
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read: {exc.strerror or exc}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{source}: not UTF-8 text (byte {exc.start})") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+        raise ConfigError(f"{source}: invalid TOML: {exc}") from None
 
 
 def dumps_toml(document: Mapping[str, Any]) -> str:
@@ -142,10 +159,23 @@ def section_from_mapping(cls: type[T], mapping: Mapping[str, Any], where: str) -
         kwargs[key] = _coerce(_join(where, key), value, hints[key])
     try:
         return cls(**kwargs)
-    except ConfigError:
-        raise
+    except ConfigError as exc:
+        qualified = _qualified(str(exc), where, fields)
+        if qualified == str(exc):
+            raise
+        raise ConfigError(qualified) from exc
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: {exc}") from exc
+
+
+def _qualified(message: str, where: str, fields: Mapping[str, Any]) -> str:
+    """``message`` with a section's own short key names (``sphere.radius``, raised by its
+    ``__post_init__``, which cannot know where its table sits) spelled from the document root
+    (``environment.spheres[0].radius``)."""
+    head = re.match(r"(\w+)\.(\w+)", message)
+    if not where or head is None or head.group(2) not in fields or where == head.group(1):
+        return message
+    return re.sub(rf"\b{head.group(1)}\.(?=\w)", f"{where}.", message)
 
 
 def section_to_mapping(section: Any) -> dict[str, Any]:

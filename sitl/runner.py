@@ -57,8 +57,9 @@ class SitlConfig:
     @classmethod
     def from_toml(cls, path: str | Path) -> SitlConfig:
         """Load and validate; ConfigError names the file and ``sitl.<table>.<key>``."""
+        document = load_toml(path, "sitl config file")  # its errors already name the file
         try:
-            return section_from_mapping(cls, load_toml(path), "sitl")
+            return section_from_mapping(cls, document, "sitl")
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from exc
 
@@ -248,10 +249,11 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration must be > 0, got {args.duration}")
     config = SitlConfig.from_toml(args.config) if args.config else SitlConfig()
+    detections = None if args.detections in (None, "off") else args.detections
     stand_in = create_stand_in(
         args.scenario,
         args.mavlink,
-        detections_url=args.detections,
+        detections_url=detections,
         speed=args.speed,
         param_file=args.params,
         config=config.mavlink,
@@ -265,13 +267,13 @@ def run(args: argparse.Namespace) -> int:
     previous: dict[signal.Signals, Any] = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, on_signal)
-    out = None if args.quiet else sys.stdout
+    out = None if getattr(args, "verbosity", 0) < 0 else sys.stdout
     try:
         if out is not None:
             scenario = stand_in.simulation.scenario
             print(
                 f"hippo sitl: scenario {scenario.name!r}, MAVLink {args.mavlink}, "
-                f"detections {args.detections or 'off'}, "
+                f"detections {detections or 'off'}, "
                 f"speed {stand_in.vehicle.config.speed:g}; Ctrl-C stops",
                 file=out,
                 flush=True,

@@ -38,6 +38,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from importlib.resources import files
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -52,8 +54,8 @@ from companion.params import (
 )
 from sitl.world import CatchParams, RingParams
 
-SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-"""Directory of the named scenarios."""
+SCENARIO_DIR = files(__package__ or "sitl") / "scenarios"
+"""Directory of the named scenarios (package data, read through importlib.resources)."""
 
 Vec3 = tuple[float, float, float]
 
@@ -129,10 +131,10 @@ class Scenario:
         return section_from_mapping(cls, mapping, where)
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> Scenario:
+    def from_toml(cls, path: str | Path | Traversable) -> Scenario:
         """Load a scenario file; errors name the file and the key."""
-        data = load_toml(path)
-        data.setdefault("name", Path(path).stem)
+        data = load_toml(path, "scenario file")
+        data.setdefault("name", Path(path.name if isinstance(path, Traversable) else path).stem)
         try:
             return cls.from_mapping(data)
         except ConfigError as exc:
@@ -141,7 +143,9 @@ class Scenario:
 
 def available_scenarios() -> list[str]:
     """Names of the scenarios shipped in ``sitl/scenarios/``."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    return sorted(
+        p.name.removesuffix(".toml") for p in SCENARIO_DIR.iterdir() if p.name.endswith(".toml")
+    )
 
 
 def load_scenario(name_or_path: str | Path = "default") -> Scenario:
@@ -151,7 +155,7 @@ def load_scenario(name_or_path: str | Path = "default") -> Scenario:
     if path.suffix == ".toml" or path.exists() or "/" in text:
         return Scenario.from_toml(path)
     candidate = SCENARIO_DIR / f"{text}.toml"
-    if not candidate.exists():
+    if not candidate.is_file():
         raise ConfigError(
             f"unknown scenario {text!r}; available: {', '.join(available_scenarios())} "
             "(or give the path of a .toml file)"

@@ -79,9 +79,10 @@ class CompanionConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> CompanionConfig:
-        """Load and validate a TOML configuration file."""
+        """Load and validate a TOML configuration file (errors name the file once)."""
+        document = load_toml(path)  # its errors already name the file
         try:
-            return cls.from_mapping(load_toml(path))
+            return cls.from_mapping(document)
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from exc
 

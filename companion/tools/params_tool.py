@@ -1,4 +1,4 @@
-"""``hippo params apply|check FILE --connect URL``: a PX4 parameter set through MAVSDK.
+"""``hippo params apply|check [FILE] --connect URL``: a PX4 parameter set through MAVSDK.
 
 ``check`` downloads the vehicle's parameters (MAVSDK ``Param.get_all_params``) and compares
 them with the QGroundControl ``.params`` file; ``apply`` first does the same, sets every
@@ -18,8 +18,8 @@ import json
 import logging
 import math
 import struct
+import sys
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 from companion.runtime.link import LinkParams
@@ -223,18 +223,26 @@ async def apply_params(param_file: ParamFile, link: ParamLink) -> ParamsReport:
 
 
 # ----------------------------------------------------------------------------------- CLI
+EXIT_CODES = """exit status:
+  0  every parameter of the file has the file's value on the vehicle
+  1  differences remain (listed), or the vehicle could not be reached
+  2  bad arguments or parameter file"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``hippo params``."""
-    parser.add_argument("action", choices=("apply", "check"), help="upload+verify, or compare")
-    parser.add_argument("file", type=Path, help="QGroundControl .params file")
+    """Arguments of ``hippo params apply|check`` (the action is the subcommand)."""
     parser.add_argument(
-        "--connect", default=DEFAULT_CONNECT, help=f"MAVSDK URL (default {DEFAULT_CONNECT})"
+        "file",
+        metavar="FILE",
+        nargs="?",
+        default=None,
+        help="QGroundControl .params file (default: the shipped px4_params/hippocampus.params)",
     )
+    parser.add_argument("--connect", default=DEFAULT_CONNECT, help="MAVSDK URL")
     parser.add_argument(
         "--timeout", type=float, default=10.0, help="seconds to wait for the vehicle"
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--verbose", action="store_true", help="show MAVSDK's own log")
 
 
 def _print_report(report: ParamsReport, action: str) -> None:
@@ -278,12 +286,18 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``hippo params``; returns the exit code (0 ok, 1 differences)."""
     if args.timeout <= 0 or not math.isfinite(args.timeout):
         raise ValueError(f"--timeout must be > 0, got {args.timeout}")
-    param_file = ParamFile.load(args.file)
-    _quiet_mavsdk(args.verbose)
+    if args.file is None:
+        from px4_params import param_file as shipped
+
+        param_file = ParamFile.load(shipped())
+    else:
+        param_file = ParamFile.load(args.file)
+    _quiet_mavsdk(getattr(args, "verbosity", 0) >= 2)
     try:
         report = asyncio.run(_run_async(args, param_file))
     except ParamsToolError as exc:
-        raise ValueError(str(exc)) from exc
+        print(f"hippo: error: {exc}", file=sys.stderr)
+        return 1
     finally:
         from mavsdk import log_unsubscribe
 

@@ -7,16 +7,23 @@ safe before the process exits). Exit status: 0 ring caught, 3 mission aborted or
 
 ``hippo demo`` starts the SITL stand-in (``hippo sitl``) as a child process on free loopback
 ports, runs the service against it through real MAVSDK and prints a summary. Everything it
-starts is stopped again, also on Ctrl-C.
+starts is stopped again, also on Ctrl-C; if the stand-in dies, its own error is reported.
+
+Both print one status line a second on stderr while the mission runs (``-q`` silences them)
+and the summary on stdout: with units and the next step for a human, or exactly one JSON
+document with ``--json``. Logs always go to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import dataclasses
+import errno
 import json
 import logging
+import math
 import os
 import re
 import signal
@@ -29,81 +36,210 @@ from typing import Any
 
 from threadpoolctl import threadpool_limits
 
+from companion.params import ConfigError
 from companion.runtime.config import CompanionConfig, load_config
+
+log = logging.getLogger("hippo.demo")
 
 EXIT_CAUGHT = 0
 EXIT_LINK = 1
+EXIT_BAD_CONFIG = 2
 EXIT_ABORTED = 3
+
+RUN_EXIT_CODES = """exit status:
+  0  ring caught
+  1  link failure (no autopilot, link lost, a refused command; demo: the stand-in died)
+  2  bad configuration or arguments (also: run directory or detection port unusable)
+  3  mission aborted or stopped (signal, timeout, no feasible plan)"""
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``hippo run``."""
     parser.add_argument("--config", default=None, help="companion TOML file (defaults if omitted)")
-    parser.add_argument("--connect", default=None, help="MAVSDK URL (overrides link.url)")
     parser.add_argument(
-        "--detections", default=None, help="HOST:PORT to listen on (overrides [detections])"
+        "--connect", default=None, help="MAVSDK URL (overrides link.url, udpin://127.0.0.1:14540)"
     )
-    parser.add_argument("--run-dir", default=None, help="log directory of this run")
+    parser.add_argument(
+        "--detections",
+        default=None,
+        metavar="HOST:PORT",
+        help="where to listen for detections (overrides [detections], 127.0.0.1:5005)",
+    )
+    parser.add_argument(
+        "--run-dir", default=None, help="log directory of this run (a new one under runs/)"
+    )
     parser.add_argument("--no-arm", action="store_true", help="do not arm (an operator does)")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    _add_log_level(parser)
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
-def _add_log_level(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--log-level",
-        default="WARNING",
-        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
-        help="console log level (the run log keeps everything regardless)",
+def _setup_logging(verbosity: int) -> None:
+    """Console logging on stderr: INFO by default, -v DEBUG, -q WARNING, -qq ERROR."""
+    level = {-1: logging.WARNING, 0: logging.INFO, 1: logging.DEBUG}.get(
+        max(-2, min(1, verbosity)), logging.ERROR
     )
-
-
-def _setup_logging(level: str) -> None:
+    logging.basicConfig(
+        level=level,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
     # One BLAS thread (numpy's and scipy's OpenBLAS, both loaded by the config import above):
     # the planner's products are small, and a threaded BLAS call on a busy 2-core computer can
     # stall a whole scheduler slice waiting for a descheduled worker: a missed control step.
     threadpool_limits(limits=1, user_api="blas")
-    logging.basicConfig(
-        level=getattr(logging, level),
-        stream=sys.stderr,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
 
 
 def _host_port(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not port.isdigit():
-        raise ValueError(f"--detections must be HOST:PORT, got {text!r}")
+        raise ConfigError(f"--detections must be HOST:PORT, got {text!r}")
     return host or "127.0.0.1", int(port)
 
 
 def configured(args: argparse.Namespace) -> CompanionConfig:
     """The configuration file with the command-line overrides applied (validated)."""
     config = load_config(args.config)
-    if args.connect:
-        config = dataclasses.replace(
-            config, link=dataclasses.replace(config.link, url=args.connect)
-        )
-    if args.detections:
-        host, port = _host_port(args.detections)
-        config = dataclasses.replace(
-            config, detections=dataclasses.replace(config.detections, host=host, port=port)
-        )
+    try:
+        if args.connect:
+            config = dataclasses.replace(
+                config, link=dataclasses.replace(config.link, url=args.connect)
+            )
+        if args.detections:
+            host, port = _host_port(args.detections)
+            config = dataclasses.replace(
+                config, detections=dataclasses.replace(config.detections, host=host, port=port)
+            )
+    except ConfigError as exc:
+        raise ConfigError(f"command line: {exc}") from None
     if args.no_arm:
         config = dataclasses.replace(config, service=dataclasses.replace(config.service, arm=False))
     return config
 
 
-async def _serve(config: CompanionConfig, run_dir: str | None) -> Any:
+def prepare_run_directory(requested: str | Path | None, parent: str | Path) -> Path:
+    """The run's log directory, created now: ``requested``, or a new one under ``parent``.
+
+    Raises ConfigError (one line) when it cannot be created.
+    """
+    from companion.runtime.service import new_run_directory
+
+    target = Path(requested) if requested is not None else Path(parent)
+    try:
+        if requested is None:
+            return new_run_directory(parent)
+        target.mkdir(parents=True, exist_ok=True)
+        probe = target / ".hippo-write-test"
+        probe.touch()
+        probe.unlink()
+        return target
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise ConfigError(f"cannot create the run directory under {target}: {reason}") from None
+
+
+def check_detection_port(host: str, port: int) -> None:
+    """Raise ConfigError if the detection input cannot bind ``host:port`` (e.g. in use)."""
+    if port == 0:
+        return
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            hint = ""
+            if exc.errno == errno.EADDRINUSE:
+                hint = " (another hippo run or demo? choose one with --detections HOST:PORT)"
+            raise ConfigError(
+                f"cannot listen for detections on {host}:{port}: {exc.strerror}{hint}"
+            ) from None
+
+
+def _last_record(path: Path) -> dict[str, Any] | None:
+    """The last complete JSON line of ``path`` (read from its end), or None."""
+    try:
+        with path.open("rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 65536))
+            lines = fh.read().splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue  # a line being written, or cut by the seek
+        if isinstance(record, dict):
+            return record
+    return None
+
+
+def status_line(record: dict[str, Any] | None, elapsed: float) -> str:
+    """One status line of a running mission from its last logged control step."""
+    if record is None:
+        return f"hippo: {elapsed:5.1f} s  connecting / arming (no control step yet)"
+    p = record.get("position") or [math.nan] * 3
+    plan = record.get("plan") or {}
+    duration = plan.get("calculation_duration")
+    planning = f"  plan {duration * 1e3:4.1f} ms" if isinstance(duration, float) else ""
+    return (
+        f"hippo: {elapsed:5.1f} s  step {record.get('step', 0):5d}  "
+        f"ring {record.get('track', '-'):<9}  setpoint {record.get('source', '-'):<13}  "
+        f"pos ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m{planning}"
+    )
+
+
+async def _status_lines(steps_file: Path, period: float = 1.0) -> None:
+    """Print :func:`status_line` to stderr every ``period`` seconds until cancelled."""
+    loop = asyncio.get_running_loop()
+    start = loop.time()
+    while True:
+        await asyncio.sleep(period)
+        print(status_line(_last_record(steps_file), loop.time() - start), file=sys.stderr)
+
+
+async def _serve(
+    config: CompanionConfig,
+    run_dir: Path,
+    *,
+    status: bool,
+    child: subprocess.Popen[bytes] | None = None,
+) -> tuple[Any, int | None]:
+    """Run the service in ``run_dir``; (summary, exit status of ``child`` if it died first).
+
+    ``child`` (the demo's stand-in) is watched: if it exits while the service runs, the
+    service is cancelled (it still makes the vehicle safe and closes its log) and the
+    child's exit status is returned instead of waiting for the link to time out.
+    """
     from companion.runtime.service import run_service
 
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    service = asyncio.ensure_future(run_service(config, stop=stop, run_directory=run_dir))
+    helpers = []
+    if status:
+        helpers.append(asyncio.ensure_future(_status_lines(run_dir / "steps.jsonl")))
+
+    async def watch(proc: subprocess.Popen[bytes]) -> int:
+        while proc.poll() is None:
+            await asyncio.sleep(0.1)
+        return int(proc.returncode)
+
+    watcher = asyncio.ensure_future(watch(child)) if child is not None else None
+    died: int | None = None
     try:
-        return await run_service(config, stop=stop, run_directory=run_dir)
+        waiting = {service} if watcher is None else {service, watcher}
+        await asyncio.wait(waiting, return_when=asyncio.FIRST_COMPLETED)
+        if watcher is not None and watcher.done() and not service.done():
+            died = watcher.result()
+            service.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            summary = await service
+        return (summary if not service.cancelled() else None), died
     finally:
+        for task in [*helpers, *([watcher] if watcher is not None else [])]:
+            task.cancel()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
 
@@ -116,28 +252,67 @@ def _exit_status(summary: Any) -> int:
     return EXIT_ABORTED
 
 
-def _report(summary: Any, as_json: bool, simulator: dict[str, int] | None = None) -> None:
+def _counts(counts: dict[str, int]) -> str:
+    shown = {k: v for k, v in counts.items() if v}
+    return ", ".join(f"{k} {v}" for k, v in shown.items()) or "none"
+
+
+def format_summary(
+    figures: dict[str, Any], config: CompanionConfig, simulator: dict[str, int] | None = None
+) -> str:
+    """The human summary of a run: what happened, with units, and what to do next."""
+    period_ms = 1e3 / config.mission.rate
+    lines = [("phase", figures["phase"] + (f" ({figures['reason']})" if figures["reason"] else ""))]
+    catch = figures["catch_time"]
+    lines.append(("time to catch", f"{catch:.2f} s after the first control step" if catch else "-"))
+    lines.append(("control steps", f"{figures['steps']} at {config.mission.rate:g} Hz"))
+    if figures["plan_time_median_ms"] is not None:
+        lines.append(
+            (
+                "planning time",
+                f"median {figures['plan_time_median_ms']:.1f} ms, max "
+                f"{figures['plan_time_max_ms']:.1f} ms (control period {period_ms:.0f} ms)",
+            )
+        )
+    lines.append(
+        ("overruns", f"{figures['overruns']} (control steps started late, after a slow one)")
+    )
+    lines.append(("detections", _counts(figures["detections"])))
+    lines.append(("ring estimator", _counts(figures["estimator"])))
+    if simulator is not None:
+        lines.append(
+            (
+                "simulator (truth)",
+                f"{simulator['catches']} caught of {simulator['ring_passes']} ring passes, "
+                f"{simulator['contacts']} wall/obstacle contacts",
+            )
+        )
+    lines.append(("run log", figures["run_directory"]))
+    width = max(len(k) for k, _ in lines)
+    text = "\n".join(f"{k:<{width}}  {v}" for k, v in lines)
+    return f"{text}\nplot: hippo analyse run --log {figures['run_directory']}"
+
+
+def _report(
+    summary: Any, args: argparse.Namespace, config: CompanionConfig, simulator: Any = None
+) -> None:
     figures = summary.as_dict()
     if simulator is not None:
         figures["simulator"] = simulator
-    if as_json:
+    if args.json:
         print(json.dumps(figures, sort_keys=True))
-        return
-    for key, value in figures.items():
-        if isinstance(value, dict):  # counters (of the input paths: only the non-zero ones)
-            shown = value if key == "simulator" else {k: v for k, v in value.items() if v}
-            value = ", ".join(f"{k}={v}" for k, v in shown.items()) or "none"
-        elif isinstance(value, float):
-            value = f"{value:.3f}"
-        print(f"{key:<22} {value}")
+    else:
+        print(format_summary(figures, config, simulator))
 
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``hippo run``."""
-    _setup_logging(args.log_level)
+    _setup_logging(args.verbosity)
     config = configured(args)
-    summary = asyncio.run(_serve(config, args.run_dir))
-    _report(summary, args.json)
+    check_detection_port(config.detections.host, config.detections.port)
+    run_dir = prepare_run_directory(args.run_dir, config.service.run_directory)
+    summary, _ = asyncio.run(_serve(config, run_dir, status=args.verbosity >= 0))
+    _report(summary, args, config)
     return _exit_status(summary)
 
 
@@ -146,11 +321,12 @@ def run(args: argparse.Namespace) -> int:
 
 def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``hippo demo``."""
-    parser.add_argument("--scenario", default="default", help="SITL scenario NAME or FILE")
+    parser.add_argument("--scenario", default="default", help="SITL scenario NAME or TOML FILE")
     parser.add_argument("--config", default=None, help="companion TOML file (defaults if omitted)")
-    parser.add_argument("--run-dir", default=None, help="log directory (default runs/demo-…)")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    _add_log_level(parser)
+    parser.add_argument(
+        "--run-dir", default=None, help="log directory (a new runs/demo-<time>/ if omitted)"
+    )
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
 def free_udp_port() -> int:
@@ -160,9 +336,15 @@ def free_udp_port() -> int:
         return int(sock.getsockname()[1])
 
 
+def _last_line(path: Path) -> str:
+    lines = [line for line in path.read_text(encoding="utf-8", errors="replace").splitlines()]
+    lines = [line.strip() for line in lines if line.strip()]
+    return lines[-1] if lines else "(no output)"
+
+
 def demo(args: argparse.Namespace) -> int:
     """Entry point of ``hippo demo``: stand-in child process + the service, then a summary."""
-    _setup_logging(args.log_level)
+    _setup_logging(args.verbosity)
     mavlink_port, detection_port = free_udp_port(), free_udp_port()
     namespace = argparse.Namespace(
         config=args.config,
@@ -176,11 +358,11 @@ def demo(args: argparse.Namespace) -> int:
     from sitl.scenario import load_scenario
 
     config = companion_config_for(load_scenario(args.scenario), configured(namespace))
-    run_dir = Path(
+    run_dir = prepare_run_directory(
         args.run_dir
-        or Path(config.service.run_directory) / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
+        or Path(config.service.run_directory) / f"demo-{time.strftime('%Y%m%d-%H%M%S')}",
+        config.service.run_directory,
     )
-    run_dir.mkdir(parents=True, exist_ok=True)
     duration = config.mission.timeout + 30.0
     command = [
         sys.executable,
@@ -196,25 +378,35 @@ def demo(args: argparse.Namespace) -> int:
         "--duration",
         str(duration),
     ]
-    sitl_out = (run_dir / "sitl.log").open("w", encoding="utf-8")
+    sitl_log = run_dir / "sitl.log"
+    sitl_out = sitl_log.open("w", encoding="utf-8")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     stand_in = subprocess.Popen(command, stdout=sitl_out, stderr=subprocess.STDOUT, env=env)
-    print(
-        f"hippo demo: stand-in pid {stand_in.pid} (scenario {args.scenario!r}), logs in {run_dir}"
-    )
+    log.info("stand-in pid %d (scenario %r), logs in %s", stand_in.pid, args.scenario, run_dir)
     try:
-        summary = asyncio.run(_serve(config, str(run_dir / "companion")))
-        time.sleep(1.0)  # the vehicle coasts on: let the simulator see the pass (or the miss)
+        summary, died = asyncio.run(
+            _serve(config, run_dir / "companion", status=args.verbosity >= 0, child=stand_in)
+        )
+        if died is None:
+            time.sleep(1.0)  # the vehicle coasts on: let the simulator see the pass (or the miss)
     finally:
-        stand_in.send_signal(signal.SIGTERM)
+        if stand_in.poll() is None:
+            stand_in.send_signal(signal.SIGTERM)
         try:
             stand_in.wait(timeout=10)
         except subprocess.TimeoutExpired:
             stand_in.kill()
             stand_in.wait()
         sitl_out.close()
-    truth = simulator_counts((run_dir / "sitl.log").read_text(encoding="utf-8"))
-    _report(summary, args.json, simulator=truth)
+    if died is not None:
+        print(
+            f"hippo: error: the stand-in (hippo sitl) exited with status {died} before the "
+            f"mission ended: {_last_line(sitl_log)} (log: {sitl_log})",
+            file=sys.stderr,
+        )
+        return EXIT_LINK
+    truth = simulator_counts(sitl_log.read_text(encoding="utf-8"))
+    _report(summary, args, config, simulator=truth)
     return _exit_status(summary)
 
 

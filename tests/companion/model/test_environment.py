@@ -62,7 +62,10 @@ def test_environment_round_trips_through_toml():
     ("table", "message"),
     [
         ({"tank": {"lower": [0, 0, 2], "upper": [2, 4, 1.5]}}, "must be below"),
-        ({"spheres": [{"radius": -0.1}]}, r"sphere\.radius must be finite and > 0"),
+        (
+            {"spheres": [{"radius": -0.1}]},
+            r"environment\.spheres\[0\]\.radius must be finite and > 0",
+        ),
         ({"spheres": [{"centre": [0, 0, 0]}]}, r"unknown key 'environment\.spheres\[0\]\.centre'"),
         ({"cylinders": [{"z_range": [1.0, 0.5]}]}, "top < bottom"),
         ({"spheres": {"radius": 0.1}}, r"environment\.spheres must be an array"),

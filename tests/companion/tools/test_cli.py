@@ -59,8 +59,10 @@ def test_config_show_round_trips_and_check_reports_typos(tmp_path, capsys):
     path.write_text("[environment.tank]\nupper = [2.0, 4.0]\n")
     assert main(["config", "check", str(path)]) == 2
     assert "environment.tank.upper must have 3 elements" in capsys.readouterr().err
-    assert main(["config", "check"]) == 2
-    assert "needs a FILE" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:  # argparse: FILE is required
+        main(["config", "check"])
+    assert exit_info.value.code == 2
+    assert "required: FILE" in capsys.readouterr().err
 
 
 def test_bench_estimator_json(capsys):

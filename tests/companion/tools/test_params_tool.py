@@ -100,7 +100,7 @@ def test_unknown_names_wrong_types_and_refused_values_are_reported(vehicle, tmp_
 def test_no_vehicle_is_a_clear_error(tmp_path, capsys):
     url = f"udpin://127.0.0.1:{free_udp_port()}"
     code = main(["params", "check", str(DEFAULT_PARAM_FILE), "--connect", url, "--timeout", "0.3"])
-    assert code == 2
+    assert code == 1  # a link failure, as for hippo run
     assert "no autopilot" in capsys.readouterr().err
 
 
