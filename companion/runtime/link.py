@@ -48,6 +48,10 @@ class LinkLost(LinkError):
     """The vehicle estimate went stale or the autopilot disconnected."""
 
 
+MAVSDK_SCHEMES = ("udpin", "udpout", "tcpin", "tcpout", "serial", "serial_flowcontrol")
+"""Connection URL schemes MAVSDK accepts (``udp://`` and ``tcp://`` are its deprecated ones)."""
+
+
 @dataclass(frozen=True)
 class LinkParams:
     """The ``[link]`` table."""
@@ -71,6 +75,12 @@ class LinkParams:
         if self.url.startswith("udp://"):
             raise ConfigError(
                 "link.url: 'udp://' is deprecated in MAVSDK; use udpin:// or udpout://"
+            )
+        scheme = self.url.split("://", 1)[0]
+        if scheme not in MAVSDK_SCHEMES:
+            raise ConfigError(
+                f"link.url: unknown scheme {scheme + '://'!r} in {self.url!r}; MAVSDK takes "
+                + ", ".join(f"{s}://" for s in MAVSDK_SCHEMES)
             )
         require_positive("link.connect_timeout", self.connect_timeout)
         require_positive("link.estimate_timeout", self.estimate_timeout)

@@ -128,19 +128,23 @@ async def run_service(
     try:
         host, port = await listener.start()
         run_log.event("detections_listening", host=host, port=port)
+        log.info("listening for ring detections on %s:%d", host, port)
         await link.connect()
         run_log.event("connected", url=config.link.url)
+        log.info("connected to the autopilot on %s", config.link.url)
         estimate = await link.wait_for_estimate()
         if config.service.arm:
             await link.arm()
             armed_by_us = True
             run_log.event("armed")
+            log.info("armed")
         elif not await _wait_for_operator_arming(link, run_log, stop):
             mission.reason = "stopped (signal) before the vehicle was armed"
             return summary
         estimate = link.latest_estimate()
         await link.start_offboard(mission.controller.neutral(estimate.quaternion))
         run_log.event("offboard_started")
+        log.info("offboard started: mission running at %g Hz", config.mission.rate)
         await _control_loop(config, mission, link, run_log, stop, clock, summary)
     except (LinkLost, LinkError) as exc:
         summary.reason = f"link: {exc}"
@@ -151,7 +155,7 @@ async def run_service(
         run_log.event("error", message=repr(exc))
         raise
     finally:
-        summary.phase = mission.phase.name if mission.phase.terminal else summary.phase
+        summary.phase = mission.phase.name  # where it was, also when interrupted
         summary.reason = mission.reason or summary.reason
         summary.steps = mission.steps
         summary.catch_time = (
@@ -165,6 +169,7 @@ async def run_service(
         await listener.close()
         await link.close()
         run_log.event("finished", **summary.as_dict())
+        log.info("finished: %s (%s), %d steps", summary.phase, summary.reason, summary.steps)
         run_log.close()
     return summary
 
@@ -172,6 +177,7 @@ async def run_service(
 async def _wait_for_operator_arming(link: MavsdkLink, run_log: RunLog, stop: asyncio.Event) -> bool:
     """Wait until someone else arms the vehicle; False if ``stop`` came first."""
     run_log.event("waiting_for_arming")
+    log.info("waiting for an operator to arm the vehicle")
     while not link.armed:
         link.latest_estimate()  # raises LinkLost if the vehicle goes silent meanwhile
         with contextlib.suppress(TimeoutError):
@@ -180,6 +186,7 @@ async def _wait_for_operator_arming(link: MavsdkLink, run_log: RunLog, stop: asy
             run_log.event("stopped")
             return False
     run_log.event("armed_by_operator")
+    log.info("armed by the operator")
     return True
 
 
@@ -207,6 +214,7 @@ async def _control_loop(
             summary.plan_times.append(result.plan.calculation_duration)
         if result.phase.terminal:
             run_log.event(result.phase.name.lower(), reason=mission.reason)
+            log.info("mission %s: %s", result.phase.name, mission.reason)
             break
         next_tick += period
         delay = next_tick - loop.time()
@@ -219,6 +227,7 @@ async def _control_loop(
     if stop.is_set():
         mission.reason = mission.reason or "stopped (signal)"
         run_log.event("stopped")
+        log.info("stopped by signal")
 
 
 async def _make_safe(
@@ -241,5 +250,7 @@ async def _make_safe(
         try:
             await asyncio.wait_for(awaitable, 5.0)
             run_log.event(name)
+            log.info("safe state: %s", name.replace("_", " "))
         except Exception as exc:  # keep going: the next step may still work
             run_log.event(f"{name}_failed", message=repr(exc))
+            log.warning("safe state: %s failed: %r", name.replace("_", " "), exc)
