@@ -342,6 +342,26 @@ def _last_line(path: Path) -> str:
     return lines[-1] if lines else "(no output)"
 
 
+def stand_in_command(
+    scenario: str, mavlink_port: int, detection_port: int, duration: float
+) -> list[str]:
+    """The demo's child process: ``hippo sitl`` sending to the two loopback ports."""
+    return [
+        sys.executable,
+        "-m",
+        "companion",
+        "sitl",
+        "--scenario",
+        scenario,
+        "--mavlink",
+        f"udpout://127.0.0.1:{mavlink_port}",
+        "--detections",
+        f"udp://127.0.0.1:{detection_port}",
+        "--duration",
+        str(duration),
+    ]
+
+
 def demo(args: argparse.Namespace) -> int:
     """Entry point of ``hippo demo``: stand-in child process + the service, then a summary."""
     _setup_logging(args.verbosity)
@@ -363,21 +383,9 @@ def demo(args: argparse.Namespace) -> int:
         or Path(config.service.run_directory) / f"demo-{time.strftime('%Y%m%d-%H%M%S')}",
         config.service.run_directory,
     )
-    duration = config.mission.timeout + 30.0
-    command = [
-        sys.executable,
-        "-m",
-        "companion",
-        "sitl",
-        "--scenario",
-        args.scenario,
-        "--mavlink",
-        f"udpout://127.0.0.1:{mavlink_port}",
-        "--detections",
-        f"udp://127.0.0.1:{detection_port}",
-        "--duration",
-        str(duration),
-    ]
+    command = stand_in_command(
+        args.scenario, mavlink_port, detection_port, duration=config.mission.timeout + 30.0
+    )
     sitl_log = run_dir / "sitl.log"
     sitl_out = sitl_log.open("w", encoding="utf-8")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
