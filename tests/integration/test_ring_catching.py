@@ -13,7 +13,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -24,6 +23,7 @@ from companion.runtime.step_log import read_jsonl
 from companion.tools.run_command import free_udp_port
 from sitl.runner import create_stand_in
 from tests.sitl.mavlink_peer import RawClient
+from tests.sitl.waits import until, until_async
 
 pytestmark = pytest.mark.integration
 
@@ -54,6 +54,28 @@ def events(run_dir):
     return [e["event"] for e in read_jsonl(run_dir / "events.jsonl")]
 
 
+def _lines(path) -> int:
+    try:
+        return path.read_bytes().count(b"\n")
+    except FileNotFoundError:
+        return 0
+
+
+async def when_steps_logged(run_dir, count: int, action) -> None:
+    """Call ``action()`` once the run in ``run_dir`` logged ``count`` control steps."""
+    await until_async(lambda: _lines(run_dir / "steps.jsonl") >= count, f"{count} steps logged")
+    action()
+
+
+def waiting_for_operator(run_dir) -> bool:
+    return (run_dir / "events.jsonl").exists() and "waiting_for_arming" in events(run_dir)
+
+
+def vehicle_left_safe(stand_in) -> bool:
+    status = stand_in.vehicle.status()
+    return not status.armed and status.mode != "OFFBOARD"
+
+
 @pytest.mark.asyncio
 async def test_the_vehicle_catches_the_ring_and_ends_safe(stand_in_and_config, tmp_path):
     stand_in, config = stand_in_and_config
@@ -66,10 +88,8 @@ async def test_the_vehicle_catches_the_ring_and_ends_safe(stand_in_and_config, t
         if hasattr(stand_in.simulation, "wall_collisions")
         else True
     )
-    # safe end state: offboard left, disarmed
-    await asyncio.sleep(0.3)
-    status = stand_in.vehicle.status()
-    assert not status.armed and status.mode != "OFFBOARD"
+    # safe end state: offboard left, disarmed (the stand-in applies the commands in its thread)
+    await until_async(lambda: vehicle_left_safe(stand_in), "disarmed, out of offboard")
     names = events(tmp_path)
     for expected in (
         "connected",
@@ -92,12 +112,11 @@ async def test_stop_signal_ends_in_a_safe_state_with_every_step_logged(
 ):
     stand_in, config = stand_in_and_config
     stop = asyncio.Event()
-    asyncio.get_running_loop().call_later(2.0, stop.set)
+    stopper = asyncio.ensure_future(when_steps_logged(tmp_path, 20, stop.set))
     summary = await asyncio.wait_for(run_service(config, stop=stop, run_directory=tmp_path), 30)
+    await stopper
     assert summary.reason == "stopped (signal)"
-    await asyncio.sleep(0.3)
-    status = stand_in.vehicle.status()
-    assert not status.armed and status.mode != "OFFBOARD"
+    await until_async(lambda: vehicle_left_safe(stand_in), "disarmed, out of offboard")
     steps = read_jsonl(tmp_path / "steps.jsonl")
     assert len(steps) == summary.steps > 10
     assert "stopped" in events(tmp_path) and "offboard_stopped" in events(tmp_path)
@@ -106,8 +125,10 @@ async def test_stop_signal_ends_in_a_safe_state_with_every_step_logged(
 @pytest.mark.asyncio
 async def test_lost_link_is_detected_and_logged(stand_in_and_config, tmp_path):
     stand_in, config = stand_in_and_config
-    asyncio.get_running_loop().call_later(2.0, stand_in.stop)  # the vehicle goes silent
+    # the vehicle goes silent mid-mission
+    silence = asyncio.ensure_future(when_steps_logged(tmp_path, 25, stand_in.stop))
     summary = await asyncio.wait_for(run_service(config, run_directory=tmp_path), 30)
+    await silence
     assert summary.reason.startswith("link:"), summary.reason
     assert "link_error" in events(tmp_path) and "finished" in events(tmp_path)
     assert len(read_jsonl(tmp_path / "steps.jsonl")) == summary.steps > 20
@@ -153,11 +174,8 @@ def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
         text=True,
     )
     try:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not stand_in.vehicle.status().mode == "OFFBOARD":
-            time.sleep(0.1)
-        assert stand_in.vehicle.status().mode == "OFFBOARD"
-        time.sleep(1.0)
+        until(lambda: stand_in.vehicle.status().mode == "OFFBOARD", "offboard")
+        until(lambda: _lines(run_dir / "steps.jsonl") >= 20, "20 control steps logged")
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
     finally:
@@ -167,9 +185,8 @@ def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
     assert proc.returncode == 3, err
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["reason"] == "stopped (signal)"
-    time.sleep(0.3)
-    status = stand_in.vehicle.status()
-    assert not status.armed and status.mode != "OFFBOARD"
+    assert summary["phase"] == "TRACKING"  # where it was when stopped (not WAITING)
+    until(lambda: vehicle_left_safe(stand_in), "disarmed, out of offboard")
     steps = read_jsonl(run_dir / "steps.jsonl")
     assert len(steps) == summary["steps"] > 10
     assert [e for e in events(run_dir) if e in ("stopped", "offboard_stopped", "disarmed")] == [
@@ -188,12 +205,20 @@ async def test_without_arming_the_service_waits_for_the_operator(stand_in_and_co
     def arm() -> None:
         operator.send(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
 
-    loop = asyncio.get_running_loop()
-    loop.call_later(2.0, arm)
+    async def arm_when_waiting() -> None:
+        await until_async(
+            lambda: (
+                (tmp_path / "events.jsonl").exists() and "waiting_for_arming" in events(tmp_path)
+            ),
+            "the service waits for the operator",
+        )
+        arm()
+
     stop = asyncio.Event()
-    loop.call_later(5.0, stop.set)
+    helpers = asyncio.gather(arm_when_waiting(), when_steps_logged(tmp_path, 20, stop.set))
     try:
         summary = await asyncio.wait_for(run_service(config, stop=stop, run_directory=tmp_path), 30)
+        await helpers
     finally:
         operator.close()
     names = events(tmp_path)
@@ -201,9 +226,9 @@ async def test_without_arming_the_service_waits_for_the_operator(stand_in_and_co
     assert names.index("waiting_for_arming") < names.index("armed_by_operator")
     assert names.index("armed_by_operator") < names.index("offboard_started")
     assert summary.steps > 10 and summary.reason == "stopped (signal)"
-    await asyncio.sleep(0.3)
     # the operator armed it, so the service does not disarm it: it only leaves offboard
-    assert stand_in.vehicle.status().armed and stand_in.vehicle.status().mode != "OFFBOARD"
+    await until_async(lambda: stand_in.vehicle.status().mode != "OFFBOARD", "out of offboard")
+    assert stand_in.vehicle.status().armed
 
 
 @pytest.mark.asyncio
@@ -211,8 +236,19 @@ async def test_stop_while_waiting_for_the_operator(stand_in_and_config, tmp_path
     stand_in, config = stand_in_and_config
     config = dataclasses.replace(config, service=dataclasses.replace(config.service, arm=False))
     stop = asyncio.Event()
-    asyncio.get_running_loop().call_later(2.0, stop.set)
+
+    async def stop_when_waiting() -> None:
+        await until_async(
+            lambda: (
+                (tmp_path / "events.jsonl").exists() and "waiting_for_arming" in events(tmp_path)
+            ),
+            "the service waits for the operator",
+        )
+        stop.set()
+
+    stopper = asyncio.ensure_future(stop_when_waiting())
     summary = await asyncio.wait_for(run_service(config, stop=stop, run_directory=tmp_path), 30)
+    await stopper
     assert summary.steps == 0 and "before the vehicle was armed" in summary.reason
     assert not stand_in.vehicle.status().armed
     assert "offboard_started" not in events(tmp_path) and "finished" in events(tmp_path)

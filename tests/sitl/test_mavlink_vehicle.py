@@ -44,6 +44,13 @@ from sitl.param_table import load_param_table
 from sitl.runner import DEFAULT_PARAM_FILE, StandIn, create_stand_in, make_setpoint
 from sitl.sim import Simulation
 from tests.sitl.mavlink_peer import RawClient
+from tests.sitl.waits import (
+    until,
+    until_async,
+    until_estimate_ready,
+    until_vehicle_time_async,
+    vehicle_time,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -100,9 +107,13 @@ class Link:
 
 @asynccontextmanager
 async def connected(
-    config: MavlinkVehicleConfig | None = None, scenario: str = "static"
+    config: MavlinkVehicleConfig | None = None, scenario: str = "static", ready: bool = True
 ) -> AsyncIterator[Link]:
-    """A started stand-in (udpout to a free port) and MAVSDK listening there (udpin)."""
+    """A started stand-in (udpout to a free port) and MAVSDK listening there (udpin).
+
+    With ``ready`` it also waits until the stand-in's estimator is initialised (vehicle time),
+    so that arming right away is allowed however slowly the simulation runs.
+    """
     port = free_udp_port()
     stand_in = create_stand_in(scenario, f"udpout://127.0.0.1:{port}", config=config)
     stand_in.start()
@@ -112,7 +123,11 @@ async def connected(
         handle = await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
         system = await sdk.first_autopilot(timeout_s=5.0)
         assert system is not None, "MAVSDK did not discover the stand-in"
-        yield Link(stand_in, sdk, system, handle, time.monotonic() - t0, port)
+        discovery_time = time.monotonic() - t0
+        if ready:
+            limit = stand_in.vehicle.config.estimator_init_time
+            await until_async(lambda: vehicle_time(stand_in) >= limit, "estimate ready")
+        yield Link(stand_in, sdk, system, handle, discovery_time, port)
     finally:
         sdk.destroy()
         stand_in.stop()
@@ -184,11 +199,11 @@ async def test_discovery_arm_offboard_and_45_degree_pitch():
         assert link.status.mode == "OFFBOARD"
         assert await offboard.is_active()
 
-        # follow the attitude through telemetry for 1 s after start()
+        # follow the attitude through telemetry for 1 s of vehicle time after start()
         samples: list[tuple[float, np.ndarray]] = []
         async for q in telemetry.subscribe_attitude_quaternion():
             samples.append((time.monotonic() - t_start, np.array([q.w, q.x, q.y, q.z])))
-            if samples[-1][0] >= 1.0:
+            if link.status.time - sim_start >= 1.0:
                 break
         desired = _pitch_setpoint_quaternion(start_q, 45.0)
         final_q = samples[-1][1]
@@ -229,7 +244,7 @@ async def test_attitude_rate_setpoints_are_rate_control():
         # differential thrust (the yaw torque) is weak; D-only rate control then tracks
         await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, 0.2))
         await offboard.start()
-        await asyncio.sleep(1.0)
+        await until_vehicle_time_async(link.stand_in, link.status.time + 1.0)
         rates = await telemetry.attitude_angular_velocity_body()
         assert rates.yaw_rad_s == pytest.approx(math.radians(30.0), rel=0.1)
         assert abs(rates.roll_rad_s) < 0.05 and abs(rates.pitch_rad_s) < 0.05
@@ -270,13 +285,14 @@ async def test_offboard_loss_applies_com_obl_rc_act(action, mode, armed):
         await act.arm()
         await offboard.set_attitude(Attitude(0.0, 0.0, 90.0, 0.0))
         await offboard.start()
-        await wait_for(lambda: link.status.mode == "OFFBOARD", 1.0)
-        await asyncio.sleep(0.3)
-        assert link.status.mode == "OFFBOARD"  # the 20 Hz stream keeps it there
+        await wait_for(lambda: link.status.mode == "OFFBOARD", 5.0)
+        # past COM_OF_LOSS_T of vehicle time: the 20 Hz stream keeps it in offboard
+        await until_vehicle_time_async(link.stand_in, link.status.time + LOSS_TIMEOUT + 0.2)
+        assert link.status.mode == "OFFBOARD"
         # the companion goes silent: MAVSDK's link is removed, setpoints stop
         await link.mavsdk.remove_connection(link.handle)
         t_silent = link.status.time
-        await wait_for(lambda: link.status.mode != "OFFBOARD", LOSS_TIMEOUT + 1.0)
+        await wait_for(lambda: link.status.mode != "OFFBOARD", LOSS_TIMEOUT + 10.0, step=0.001)
         t_loss = link.status.time
         # failsafe after COM_OF_LOSS_T (since the last setpoint, <= 50 ms before t_silent)
         assert LOSS_TIMEOUT - 0.06 <= t_loss - t_silent <= LOSS_TIMEOUT + 0.1
@@ -332,7 +348,7 @@ async def test_parameters_round_trip_and_persist_for_the_run():
 @pytest.mark.asyncio
 async def test_arming_denied_while_a_prearm_check_fails():
     config = MavlinkVehicleConfig(estimator_init_time=60.0)
-    async with connected(config) as link:
+    async with connected(config, ready=False) as link:
         action = ActionAsync(link.system)
         with pytest.raises(ActionError) as info:
             await action.arm()
@@ -400,8 +416,8 @@ def test_heartbeat_and_streams_follow_px4_and_set_message_interval(udpin_stand_i
     assert hb.custom_mode == (4 << 16) | (3 << 24)  # AUTO.LOITER
     assert hb.system_status == mavlink2.MAV_STATE_STANDBY
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
-    # arm (the estimate is ready 0.5 s after start) -> ACTIVE, SAFETY_ARMED, at once
-    time.sleep(0.5)
+    # arm (the estimate is ready 0.5 s of vehicle time after start) -> ACTIVE, SAFETY_ARMED
+    until_estimate_ready(stand_in)
     ack = client.command(400, 1)
     assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
     hb = client.receive(lambda m: m.get_type() == "HEARTBEAT", 0.2)
@@ -420,6 +436,19 @@ def test_heartbeat_and_streams_follow_px4_and_set_message_interval(udpin_stand_i
     assert ack is not None and ack.result == 0
     assert _count(client, "ODOMETRY", 0.3) == []
     assert client.command(511, 12345, 1000).result == mavlink2.MAV_RESULT_UNSUPPORTED
+
+
+def _handled_everything_sent(client: RawClient) -> None:
+    """Return once the vehicle answered a PING sent after everything else: it reads its socket
+    in order, so every earlier datagram it received has been handled by then."""
+    seq = random.randrange(1, 2**31)
+
+    def answered() -> bool:
+        client.send(client.mav.ping_encode(0, seq, 0, 0))  # again, if UDP dropped the last
+        pong = client.receive(lambda m: m.get_type() == "PING" and m.seq == seq, 0.2)
+        return pong is not None
+
+    until(answered, "the PING sent after the burst answered")
 
 
 def _count(client: RawClient, kind: str, duration: float) -> list[Any]:
@@ -481,7 +510,7 @@ def test_malformed_unknown_wrong_target_and_a_flood_leave_it_running(udpin_stand
             client.send_raw(datagram)
         time.sleep(0.002)  # let the kernel buffer drain a little; still ~0.1-0.3 s in all
     flood_time = time.monotonic() - t0
-    time.sleep(0.3)
+    _handled_everything_sent(client)
     status = stand_in.vehicle.status()
     assert stand_in.vehicle.running and status.error is None
     assert status.counters.handler_errors == 0, status.last_handler_error
@@ -509,7 +538,7 @@ def test_message_interval_query_and_flight_termination(udpin_stand_in):
     interval = client.receive(lambda m: m.get_type() == "MESSAGE_INTERVAL")
     assert interval is not None and (interval.message_id, interval.interval_us) == (331, 20000)
     assert client.command(510, 4242).result == mavlink2.MAV_RESULT_UNSUPPORTED
-    time.sleep(0.5)  # estimate ready
+    until_estimate_ready(stand_in)
     assert client.command(400, 1).result == mavlink2.MAV_RESULT_ACCEPTED
     assert client.command(185, 1).result == mavlink2.MAV_RESULT_ACCEPTED
     hb = client.receive(lambda m: m.get_type() == "HEARTBEAT", 0.5)
@@ -646,8 +675,8 @@ def test_fuzzed_messages_with_hostile_fields_never_break_a_handler(udpin_stand_i
             continue
         client.send_raw(data)
         if i % 200 == 0:
-            time.sleep(0.005)
-    time.sleep(0.5)
+            time.sleep(0.005)  # pacing the sender (the kernel buffer), not a wait on the vehicle
+    _handled_everything_sent(client)
     status = stand_in.vehicle.status()
     assert stand_in.vehicle.running and status.error is None
     assert status.counters.handler_errors == 0, status.last_handler_error

@@ -19,6 +19,7 @@ from companion.params import ConfigError
 from sitl.camera import CameraParams
 from sitl.runner import SitlConfig, create_stand_in, format_status
 from tests.sitl.mavlink_peer import RawClient
+from tests.sitl.waits import until_estimate_ready
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
@@ -204,7 +205,7 @@ def test_offboard_straight_ahead_catches_the_static_ring_then_hits_the_wall():
         client = RawClient(stand_in.vehicle.local_address)
         try:
             client.send(client.mav.heartbeat_encode(6, 8, 0, 0, 0))
-            time.sleep(0.3)  # 0.9 s vehicle time: the estimate is ready
+            until_estimate_ready(stand_in)
             assert client.command(400, 1).result == mavlink2.MAV_RESULT_ACCEPTED
             q = list(stand_in.vehicle.status().quaternion)  # nose towards the ring (+y)
 
