@@ -5,7 +5,7 @@ against the 6-DOF simulator in lock step (:mod:`sitl.lockstep`), over scenarios 
 static ring, obstacles), camera seeds and simulated vehicles (nominal and the model mismatches
 of the open-loop analysis). Whether the ring was caught is the simulator's ground truth.
 Reported per run: caught, time to catch, wall/obstacle contacts, planning time (median, p95);
-summarised as the success rate.
+summarised as the success rate. The figure (:mod:`sitl.analysis.figures`) draws every run.
 """
 
 from __future__ import annotations
@@ -13,11 +13,12 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-import numpy as np
-
+from companion.mission import MissionParams
+from sitl.analysis.figures import draw_closed_loop, figure_size
 from sitl.analysis.open_loop import vehicle_variants
-from sitl.analysis.report import Report
+from sitl.analysis.report import Report, progress_for
 from sitl.lockstep import LockstepResult, run_closed_loop
+from sitl.scenario import Scenario, load_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,17 +38,23 @@ def run(args: argparse.Namespace) -> Report:
     if args.quick:
         variants = {k: variants[k] for k in ("nominal", "damping x1.3")}
     rows: list[dict[str, Any]] = []
-    shown: dict[str, LockstepResult] = {}
-    for scenario in scenarios:
+    runs: list[LockstepResult] = []
+    run_scenarios: list[Scenario] = []
+    period = 1.0 / MissionParams().rate
+    progress = progress_for("closed-loop", len(scenarios) * len(variants) * seeds, args)
+    for scenario_name in scenarios:
+        scenario = load_scenario(scenario_name)
         for name, vehicle in variants.items():
             for seed in range(seeds):
                 result = run_closed_loop(
                     scenario, sim_vehicle=vehicle, seed=seed, keep_records=False
                 )
+                runs.append(result)
+                run_scenarios.append(scenario)
                 s = result.summary()
                 rows.append(
                     {
-                        "scenario": scenario,
+                        "scenario": scenario_name,
                         "simulated vehicle": name,
                         "seed": seed,
                         "caught": s["caught"],
@@ -59,39 +66,11 @@ def run(args: argparse.Namespace) -> Report:
                         "plan_p95_ms": s["plan_time_p95_ms"],
                     }
                 )
-                if name == "nominal" and seed == 0:
-                    shown[scenario] = result
+                verdict = f"caught after {s['catch_time']:.1f} s" if s["caught"] else "missed"
+                progress.case(f"{scenario_name}, {name}, seed {seed}", verdict)
 
     def draw(fig: Any) -> None:
-        top = fig.add_subplot(1, 2, 1)
-        side = fig.add_subplot(1, 2, 2)
-        for scenario, r in shown.items():
-            p = np.array(r.position)
-            (line,) = top.plot(p[:, 1], p[:, 0], label=f"{scenario}: vehicle")
-            side.plot(p[:, 1], p[:, 2], color=line.get_color(), label=f"{scenario}: vehicle")
-            rings = np.array([c for c in r.ring_position if c is not None])
-            if rings.size:
-                top.plot(
-                    rings[:, 1], rings[:, 0], ":", color=line.get_color(), label=f"{scenario}: ring"
-                )
-                side.plot(rings[:, 1], rings[:, 2], ":", color=line.get_color())
-        top.set(
-            xlabel="y (east) [m]",
-            ylabel="x (north) [m]",
-            title="top view",
-            xlim=(0, 4),
-            ylim=(0, 2),
-        )
-        side.set(
-            xlabel="y (east) [m]",
-            ylabel="z (down) [m]",
-            title="side view",
-            xlim=(0, 4),
-            ylim=(1.5, 0),
-        )
-        for ax in (top, side):
-            ax.grid(True)
-            ax.legend(fontsize=7)
+        draw_closed_loop(fig, runs, run_scenarios, control_period=period)
 
     caught = sum(bool(r["caught"]) for r in rows)
     return Report(
@@ -105,4 +84,5 @@ def run(args: argparse.Namespace) -> Report:
             "plan_p95_ms_max": max(r["plan_p95_ms"] for r in rows) if rows else None,
         },
         figure=draw,
+        figsize=figure_size(runs, run_scenarios),
     )

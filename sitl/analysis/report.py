@@ -5,9 +5,37 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
+
+
+class Progress:
+    """One line per finished case on stderr: ``NAME: case k/N (label): result, elapsed``."""
+
+    def __init__(self, name: str, total: int, enabled: bool = True, out: TextIO | None = None):
+        self.name, self.total, self.enabled = name, total, enabled
+        self.out = out
+        self.done = 0
+        self._start = time.monotonic()
+
+    def case(self, label: str, result: str = "done") -> None:
+        """Report one finished case."""
+        self.done += 1
+        if self.enabled:
+            elapsed = time.monotonic() - self._start
+            print(
+                f"{self.name}: case {self.done}/{self.total} ({label}): {result} [{elapsed:.1f} s]",
+                file=self.out or sys.stderr,
+                flush=True,
+            )
+
+
+def progress_for(name: str, total: int, args: Any) -> Progress:
+    """A :class:`Progress` for an analysis run with ``args`` (``-q`` silences it)."""
+    return Progress(name, total, enabled=getattr(args, "verbosity", 0) >= 0)
 
 
 @dataclass
@@ -19,6 +47,8 @@ class Report:
     summary: dict[str, Any] = field(default_factory=dict)
     figure: Any = None
     """Callable ``draw(fig) -> None`` or None."""
+    figsize: tuple[float, float] = (11.0, 7.0)
+    """Size of the figure [in]."""
 
     def markdown(self) -> str:
         """The table as GitHub Markdown."""
@@ -52,7 +82,7 @@ class Report:
             matplotlib.use("Agg")
             import matplotlib.pyplot as plt
 
-            fig = plt.figure(figsize=(11, 7), dpi=100)
+            fig = plt.figure(figsize=self.figsize, dpi=100)
             self.figure(fig)
             fig.suptitle(self.title)
             fig.tight_layout()
