@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from companion.model import rotations
 from companion.model.environment import Environment, Tank
-from sitl.analysis.report import Report
+from sitl.analysis.report import Report, progress_for
 from sitl.scenario import InitialState, Scenario
 from sitl.sim import AttitudeSetpoint, Simulation
 
@@ -102,7 +102,9 @@ def run(args: argparse.Namespace) -> Report:
         raise ValueError("--duration must be > 0")
     rows: list[dict[str, Any]] = []
     curves: list[tuple[str, StepResponse]] = []
-    for axis, label, degrees, thrust in _cases(args.quick):
+    cases = _cases(args.quick)
+    progress = progress_for("body-rates", len(cases), args)
+    for axis, label, degrees, thrust in cases:
         unit = np.array([0.0, 1.0, 0.0]) if axis == "pitch" else np.array([0.0, 0.0, 1.0])
         sign = -1.0 if axis == "pitch" else 1.0  # pitch steps nose down (a dive)
         q = rotations.from_axis_angle(unit, sign * math.radians(degrees))
@@ -119,6 +121,9 @@ def run(args: argparse.Namespace) -> Report:
             }
         )
         curves.append((f"{axis} {label}° thrust {thrust:g}", response))
+        progress.case(
+            f"{axis} {label}°, thrust {thrust:g}", f"time constant {response.time_constant:.2f} s"
+        )
 
     def draw(fig: Any) -> None:
         ax1 = fig.add_subplot(1, 2, 1)

@@ -23,7 +23,7 @@ from companion.model.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3, VehicleParams
 from companion.planning.planner import PlanStatus, StartState
 from companion.planning.primitive import Primitive
 from companion.runtime.service import build_mission
-from sitl.analysis.report import Report
+from sitl.analysis.report import Report, progress_for
 from sitl.lockstep import companion_config_for
 from sitl.scenario import load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation
@@ -122,7 +122,9 @@ def run(args: argparse.Namespace) -> Report:
     """Track one plan on every vehicle variant."""
     rows: list[dict[str, Any]] = []
     flights: list[tuple[str, Tracking]] = []
-    for name, vehicle in vehicle_variants(args.quick).items():
+    variants = vehicle_variants(args.quick)
+    progress = progress_for("open-loop", len(variants), args)
+    for name, vehicle in variants.items():
         prim, tracking = fly_open_loop(args.scenario, vehicle)
         err = tracking.error
         rows.append(
@@ -136,6 +138,7 @@ def run(args: argparse.Namespace) -> Report:
             }
         )
         flights.append((name, tracking))
+        progress.case(name, f"RMS error {rows[-1]['rms_error_m'] * 100:.1f} cm")
 
     def draw(fig: Any) -> None:
         ax1 = fig.add_subplot(1, 2, 1)

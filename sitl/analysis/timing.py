@@ -28,7 +28,7 @@ from companion.planning.goal_sampler import sample_goals
 from companion.planning.planner import StartState
 from companion.planning.primitive import generate
 from companion.runtime.service import build_mission
-from sitl.analysis.report import Report
+from sitl.analysis.report import Report, progress_for
 from sitl.lockstep import companion_config_for, run_closed_loop
 from sitl.scenario import load_scenario
 
@@ -62,6 +62,7 @@ def run(args: argparse.Namespace) -> Report:
         k: [] for k in ("sample", "generate", "walls", "inputs", "obstacles", "planner")
     }
     candidates = 0
+    progress = progress_for("timing", len(steps), args)
     for k, record in enumerate(steps):
         q = np.asarray(record["quaternion"])
         velocity = np.asarray(record["velocity"])
@@ -105,6 +106,7 @@ def run(args: argparse.Namespace) -> Report:
             _timed(check_obstacles, prim, env.spheres, env.cylinders, limits)[0]
         )
         stages["planner"].append(_timed(planner.plan, start, ring_p, ring_n, horizons, 0.3 * k)[0])
+        progress.case(f"planning step {k + 1}", f"planner {stages['planner'][-1] * 1e3:.1f} ms")
     rows = []
     for name, times in stages.items():
         t = np.asarray(times)

@@ -43,9 +43,12 @@ def test_open_loop_tracking_suffers_from_model_mismatch(tmp_path):
         assert float(rows[mismatch]["rms_error_m"]) > 2 * nominal
 
 
-def test_closed_loop_catches_despite_the_mismatch(tmp_path):
+def test_closed_loop_catches_despite_the_mismatch(tmp_path, capsys):
     argv = ["analyse", "closed-loop", "--quick", "--scenarios", "default", "--out", str(tmp_path)]
     assert main(argv) == 0
+    progress = capsys.readouterr().err.splitlines()  # one line per case, on stderr
+    assert progress[0].startswith("closed-loop: case 1/2 (default, nominal, seed 0): caught")
+    assert progress[1].startswith("closed-loop: case 2/2 (default, damping x1.3, seed 0)")
     summary = check_outputs(tmp_path)
     rows = table(tmp_path)
     assert {r["simulated vehicle"] for r in rows} == {"nominal", "damping x1.3"}
