@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import json
+import logging
 import signal
 import subprocess
 import sys
@@ -77,9 +78,14 @@ def vehicle_left_safe(stand_in) -> bool:
 
 
 @pytest.mark.asyncio
-async def test_the_vehicle_catches_the_ring_and_ends_safe(stand_in_and_config, tmp_path):
+async def test_the_vehicle_catches_the_ring_and_ends_safe(stand_in_and_config, tmp_path, caplog):
     stand_in, config = stand_in_and_config
+    caplog.set_level(logging.INFO, logger="companion.runtime.service")
     summary = await asyncio.wait_for(run_service(config, run_directory=tmp_path), 60)
+    # the service's own events reach the journal at INFO, not only MAVSDK's lines
+    logged = [r.getMessage() for r in caplog.records if r.name == "companion.runtime.service"]
+    for expected in ("connected to the autopilot", "armed", "offboard started", "mission CAUGHT"):
+        assert any(m.startswith(expected) for m in logged), (expected, logged)
     assert summary.phase == "CAUGHT", summary.as_dict()
     # ground truth from the simulator: the nose really went through the ring
     assert stand_in.simulation.catches >= 1
