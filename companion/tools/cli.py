@@ -12,6 +12,7 @@ import argparse
 import importlib
 import json
 import sys
+import textwrap
 from collections.abc import Sequence
 from typing import Any
 
@@ -73,9 +74,7 @@ def _common() -> argparse.ArgumentParser:
     """The options every command takes: -v / -q."""
     common = argparse.ArgumentParser(add_help=False)
     group = common.add_argument_group("output")
-    group.add_argument(
-        "-v", "--verbose", action="count", default=0, help="more log output (-vv: MAVSDK's too)"
-    )
+    group.add_argument("-v", "--verbose", action="count", default=0, help="more log output (DEBUG)")
     group.add_argument(
         "-q", "--quiet", action="count", default=0, help="less output (no status lines)"
     )
@@ -94,10 +93,12 @@ def _verbosity(args: argparse.Namespace) -> int:
 def _sub(
     sub: argparse._SubParsersAction, name: str, summary: str, description: str, epilog: str
 ) -> argparse.ArgumentParser:
+    paragraphs = description.split("\n  ")  # indented lines (examples) stay as they are
+    wrapped = "\n  ".join([textwrap.fill(paragraphs[0], 88), *paragraphs[1:]])
     return sub.add_parser(
         name,
         help=summary,
-        description=description,
+        description=wrapped,
         epilog=epilog,
         formatter_class=_Formatter,
         parents=[_common()],
