@@ -68,6 +68,15 @@ async def when_steps_logged(run_dir, count: int, action) -> None:
     action()
 
 
+def _tracked(run_dir) -> bool:
+    """Whether a logged control step saw the ring CONFIRMED (the mission is TRACKING then)."""
+    try:
+        text = (run_dir / "steps.jsonl").read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return False
+    return '"track":"CONFIRMED"' in text
+
+
 def waiting_for_operator(run_dir) -> bool:
     return (run_dir / "events.jsonl").exists() and "waiting_for_arming" in events(run_dir)
 
@@ -181,7 +190,8 @@ def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
     )
     try:
         until(lambda: stand_in.vehicle.status().mode == "OFFBOARD", "offboard")
-        until(lambda: _lines(run_dir / "steps.jsonl") >= 20, "20 control steps logged")
+        # stopped while tracking (the ring confirmed at least once): the phase it reports
+        until(lambda: _tracked(run_dir), "the ring confirmed (mission TRACKING)")
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
     finally:
@@ -194,7 +204,7 @@ def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
     assert summary["phase"] == "TRACKING"  # where it was when stopped (not WAITING)
     until(lambda: vehicle_left_safe(stand_in), "disarmed, out of offboard")
     steps = read_jsonl(run_dir / "steps.jsonl")
-    assert len(steps) == summary["steps"] > 10
+    assert len(steps) == summary["steps"] > 1
     assert [e for e in events(run_dir) if e in ("stopped", "offboard_stopped", "disarmed")] == [
         "stopped",
         "offboard_stopped",
