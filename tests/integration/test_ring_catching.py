@@ -192,6 +192,7 @@ def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
         until(lambda: stand_in.vehicle.status().mode == "OFFBOARD", "offboard")
         # stopped while tracking (the ring confirmed at least once): the phase it reports
         until(lambda: _tracked(run_dir), "the ring confirmed (mission TRACKING)")
+        until(lambda: _lines(run_dir / "steps.jsonl") >= 20, "20 control steps logged")
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
     finally:
@@ -204,7 +205,7 @@ def test_sigterm_to_hippo_run_makes_the_vehicle_safe_and_keeps_the_log(
     assert summary["phase"] == "TRACKING"  # where it was when stopped (not WAITING)
     until(lambda: vehicle_left_safe(stand_in), "disarmed, out of offboard")
     steps = read_jsonl(run_dir / "steps.jsonl")
-    assert len(steps) == summary["steps"] > 1
+    assert len(steps) == summary["steps"] >= 20
     assert [e for e in events(run_dir) if e in ("stopped", "offboard_stopped", "disarmed")] == [
         "stopped",
         "offboard_stopped",
