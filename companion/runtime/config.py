@@ -18,7 +18,13 @@ from companion.estimation.ring_estimator import RingEstimatorParams
 from companion.mission import MissionParams
 from companion.model.environment import Environment
 from companion.model.vehicle import VehicleParams
-from companion.params import ConfigError, load_toml, section_from_mapping, section_to_mapping
+from companion.params import (
+    ConfigError,
+    dumps_toml,
+    load_toml,
+    section_from_mapping,
+    section_to_mapping,
+)
 from companion.planning.feasibility import FeasibilityConfig
 from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry
 from companion.planning.planner import PlannerParams
@@ -26,7 +32,6 @@ from companion.runtime.detections import DetectionInputParams
 from companion.runtime.link import LinkParams
 from companion.runtime.preflight import PreflightParams
 from companion.runtime.service_params import ServiceParams
-from companion.runtime.toml_writer import dumps
 from companion.runtime.watchdog import WatchdogParams
 
 
@@ -85,9 +90,10 @@ class CompanionConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> CompanionConfig:
-        """Load and validate a TOML configuration file."""
+        """Load and validate a TOML configuration file (errors name the file once)."""
+        document = load_toml(path)  # its errors already name the file
         try:
-            return cls.from_mapping(load_toml(path))
+            return cls.from_mapping(document)
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from exc
 
@@ -97,7 +103,7 @@ class CompanionConfig:
 
     def to_toml(self) -> str:
         """The effective configuration as a TOML document (loads back to an equal config)."""
-        return dumps(self.to_mapping())
+        return dumps_toml(self.to_mapping())
 
 
 def load_config(path: str | Path | None) -> CompanionConfig:

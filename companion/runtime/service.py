@@ -222,8 +222,10 @@ async def _run(
         host, port = await listener.start()
         run_log.event("detections_listening", host=host, port=port)
         notifier.status(f"connecting to PX4 on {config.link.url}")
+        log.info("listening for ring detections on %s:%d", host, port)
         await link.connect()
         run_log.event("connected", url=config.link.url)
+        log.info("connected to the autopilot on %s", config.link.url)
         await link.wait_for_estimate()
         run_log.update_header(px4_boot_time=link.px4_boot_time)
         notifier.ready("linked to PX4")
@@ -245,12 +247,14 @@ async def _run(
             await link.arm()
             armed["by_us"] = True
             run_log.event("armed")
+            log.info("armed")
         elif not await _wait_for_operator_arming(link, run_log, notifier, stop):
             mission.reason = "stopped (signal) before the vehicle was armed"
             return summary
         estimate = link.latest_estimate()
         await link.start_offboard(mission.controller.neutral(estimate.quaternion))
         run_log.event("offboard_started")
+        log.info("offboard started: mission running at %g Hz", config.mission.rate)
         if keepalive is not None:  # from now on only the control steps ping systemd
             keepalive.cancel()
         await _control_loop(config, mission, link, run_log, stop, clock, summary, notifier, armed)
@@ -269,7 +273,7 @@ async def _run(
         gc.unfreeze()  # the run's objects may be collected again
         if keepalive is not None:
             keepalive.cancel()
-        summary.phase = mission.phase.name if mission.phase.terminal else summary.phase
+        summary.phase = mission.phase.name  # where it was, also when interrupted
         summary.reason = mission.reason or summary.reason
         notifier.stopping(f"stopping: {summary.reason or summary.phase}")
         summary.steps = mission.steps
@@ -289,6 +293,7 @@ async def _run(
         if link.px4_boot_time is not None:
             run_log.update_header(px4_boot_time=link.px4_boot_time)
         run_log.event("finished", **summary.as_dict())
+        log.info("finished: %s (%s), %d steps", summary.phase, summary.reason, summary.steps)
     return summary
 
 
@@ -381,6 +386,7 @@ async def _wait_for_operator_arming(
     """Wait until someone else arms the vehicle; False if ``stop`` came first."""
     run_log.event("waiting_for_arming")
     notifier.status("waiting for the operator to arm")
+    log.info("waiting for an operator to arm the vehicle")
     while not link.armed:
         link.latest_estimate()  # raises LinkLost if the vehicle goes silent meanwhile
         with contextlib.suppress(TimeoutError):
@@ -389,6 +395,7 @@ async def _wait_for_operator_arming(
             run_log.event("stopped")
             return False
     run_log.event("armed_by_operator")
+    log.info("armed by the operator")
     return True
 
 
@@ -465,6 +472,7 @@ async def _control_loop(
                 summary.plan_times.append(result.plan.calculation_duration)
             if result.phase.terminal:
                 run_log.event(result.phase.name.lower(), reason=mission.reason)
+                log.info("mission %s: %s", result.phase.name, mission.reason)
                 break
             next_tick += period
             delay = next_tick - loop.time()
@@ -495,6 +503,7 @@ async def _control_loop(
     if stop.is_set():
         mission.reason = mission.reason or "stopped (signal)"
         run_log.event("stopped")
+        log.info("stopped by signal")
 
 
 async def _first(*events: asyncio.Event) -> None:
@@ -532,5 +541,7 @@ async def _make_safe(
         try:
             await asyncio.wait_for(awaitable, 5.0)
             run_log.event(name)
+            log.info("safe state: %s", name.replace("_", " "))
         except Exception as exc:  # keep going: the next step may still work
             run_log.event(f"{name}_failed", message=repr(exc))
+            log.warning("safe state: %s failed: %r", name.replace("_", " "), exc)

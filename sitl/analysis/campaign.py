@@ -96,10 +96,11 @@ def classify(result: dict[str, Any]) -> str:
 
 def run_case(index: int, seed: int, max_time: float, params: CampaignParams | None = None) -> dict:
     """Run campaign case ``index`` of ``seed`` in lock step; a plain dict (cheap to ship)."""
-    from companion.runtime.blas_threads import limit_blas_threads
+    from threadpoolctl import threadpool_limits
+
     from sitl.lockstep import run_closed_loop
 
-    limit_blas_threads(1)
+    threadpool_limits(limits=1, user_api="blas")  # one BLAS thread per worker process
     case = generate_case(index, seed, params)
     t0 = time.perf_counter()
     result = run_closed_loop(

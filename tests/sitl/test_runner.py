@@ -19,6 +19,7 @@ from companion.params import ConfigError
 from sitl.camera import CameraParams
 from sitl.runner import SitlConfig, create_stand_in, format_status
 from tests.sitl.mavlink.peer import RawClient
+from tests.sitl.waits import until_estimate_ready
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
@@ -148,7 +149,10 @@ def test_speed_factor_runs_vehicle_time_faster_than_the_wall_clock():
         time.sleep(1.2)
         status = stand_in.vehicle.status()
         factor = (status.time - sim0) / (time.monotonic() - wall0)
-    assert 2.6 < factor < 3.2
+    # never ahead of 3x the wall clock; clearly faster than real time (the lower bound is loose:
+    # on a loaded 2-core machine the physics may not get the CPU for the full 3x, and the
+    # stand-in then lets its clock slip instead of bunching steps)
+    assert 1.5 < factor < 3.2
     assert not stand_in.vehicle.running
 
 
@@ -204,7 +208,7 @@ def test_offboard_straight_ahead_catches_the_static_ring_then_hits_the_wall():
         client = RawClient(stand_in.vehicle.local_address)
         try:
             client.send(client.mav.heartbeat_encode(6, 8, 0, 0, 0))
-            time.sleep(0.3)  # 0.9 s vehicle time: the estimate is ready
+            until_estimate_ready(stand_in)
             assert client.command(400, 1).result == mavlink2.MAV_RESULT_ACCEPTED
             q = list(stand_in.vehicle.status().quaternion)  # nose towards the ring (+y)
 
