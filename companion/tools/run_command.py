@@ -344,10 +344,14 @@ def run(args: argparse.Namespace) -> int:
     _setup_logging(args.verbosity)
     config = configured(args)
     check_detection_port(config.detections.host, config.detections.port)
+    existed = args.run_dir is not None and Path(args.run_dir).exists()
     run_dir = prepare_run_directory(args.run_dir, config.service.run_directory)
     try:
         summary, _ = asyncio.run(_serve(config, run_dir, status=args.verbosity >= 0))
     except LinkTaken as exc:
+        if not existed:  # another instance serves the link: leave no trace of this one
+            with contextlib.suppress(OSError):
+                run_dir.rmdir()
         print(f"hippo: {exc}", file=sys.stderr)
         return EXIT_LINK
     _report(summary, args, config)

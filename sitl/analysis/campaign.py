@@ -13,7 +13,9 @@ writes the usual table/summary/figure:
   difference;
 * ``runs.csv``: one row per run (the drawn factors, outcome, failure class, contacts, times);
 * ``summary.json``: the overall figures, failure classes, planning time p50/p99 [ms];
-* ``figure.png``: every run's path in top and side view, coloured by outcome.
+* ``figure.png``: every run's path in equal-aspect top and side views of the tank, coloured
+  by outcome, with time to catch and planning time against the control period
+  (:func:`sitl.analysis.figures.draw_closed_loop`).
 
 Every run is classified as exactly one of ``caught`` (true catch, no contact), ``contact`` (any
 wall, obstacle or rim contact — also after a catch), ``false catch`` (the companion declared a
@@ -131,18 +133,7 @@ def run_case(index: int, seed: int, max_time: float, params: CampaignParams | No
         "wall_time_s": round(wall, 3),
     }
     row["class"] = classify(row)
-    stride = 5  # the figure needs the path's shape, not every control step
-    path = np.asarray(result.position)[::stride]
-    rings = [r for r in result.ring_position[::stride] if r is not None]
-    return {
-        "row": row,
-        "plan_times": result.plan_times,
-        "path": path,
-        "ring_path": np.asarray(rings),
-        "start": np.asarray(case.scenario.start.position),
-        "spheres": [(s.center, s.radius) for s in case.scenario.environment.spheres],
-        "cylinders": [(c.center, c.radius) for c in case.scenario.environment.cylinders],
-    }
+    return {"row": row, "plan_times": result.plan_times, "result": result}
 
 
 def run_cases(
@@ -276,7 +267,10 @@ def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
     }
 
     def draw(fig: Any) -> None:
-        _draw(fig, results)
+        from sitl.analysis.figures import draw_closed_loop
+
+        scenarios = [generate_case(r["row"]["index"], seed).scenario for r in results]
+        draw_closed_loop(fig, [r["result"] for r in results], scenarios, max_views=1)
 
     return Report(
         title=f"Randomized ring-catching campaign ({n} runs, seed {seed})",
@@ -284,47 +278,13 @@ def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
         summary=summary,
         figure=draw,
         tables={"runs": rows},
+        figsize=(11.0, 5.8),  # one pair of tank views (all runs share them) + the panels
     )
 
 
 def _median(values: list[float | None]) -> float | None:
     finite = [v for v in values if v is not None]
     return float(np.median(finite)) if finite else None
-
-
-_COLOURS = {
-    "caught": "tab:green",
-    "contact": "tab:red",
-    "false catch": "tab:purple",
-    "missed pass": "tab:orange",
-    "no feasible plan": "tab:brown",
-    "lost track": "tab:gray",
-    "timeout": "tab:pink",
-}
-
-
-def _draw(fig: Any, results: list[dict[str, Any]]) -> None:
-    top = fig.add_subplot(1, 2, 1)
-    side = fig.add_subplot(1, 2, 2)
-    for r in results:
-        colour = _COLOURS[r["row"]["class"]]
-        p = r["path"]
-        if len(p):
-            top.plot(p[:, 1], p[:, 0], color=colour, lw=0.6, alpha=0.7)
-            side.plot(p[:, 1], p[:, 2], color=colour, lw=0.6, alpha=0.7)
-        s = r["start"]
-        top.plot(s[1], s[0], "k.", ms=2)
-        side.plot(s[1], s[2], "k.", ms=2)
-    for name, colour in _COLOURS.items():
-        top.plot([], [], color=colour, label=name)
-    top.set(xlabel="y (east) [m]", ylabel="x (north) [m]", title="top view", xlim=(0, 4))
-    top.set_ylim(0, 2)
-    side.set(xlabel="y (east) [m]", ylabel="z (down) [m]", title="side view", xlim=(0, 4))
-    side.set_ylim(1.5, 0)
-    for ax in (top, side):
-        ax.set_aspect("equal")
-        ax.grid(True, lw=0.3)
-    top.legend(fontsize=7, loc="upper left")
 
 
 def run(args: argparse.Namespace) -> Report:
