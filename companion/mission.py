@@ -68,6 +68,11 @@ class MissionParams:
     rate: float = 50.0
     """Control rate [Hz]: one plan and one setpoint per step."""
     idle_thrust: float = 2.0
+    creep_thrust: float = 1.0
+    """Forward thrust [N] before the first plan (must exceed feasibility.f_min, so that a plan
+    can start from it; ≈ 0.1 m/s)."""
+    first_plan_timeout: float = 6.0
+    """Abort when no plan was found this long [s] after the ring was confirmed."""
     """Forward thrust [N] while tracking without any plan (must exceed feasibility.f_min)."""
     max_no_plan_time: float = 1.5
     """Abort after this long [s] without a fresh feasible plan."""
@@ -97,6 +102,8 @@ class MissionParams:
     def __post_init__(self) -> None:
         require_positive("mission.rate", self.rate)
         require_nonnegative("mission.idle_thrust", self.idle_thrust)
+        require_nonnegative("mission.creep_thrust", self.creep_thrust)
+        require_positive("mission.first_plan_timeout", self.first_plan_timeout)
         require_positive("mission.max_no_plan_time", self.max_no_plan_time)
         require_nonnegative("mission.max_hold_time", self.max_hold_time)
         require_positive("mission.timeout", self.timeout)
@@ -440,8 +447,20 @@ class RingCatchingMission:
     def _fallback(
         self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
     ) -> AttitudeThrustCommand:
-        """No fresh plan: fly the last one on (closed loop, briefly), else idle, else abort."""
+        """No fresh plan: fly the last one on (closed loop, briefly), else idle, else abort.
+
+        Before the first plan the vehicle creeps (``creep_thrust``) and waits up to
+        ``first_plan_timeout`` for the ring to come within reach (a fast ring in a far corner
+        comes back); after a plan the stricter ``max_no_plan_time`` applies.
+        """
         since = now - (self._last_ok_time if self._last_ok_time is not None else now)
+        if self._last_plan is None:
+            if since > self.params.first_plan_timeout:
+                return self._finish(
+                    MissionPhase.ABORTED, f"no feasible plan for {since:.2f} s (none yet)", q
+                )
+            record["source"] = "creep"
+            return self.controller.thrust_setpoint(self.params.creep_thrust, q)
         if since > self.params.max_no_plan_time:
             return self._finish(MissionPhase.ABORTED, f"no feasible plan for {since:.2f} s", q)
         if self._last_plan is not None:

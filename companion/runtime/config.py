@@ -70,11 +70,13 @@ class CompanionConfig:
 
     def __post_init__(self) -> None:
         limits = self.feasibility.resolve(self.vehicle)  # validates the derived limits too
-        if self.mission.idle_thrust <= limits.f_min:
-            raise ConfigError(
-                f"mission.idle_thrust ({self.mission.idle_thrust} N) must exceed the thrust "
-                f"limit f_min ({limits.f_min:.3g} N): otherwise no plan can start from it"
-            )
+        for key in ("idle_thrust", "creep_thrust"):
+            thrust = getattr(self.mission, key)
+            if thrust <= limits.f_min:
+                raise ConfigError(
+                    f"mission.{key} ({thrust} N) must exceed the thrust "
+                    f"limit f_min ({limits.f_min:.3g} N): otherwise no plan can start from it"
+                )
         if self.watchdog.timeout < 2.0 / self.mission.rate:
             raise ConfigError(
                 f"watchdog.timeout ({self.watchdog.timeout} s) must be at least two control "
