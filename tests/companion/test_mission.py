@@ -93,17 +93,24 @@ def test_catches_a_moving_ring_in_closed_loop_with_the_planning_model():
 
 
 def test_aborts_when_no_plan_is_feasible_for_too_long():
-    mission = make_mission(max_no_plan_time=0.5)
+    """Never a plan: the vehicle creeps, then aborts after first_plan_timeout (not sooner)."""
+    mission = make_mission(max_no_plan_time=0.5, first_plan_timeout=1.2)
     vehicle = PointMass([1.0, 0.8, 0.7])
+    sources, confirmed = [], None
     for k in range(200):
         t = k * DT
         see_ring(mission, t, [1.0, 3.98, 0.7], seq=k)  # against the far wall: unreachable
         result = mission.step(t, vehicle.snapshot())
+        if result.phase is MissionPhase.TRACKING and confirmed is None:
+            confirmed = t
+        sources.append(result.record.get("source"))
         if result.phase.terminal:
             break
         vehicle.apply(result.command, DT)
     assert result.phase is MissionPhase.ABORTED
-    assert "no feasible plan" in mission.reason
+    assert "no feasible plan" in mission.reason and "none yet" in mission.reason
+    assert confirmed is not None and 1.2 < t - confirmed <= 1.2 + 2 * DT
+    assert set(sources) - {None} == {"creep"}
     assert result.command.thrust == 0.0
 
 
