@@ -133,7 +133,7 @@ def test_wilson_interval_and_classes():
 def test_a_small_campaign_on_a_local_dask_cluster():
     """Twelve lock-step runs of seed 0 on two worker processes (the campaign is deterministic).
 
-    Asserts what the mission reliably reaches today (2 of 12 caught without contact, no false
+    Asserts what the mission reliably reaches today (4 of 12 caught without contact, no false
     catch); the issue's target (>= 95 %, no contact) is not reached yet — see the README.
     """
     seen = []
@@ -145,5 +145,5 @@ def test_a_small_campaign_on_a_local_dask_cluster():
     table = breakdown(rows)
     caught = sum(r["class"] == "caught" for r in rows)
     assert table[0]["runs"] == 12 and table[0]["caught"] == caught
-    assert caught >= 2
+    assert caught >= 4
     assert not [r for r in rows if r["class"] == "false catch"]
