@@ -266,14 +266,17 @@ class RingCatchingMission:
                 return self._finish(MissionPhase.ABORTED, f"missed the ring: {why}", q), None
             self.catch_time = now
             self.phase = MissionPhase.PASSING
-            if self._pass_start is None:  # crossed straight from a plan: keep its speed
-                self._pass_speed = self._planned_pass_speed(vehicle, ring_now, normal)
             self._pass_start = now
+            rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
+            self._pass_speed = max(
+                float(rel @ normal), self._pass_speed, self.params.min_pass_speed
+            )
             self.reason = "nose passed through the ring"
             return self._pass(now, vehicle, q, record), None
         if self._last_plan is not None and self._in_terminal_zone(vehicle, q, centre, normal):
             if self._pass_start is None:
-                self._pass_speed = self._planned_pass_speed(vehicle, ring_now, normal)
+                rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
+                self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
                 self._pass_start = now
             record["source"] = "terminal"
             return self._steer_through(vehicle, q, centre, normal, ring_now.velocities[0]), None
@@ -528,16 +531,6 @@ class RingCatchingMission:
             return self._finish(MissionPhase.CAUGHT, "nose passed through the ring", q)
         record["source"] = "passing"
         return self._steer_through(vehicle, q, centre, normal, ring_v)
-
-    def _planned_pass_speed(self, vehicle: VehicleSnapshot, ring: Any, normal: FloatArray) -> float:
-        """Speed [m/s] relative to the ring for the pass: the committed plan's end speed (the
-        one its stop check proved), else the measured one; at least ``min_pass_speed``."""
-        if self._committed is not None:
-            speed = float(self._committed.relative_speed[0])
-        else:
-            rel = np.asarray(vehicle.velocity) - np.asarray(ring.velocities[0])
-            speed = float(rel @ normal)
-        return max(speed, self.params.min_pass_speed)
 
     def _in_terminal_zone(
         self, vehicle: VehicleSnapshot, q: FloatArray, centre: FloatArray, normal: FloatArray
