@@ -259,7 +259,8 @@ class RingCatchingMission:
         centre, normal = ring_now.positions[0], ring_now.normals[0]
         record["ring_position"] = centre
         record["ring_normal"] = normal
-        crossing = self._crossing(vehicle, q, centre, normal, ring_now)
+        side, radial = self._nose_offset(vehicle, q, centre, normal)
+        crossing = self._crossing(vehicle, side, radial, normal, ring_now)
         if crossing is not None:
             ok, why = crossing
             if not ok:
@@ -273,7 +274,7 @@ class RingCatchingMission:
             )
             self.reason = "nose passed through the ring"
             return self._pass(now, vehicle, q, record), None
-        if self._last_plan is not None and self._in_terminal_zone(vehicle, q, centre, normal):
+        if self._last_plan is not None and self._in_terminal_zone(side, radial):
             if self._pass_start is None:
                 rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
                 self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
@@ -477,25 +478,30 @@ class RingCatchingMission:
         record["source"] = "idle"
         return self.controller.thrust_setpoint(self.params.idle_thrust, q)
 
+    def _nose_offset(
+        self, vehicle: VehicleSnapshot, q: FloatArray, centre: FloatArray, normal: FloatArray
+    ) -> tuple[float, float]:
+        """(side, radial) [m] of the nose tip against the ring: its signed distance along the
+        normal (< 0 in front) and its distance from the ring's axis."""
+        x_body = to_rotation_matrix(q)[:, 0]
+        offset = np.asarray(vehicle.position) + self.controller.vehicle.tip_length * x_body - centre
+        side = float(offset @ normal)
+        return side, float(np.linalg.norm(offset - side * normal))
+
     def _crossing(
         self,
         vehicle: VehicleSnapshot,
-        q: FloatArray,
-        centre: FloatArray,
+        side: float,
+        radial: float,
         normal: FloatArray,
         ring: Any,
     ) -> tuple[bool, str] | None:
-        """None unless the nose crossed the estimated ring plane since the last step; then
-        (whether the pass counts as a catch, why not)."""
-        x_body = to_rotation_matrix(q)[:, 0]
-        vehicle_params = self.controller.vehicle
-        tip = np.asarray(vehicle.position) + vehicle_params.tip_length * x_body
-        offset = tip - centre
-        side = float(offset @ normal)
+        """None unless the nose (at ``side``, ``radial`` of :meth:`_nose_offset`) crossed the
+        estimated ring plane since the last step; then (whether the pass counts as a catch,
+        why not)."""
         previous, self._previous_side = self._previous_side, side
         if previous is None or not (previous < 0.0 <= side):
             return None
-        radial = float(np.linalg.norm(offset - side * normal))
         cov = np.asarray(ring.covariances[0])
         sigma = math.sqrt(max(float(np.trace(cov) - normal @ cov @ normal), 0.0))
         reach = radial + self.params.catch_sigma * sigma
@@ -532,15 +538,9 @@ class RingCatchingMission:
         record["source"] = "passing"
         return self._steer_through(vehicle, q, centre, normal, ring_v)
 
-    def _in_terminal_zone(
-        self, vehicle: VehicleSnapshot, q: FloatArray, centre: FloatArray, normal: FloatArray
-    ) -> bool:
-        """Whether the nose is in front of the ring plane, near its axis (terminal guidance)."""
-        v_params = self.controller.vehicle
-        tip = np.asarray(vehicle.position) + v_params.tip_length * to_rotation_matrix(q)[:, 0]
-        offset = tip - centre
-        side = float(offset @ normal)
-        radial = float(np.linalg.norm(offset - side * normal))
+    def _in_terminal_zone(self, side: float, radial: float) -> bool:
+        """Whether the nose (:meth:`_nose_offset`) is in front of the ring plane, near its axis
+        (terminal guidance)."""
         reach = self.planner.ring.outer_radius + self.params.terminal_distance / 2.0
         return -self.params.terminal_distance <= side < 0.0 and radial < reach
 

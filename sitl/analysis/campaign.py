@@ -133,7 +133,7 @@ def run_case(index: int, seed: int, max_time: float, params: CampaignParams | No
         "wall_time_s": round(wall, 3),
     }
     row["class"] = classify(row)
-    return {"row": row, "plan_times": result.plan_times, "result": result}
+    return {"row": row, "result": result}
 
 
 def run_cases(
@@ -238,7 +238,7 @@ def breakdown(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
     """The campaign's tables, summary and figure from the per-run results."""
     rows = [r["row"] for r in results]
-    plan_ms = np.concatenate([np.asarray(r["plan_times"], float) for r in results]) * 1e3
+    plan_ms = np.concatenate([np.asarray(r["result"].plan_times, float) for r in results]) * 1e3
     n = len(rows)
     ok = sum(r["class"] == "caught" for r in rows)
     true_catches = sum(bool(r["caught"]) for r in rows)
