@@ -94,6 +94,11 @@ class MissionParams:
     """Longest PASSING phase [s] (then the thrust is cut anyway)."""
     min_pass_speed: float = 0.2
     """Speed relative to the ring [m/s] kept at least while carrying the hull through."""
+    planning_budget: float = 0.010
+    """Wall time [s] the planner may take in one step, all its calls together (0: no limit).
+    Past it the planner returns the best proven-feasible candidate found so far, so a step
+    never overruns its period because of planning; the lock-step simulation turns it off to
+    stay deterministic."""
     terminal_distance: float = 0.6
     """Within this distance [m] in front of the ring plane (and half of it beyond the outer
     radius off the axis) the mission stops re-planning and steers the hull onto the ring's
@@ -115,6 +120,7 @@ class MissionParams:
         require_positive("mission.pass_timeout", self.pass_timeout)
         require_nonnegative("mission.min_pass_speed", self.min_pass_speed)
         require_nonnegative("mission.terminal_distance", self.terminal_distance)
+        require_nonnegative("mission.planning_budget", self.planning_budget)
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], where: str = "mission") -> MissionParams:
@@ -290,6 +296,8 @@ class RingCatchingMission:
         )
         plan = None
         attempts = 0
+        budget = self.params.planning_budget
+        deadline = self.planner.clock() + budget if budget > 0 else None
         for attempt in ("deadline", "slip", "afresh"):
             if attempt != "deadline" and (self._deadline is None or plan_ok(plan)):
                 break
@@ -308,7 +316,7 @@ class RingCatchingMission:
             if horizons is None:
                 continue
             elapsed = 0.0 if plan is None else plan.calculation_duration
-            plan = self._plan(start, now, horizons)
+            plan = self._plan(start, now, horizons, deadline)
             plan = dataclasses.replace(
                 plan, calculation_duration=plan.calculation_duration + elapsed
             )
@@ -318,6 +326,8 @@ class RingCatchingMission:
             record["plan"] = {
                 "status": plan.status.name,
                 "candidates": plan.candidates,
+                "evaluated": plan.evaluated,
+                "budget_exhausted": plan.budget_exhausted,
                 "feasible": plan.feasible,
                 "counts": plan.counts,
                 "cost": plan.cost,
@@ -379,7 +389,9 @@ class RingCatchingMission:
             duration=np.array([remaining]),
         )
 
-    def _plan(self, start: StartState, now: float, horizons: FloatArray) -> Plan:
+    def _plan(
+        self, start: StartState, now: float, horizons: FloatArray, deadline: float | None
+    ) -> Plan:
         """One planner call towards the ring predicted at now + horizons."""
         assert self.start_time is not None
         positions, normals, velocities = self._shrunk_prediction(now, horizons)
@@ -392,6 +404,7 @@ class RingCatchingMission:
             environment_time=now - self.start_time,
             ring_velocities=velocities,
             extra_goals=self._committed_goal(now),
+            deadline=deadline,
         )
 
     def _shrunk_prediction(

@@ -129,6 +129,8 @@ def run_closed_loop(
     """
     scen = load_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg = config or companion_config_for(scen)
+    # simulated time: no wall-clock budget, so that a run's outcome is the same on any machine
+    cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, planning_budget=0.0))
     mission = build_mission(cfg)
     sim = Simulation(scen, vehicle=sim_vehicle or cfg.vehicle, seed=seed)
     cam_params = camera or CameraParams(seed=seed)

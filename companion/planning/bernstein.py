@@ -37,10 +37,23 @@ SECTION_UNDECIDED = 2
 """Neither: split the section (or give up below the minimum section time)."""
 
 
-SECTION_BUDGET = 32
-"""Live sections allowed per candidate (on average over the batch) before the remaining
-undecided ones are given up as undecided: bounds time and memory on pathological batches
-(e.g. a thrust that equals its limit for the whole horizon)."""
+SECTION_BUDGET = 64
+"""Live sections allowed per candidate: a candidate that would need more on the next level is
+given up as undecided. Bounds time and memory on pathological candidates (e.g. a thrust that
+equals its limit for the whole horizon) without touching the others, and is the same rule in
+the compiled kernels (:mod:`companion.planning.fused`), which keep their sections per
+candidate."""
+
+
+def over_budget(cand: IntArray, split: IntArray, n: int) -> NDArray[np.bool_]:
+    """Mask over ``split`` (section indices) of sections whose candidate would exceed the budget.
+
+    ``cand`` maps sections to candidates (0..n−1); a candidate is over budget when twice its
+    number of sections to split exceeds :data:`SECTION_BUDGET`.
+    """
+    owners = cand[split]
+    per_candidate = np.bincount(owners, minlength=n)
+    return np.asarray(2 * per_candidate[owners] > SECTION_BUDGET)
 
 
 def _frozen(a: FloatArray) -> FloatArray:
@@ -171,8 +184,8 @@ def bisect_sections(
     axis. Each level classifies all live sections; violated ones mark their candidate with the
     section's reason code and a witness time, undecided ones are halved (only those, and only
     for candidates not already rejected) while the halves stay ≥ ``min_section_time`` [s],
-    otherwise (or when the batch would exceed :data:`SECTION_BUDGET` live sections per
-    candidate) their reason code is recorded. Codes combine by maximum, so the numbering must
+    otherwise (or when the candidate would exceed :data:`SECTION_BUDGET` live sections) their
+    reason code is recorded. Codes combine by maximum, so the numbering must
     rank rejections above indeterminable above feasible (0). ``node_values`` (same shape as
     ``coeffs``), if given, are the polynomials' values at the nodes on [0, T].
 
@@ -184,7 +197,6 @@ def bisect_sections(
     if n == 0:
         return codes, witness
     rejected = np.zeros(n, dtype=bool)
-    budget = SECTION_BUDGET * n + 1024
     degree = coeffs.shape[-2] - 1
     left, right = halving_matrices(degree)
     left_t, right_t = left.T, right.T
@@ -215,9 +227,12 @@ def bisect_sections(
             if not undecided.any():
                 break
         split = np.flatnonzero(undecided)
-        if 2 * split.size > budget:  # pathological batch: give up rather than run out of memory
-            np.maximum.at(codes, cand[split], reason[split])
-            break
+        over = over_budget(cand, split, n)
+        if over.any():  # pathological candidates: give up rather than run out of memory
+            np.maximum.at(codes, cand[split[over]], reason[split[over]])
+            split = split[~over]
+            if split.size == 0:
+                break
         cand = np.concatenate([cand[split], cand[split]])
         half = 0.5 * h[split]
         t0 = np.concatenate([t0[split], t0[split] + half])

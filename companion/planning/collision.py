@@ -32,7 +32,6 @@ from numpy.typing import NDArray
 
 from companion.model.environment import CylinderObstacle, Environment, SphereObstacle
 from companion.planning.bernstein import (
-    SECTION_BUDGET,
     SECTION_UNDECIDED,
     SECTION_VIOLATED,
     ClassifyFn,
@@ -45,6 +44,7 @@ from companion.planning.bernstein import (
     interpolation_nodes,
     monomial_at_nodes,
     monomial_to_bernstein,
+    over_budget,
     scaled_coefficients,
     values_to_bernstein,
 )
@@ -59,7 +59,8 @@ from companion.planning.feasibility import (
 )
 from companion.planning.primitive import Primitive
 
-_ABS_TOL = 1e-9  # [m] slack against rounding for proofs and witnesses of position bounds
+ABS_TOL = 1e-9
+"""Slack [m] against rounding for proofs and witnesses of position bounds."""
 _CHUNK = 2048  # candidates per block in the dense stages
 _CLEARANCE_REFINEMENT = 16  # clearance sections may get this much shorter than the decision's
 
@@ -91,7 +92,7 @@ def position_bernstein(primitive: Primitive) -> tuple[FloatArray, FloatArray]:
     return values_to_bernstein(5) @ values, values
 
 
-def _axis_bounds(
+def axis_bounds(
     normals: FloatArray, offsets: FloatArray
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Axis-aligned planes (normal ±e_k) as per-axis bounds: (lower (3,), upper (3,), mask)."""
@@ -108,11 +109,11 @@ def _axis_bounds(
 
 
 def _wall_classifier(normals: FloatArray, offsets: FloatArray) -> ClassifyFn:
-    lower, upper, aligned = _axis_bounds(normals, offsets)
-    lo_ok = (lower + _ABS_TOL)[:, None]  # (3, 1)
-    hi_ok = (upper - _ABS_TOL)[:, None]
-    lo_bad = (lower - _ABS_TOL)[:, None]
-    hi_bad = (upper + _ABS_TOL)[:, None]
+    lower, upper, aligned = axis_bounds(normals, offsets)
+    lo_ok = (lower + ABS_TOL)[:, None]  # (3, 1)
+    hi_ok = (upper - ABS_TOL)[:, None]
+    lo_bad = (lower - ABS_TOL)[:, None]
+    hi_bad = (upper + ABS_TOL)[:, None]
     g_norm = normals[~aligned]  # (Hg, 3) general planes
     g_off = offsets[~aligned][:, None, None]
     at_nodes = bernstein_at_nodes(5)  # (6, 6)
@@ -131,7 +132,7 @@ def _wall_classifier(normals: FloatArray, offsets: FloatArray) -> ClassifyFn:
         m = B.shape[-1]
         ok = ((B.max(axis=1) <= hi_ok) & (B.min(axis=1) >= lo_ok)).all(axis=0)  # (M,)
         if g_norm.shape[0]:
-            ok &= general(B).max(axis=0) <= -_ABS_TOL
+            ok &= general(B).max(axis=0) <= -ABS_TOL
         verdict = (~ok).astype(np.int8) * np.int8(SECTION_UNDECIDED)
         reason = np.full(m, Outcome.INDETERMINABLE_WALLS, dtype=np.int8)
         wit = np.zeros(m)
@@ -144,13 +145,13 @@ def _wall_classifier(normals: FloatArray, offsets: FloatArray) -> ClassifyFn:
                 X = at_nodes @ np.take(B, idx, axis=-1)
             bad = ((X.max(axis=1) > hi_bad) | (X.min(axis=1) < lo_bad)).any(axis=0)  # (K,)
             if g_norm.shape[0]:
-                bad |= general(X).max(axis=0) > _ABS_TOL
+                bad |= general(X).max(axis=0) > ABS_TOL
             if bad.any():
                 rows = idx[bad]
                 Xb = np.compress(bad, X, axis=-1)
                 hit = ((Xb > hi_bad[:, :, None]) | (Xb < lo_bad[:, :, None])).any(axis=0)
                 if g_norm.shape[0]:
-                    hit |= general(Xb) > _ABS_TOL
+                    hit |= general(Xb) > ABS_TOL
                 verdict[rows] = SECTION_VIOLATED
                 reason[rows] = Outcome.INFEASIBLE_WALLS
                 wit[rows] = (hit * column).max(axis=0)  # a violating node
@@ -211,7 +212,7 @@ class ObstacleResult(CheckResult):
 
 
 @dataclass(frozen=True)
-class _ObstacleSet:
+class ObstacleSet:
     """K obstacles as arrays; spheres have ``is_cylinder`` False and ignore the z fields."""
 
     center: FloatArray  # (K, 3) sphere centre, or (x, y, z_top) of a cylinder, at t = 0 [m]
@@ -221,9 +222,9 @@ class _ObstacleSet:
     is_cylinder: NDArray[np.bool_]  # (K,)
 
 
-def _obstacle_set(
+def obstacle_set(
     spheres: Sequence[SphereObstacle], cylinders: Sequence[CylinderObstacle]
-) -> _ObstacleSet:
+) -> ObstacleSet:
     for i, s in enumerate(spheres):
         if not isinstance(s, SphereObstacle):
             raise ValueError(f"spheres[{i}] must be a SphereObstacle, got {type(s).__name__}")
@@ -237,7 +238,7 @@ def _obstacle_set(
     radius = [s.radius for s in spheres] + [c.radius for c in cylinders]
     height = [0.0] * len(spheres) + [c.z_range[1] - c.z_range[0] for c in cylinders]
     flags = [False] * len(spheres) + [True] * len(cylinders)
-    return _ObstacleSet(
+    return ObstacleSet(
         center=np.array(center, dtype=np.float64).reshape(-1, 3),
         velocity=np.array(velocity, dtype=np.float64).reshape(-1, 3),
         radius=np.array(radius, dtype=np.float64),
@@ -251,7 +252,7 @@ _Z_DEG = 5
 
 
 def obstacle_bernstein(
-    primitive: Primitive, obstacles: _ObstacleSet
+    primitive: Primitive, obstacles: ObstacleSet
 ) -> tuple[FloatArray, FloatArray]:
     """Bernstein coefficients on [0, T] for every (obstacle, candidate) pair.
 
@@ -306,7 +307,7 @@ def check_obstacles(
     resolved to ``limits.clearance_tolerance`` by branch and bound.
     """
     validate_primitive(primitive)
-    obstacles = _obstacle_set(spheres, cylinders)
+    obstacles = obstacle_set(spheres, cylinders)
     n = len(primitive)
     codes = np.zeros(n, dtype=np.int8)
     witness = np.full(n, np.nan)
@@ -319,7 +320,7 @@ def check_obstacles(
 
 
 def _section_clearance(
-    radial: FloatArray, z_b: FloatArray, obstacles: _ObstacleSet, vehicle_radius: float
+    radial: FloatArray, z_b: FloatArray, obstacles: ObstacleSet, vehicle_radius: float
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Per section: lower bound of the clearance and its exact values at s = 0 and s = 1.
 
@@ -344,7 +345,7 @@ def _section_clearance(
 def _obstacle_branch_and_bound(
     radial: FloatArray,
     z_b: FloatArray,
-    obstacles: _ObstacleSet,
+    obstacles: ObstacleSet,
     duration: FloatArray,
     limits: FeasibilityLimits,
     codes: CodeArray,
@@ -355,7 +356,6 @@ def _obstacle_branch_and_bound(
     tol = limits.clearance_tolerance
     rel_tol = limits.clearance_relative_tolerance
     floor = limits.min_section_time / _CLEARANCE_REFINEMENT
-    budget = SECTION_BUDGET * n + 1024
     upper = np.full(n, np.inf)  # smallest clearance attained at an evaluated time
     dropped = np.full(n, np.inf)  # smallest lower bound of sections no longer refined
     rl, rr = halving_matrices(_RAD_DEG)
@@ -368,25 +368,26 @@ def _obstacle_branch_and_bound(
         e = np.minimum(e0, e1)
         np.minimum.at(upper, cand, e)
         # witness of a collision: an evaluated end point below the margin
-        hit = e < margin - _ABS_TOL
+        hit = e < margin - ABS_TOL
         if hit.any():
             first = hit & np.isnan(witness[cand])
             witness[cand[first]] = t0[first] + np.where(e0[first] <= e1[first], 0.0, h[first])
         u = upper[cand]
-        alive = u >= margin - _ABS_TOL
+        alive = u >= margin - ABS_TOL
         # split to decide (down to the minimum section time) or to resolve the clearance to
         # the tolerance (down to a finer floor); rejected candidates are done
-        undecided = alive & (lower < margin + _ABS_TOL) & (0.5 * h >= limits.min_section_time)
+        undecided = alive & (lower < margin + ABS_TOL) & (0.5 * h >= limits.min_section_time)
         loose = alive & (lower < u - tol - rel_tol * (u - margin)) & (0.5 * h >= floor)
         keep = undecided | loose
         stop = ~keep
         if stop.any():
             np.minimum.at(dropped, cand[stop], lower[stop])
         split = np.flatnonzero(keep)
+        over = over_budget(cand, split, n)
+        if over.any():  # pathological candidates: keep the bounds found so far
+            np.minimum.at(dropped, cand[split[over]], lower[split[over]])
+            split = split[~over]
         if split.size == 0:
-            break
-        if 2 * split.size > budget:  # pathological batch: keep the bounds found so far
-            np.minimum.at(dropped, cand[split], lower[split])
             break
         cand = np.concatenate([cand[split], cand[split]])
         half = 0.5 * h[split]
@@ -397,13 +398,11 @@ def _obstacle_branch_and_bound(
         radial = np.concatenate([rl.T @ rs, rr.T @ rs], axis=-1)
         z_b = np.concatenate([zl.T @ zs, zr.T @ zs], axis=-1)
     clearance = np.minimum(upper, dropped)
-    infeasible = upper < margin - _ABS_TOL
+    infeasible = upper < margin - ABS_TOL
     codes[:] = np.where(
         infeasible,
         Outcome.INFEASIBLE_OBSTACLES,
-        np.where(
-            clearance >= margin + _ABS_TOL, Outcome.FEASIBLE, Outcome.INDETERMINABLE_OBSTACLES
-        ),
+        np.where(clearance >= margin + ABS_TOL, Outcome.FEASIBLE, Outcome.INDETERMINABLE_OBSTACLES),
     )
     witness[~infeasible] = np.nan
     return ObstacleResult(outcome=codes, witness_time=witness, min_clearance=clearance)

@@ -63,9 +63,9 @@ from companion.planning.bernstein import (
 )
 from companion.planning.primitive import Primitive
 
-# Relative slack against floating-point rounding: a bound counts as proven only with this
-# much room, a violation only when it exceeds the limit by this much.
-_REL_TOL = 1e-9
+REL_TOL = 1e-9
+"""Relative slack against floating-point rounding: a bound counts as proven only with this
+much room, a violation only when it exceeds the limit by this much."""
 
 
 class Outcome(IntEnum):
@@ -456,8 +456,8 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
         g_min = G.min(axis=0)
         # rounding slack [N²] and [N²/s²] from the magnitudes involved (|Ḟ|² ≤ |G| + ω²|F|²)
         p_abs = np.maximum(p_max, -p_min)  # (M,)
-        p_tol = _REL_TOL * np.maximum(fmax2, p_abs)
-        g_tol = _REL_TOL * (2.0 * w2 * p_abs + np.maximum(G.max(axis=0), -g_min))
+        p_tol = REL_TOL * np.maximum(fmax2, p_abs)
+        g_tol = REL_TOL * (2.0 * w2 * p_abs + np.maximum(G.max(axis=0), -g_min))
         thrust_ok = p_max <= fmax2 - p_tol
         if has_lower:
             thrust_ok &= p_min >= fmin2 + p_tol

@@ -20,9 +20,22 @@ planes as the trajectory (the path is a straight segment under the planning mode
 planes are convex, so the end point decides). Candidates failing it get ``INFEASIBLE_STOP``.
 It runs first: it is one dot product per plane and candidate.
 
-The returned :class:`Plan` carries the chosen primitive, counts of every outcome and the time
-the call took (``calculation_duration``), after ruckig's measured-output style.
-Pure numpy: no I/O, no clocks other than the injected ``clock`` used for the measurement.
+**Search order and time budget.** A candidate's selection cost is known as soon as it is
+generated, before any check, so the compiled backend (``backend = "fused"``,
+:mod:`companion.planning.fused`) checks candidates in ascending selection cost and stops at the
+first one proven feasible: that one is the cheapest feasible candidate, the same the numpy
+reference (``backend = "numpy"``, every check on every candidate) picks. The end state committed
+to by the previous step (``extra_goals``) is checked first: when it is still feasible it bounds
+the search to the candidates that would beat it. Candidates are taken in cost buckets (256,
+then doubling), and between buckets the planner looks at its ``deadline``: past it, it returns
+the best proven-feasible candidate found so far (the committed one, or none), with
+``budget_exhausted`` set. The checks run inputs → walls → obstacles on both backends (inputs
+reject the most), so their reason counts agree too.
+
+The returned :class:`Plan` carries the chosen primitive, counts of every outcome of the
+candidates checked, how many were checked and the time the call took
+(``calculation_duration``), after ruckig's measured-output style. No I/O, no clocks other than
+the injected ``clock`` used for the measurement and the deadline.
 """
 
 from __future__ import annotations
@@ -38,7 +51,8 @@ from numpy.typing import NDArray
 
 from companion.model.environment import Environment
 from companion.model.vehicle import VehicleParams
-from companion.params import require_nonnegative, section_from_mapping
+from companion.params import ConfigError, require_nonnegative, section_from_mapping
+from companion.planning import fused
 from companion.planning.collision import check_obstacles, check_walls, wall_planes
 from companion.planning.feasibility import (
     FeasibilityLimits,
@@ -56,6 +70,10 @@ from companion.planning.goal_sampler import (
 from companion.planning.primitive import Primitive, generate
 
 FloatArray = NDArray[np.float64]
+
+BACKENDS = ("fused", "numpy")
+_FIRST_BUCKET = 256  # candidates of the cheapest cost bucket; later buckets double
+_UNCHECKED = -1  # code of candidates the search did not need to check
 
 
 @dataclass(frozen=True)
@@ -77,8 +95,16 @@ class PlannerParams:
     coast_factor: float = 1.6
     """Coast distance after the pass as a multiple of the planning model's v τ (τ = m̃/d):
     1.6 covers a vehicle 20 % heavier with 30 % less damping than planned."""
+    backend: str = "fused"
+    """``"fused"``: compiled kernels, cheapest candidates first, stop at the first feasible
+    (:mod:`companion.planning.fused`); ``"numpy"``: the reference, every check on every
+    candidate. Both choose the same candidate."""
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ConfigError(
+                f"planner.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}"
+            )
         require_nonnegative("planner.duration_weight", self.duration_weight)
         require_nonnegative("planner.angle_weight", self.angle_weight)
         require_nonnegative("planner.pass_length", self.pass_length)
@@ -132,8 +158,13 @@ class Plan:
     """Its minimum obstacle clearance [m] (inf without obstacles, NaN if none)."""
     candidates: int
     """Number of candidates generated."""
+    evaluated: int = -1
+    """Number of candidates given a verdict (the stop check counts); the fused backend stops
+    at the cheapest feasible one, the numpy one checks all (-1: not recorded)."""
+    budget_exhausted: bool = False
+    """The deadline passed before the search ended: the plan is the best found by then."""
     counts: dict[str, int] = field(default_factory=dict)
-    """Number of candidates per :class:`~companion.planning.feasibility.Outcome` name."""
+    """Number of candidates checked per :class:`~companion.planning.feasibility.Outcome` name."""
     calculation_duration: float = 0.0
     """Wall time the plan took [s]."""
 
@@ -163,9 +194,21 @@ class Planner:
         self.ring = ring or RingGeometry()
         self.params = params or PlannerParams()
         self._clock = clock
+        if self.params.backend not in BACKENDS:
+            raise ValueError(f"unknown planner backend {self.params.backend!r}")
         self._normals, self._offsets = wall_planes(self.environment, limits.wall_distance)
+        self._plane_arrays = fused.plane_arrays(self._normals, self._offsets)
+        self._limit_vector = fused.limit_vector(limits)
+        self._coefficients: FloatArray | None = None
+        self._cost: FloatArray | None = None
+        self._scratch: dict[int, tuple[NDArray[Any], ...]] = {}
         self.last_goals: GoalSet | None = None
         """The goal of the last chosen candidate (a set of one), for the next step's offer."""
+
+    @property
+    def clock(self) -> Callable[[], float]:
+        """The clock [s] of the plan's measurement and of its ``deadline``."""
+        return self._clock
 
     def stop_points(self, goals: GoalSet) -> FloatArray:
         """Where the CoG comes to rest after each goal's pass (N, 3) [m, NED] (see module doc)."""
@@ -184,6 +227,7 @@ class Planner:
         environment_time: float = 0.0,
         ring_velocities: FloatArray | None = None,
         extra_goals: GoalSet | None = None,
+        deadline: float | None = None,
     ) -> Plan:
         """Plan from ``start`` towards the ring predicted at ``horizons`` (K,) [s from now].
 
@@ -191,7 +235,8 @@ class Planner:
         those horizons; ``rotation`` turns the sampling patterns (vary it between steps); moving
         obstacles are taken ``environment_time`` seconds after their configured reference time;
         ``extra_goals`` are candidates offered besides the sampled ones (e.g. the end state
-        committed to by the previous step).
+        committed to by the previous step), checked first. ``deadline`` (in the planner's
+        ``clock``, None: no limit) ends the fused backend's search (module docstring).
         """
         t0 = self._clock()
         goals = sample_goals(
@@ -205,8 +250,31 @@ class Planner:
             rotation,
             ring_velocities,
         )
+        sampled = len(goals)
         if extra_goals is not None and len(extra_goals):
             goals = GoalSet.concatenate(goals, extra_goals)
+        stops = self.stop_points(goals)
+        safe = np.all(stops @ self._normals.T <= self._offsets, axis=1)
+        env = self.environment.at(environment_time) if environment_time else self.environment
+        with_obstacles = self.params.check_obstacles and bool(env.spheres or env.cylinders)
+        if self.params.backend == "numpy":
+            return self._plan_numpy(start, goals, safe, env, with_obstacles, t0)
+        return self._plan_fused(start, goals, sampled, safe, env, with_obstacles, t0, deadline)
+
+    def warm_up(self) -> float:
+        """Compile (or load) the fused kernels; seconds it took (0 for the numpy backend)."""
+        return fused.warm_up() if self.params.backend == "fused" else 0.0
+
+    # ---- the numpy reference: every check on every candidate ----
+    def _plan_numpy(
+        self,
+        start: StartState,
+        goals: GoalSet,
+        safe: NDArray[np.bool_],
+        env: Environment,
+        with_obstacles: bool,
+        t0: float,
+    ) -> Plan:
         n = len(goals)
         prim = generate(
             start.position,
@@ -219,33 +287,166 @@ class Planner:
         )
         codes = np.full(n, Outcome.FEASIBLE, dtype=np.int8)
         clearance = np.full(n, np.inf)
-        stops = self.stop_points(goals)
-        safe = np.all(stops @ self._normals.T <= self._offsets, axis=1)
         codes[~safe] = Outcome.INFEASIBLE_STOP
         alive = np.flatnonzero(safe)
-        for stage in ("walls", "inputs", "obstacles"):
+        for stage in ("inputs", "walls", "obstacles"):
             if alive.size == 0:
                 break
             sub = prim.take(alive)
-            if stage == "walls":
+            if stage == "inputs":
+                result = check_inputs(sub, self.limits)
+            elif stage == "walls":
                 result = check_walls(
                     sub, self._normals, self._offsets, self.limits.min_section_time
                 )
-            elif stage == "inputs":
-                result = check_inputs(sub, self.limits)
             else:
-                env = (
-                    self.environment.at(environment_time) if environment_time else self.environment
-                )
-                if not self.params.check_obstacles or not (env.spheres or env.cylinders):
+                if not with_obstacles:
                     break
                 obstacle_result = check_obstacles(sub, env.spheres, env.cylinders, self.limits)
                 clearance[alive] = obstacle_result.min_clearance
                 result = obstacle_result
             codes[alive] = result.outcome
             alive = alive[is_feasible(result.outcome)]
-        counts = count_by_reason(codes)
-        if alive.size == 0:
+        selection = self.selection_cost(prim.cost, goals)
+        best = int(alive[int(np.argmin(selection[alive]))]) if alive.size else -1
+        chosen = prim.take([best]) if best >= 0 else None
+        return self._result(goals, best, chosen, selection, clearance, codes, False, t0)
+
+    def selection_cost(self, cost: FloatArray, goals: GoalSet) -> FloatArray:
+        """``J + duration_weight · T + angle_weight · θ²`` of every candidate (N,)."""
+        return (
+            cost
+            + self.params.duration_weight * goals.duration
+            + self.params.angle_weight * goals.approach_angle**2
+        )
+
+    # ---- the fused backend: cheapest first, stop at the first feasible ----
+    def _buffers(self, n: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(alpha, beta, gamma (n, 3), cost (n,)) views of arrays kept between steps."""
+        if self._coefficients is None or self._coefficients.shape[1] < n:
+            self._coefficients = np.empty((3, max(n, 1024), 3))
+            self._cost = np.empty(max(n, 1024))
+        c = self._coefficients
+        assert self._cost is not None
+        return c[0, :n], c[1, :n], c[2, :n], self._cost[:n]
+
+    def _plan_fused(
+        self,
+        start: StartState,
+        goals: GoalSet,
+        sampled: int,
+        safe: NDArray[np.bool_],
+        env: Environment,
+        with_obstacles: bool,
+        t0: float,
+        deadline: float | None,
+    ) -> Plan:
+        n = len(goals)
+        alpha, beta, gamma, cost = self._buffers(n)
+        p0 = start.position.reshape(1, 3)
+        v0 = start.velocity.reshape(1, 3)
+        a0 = start.acceleration.reshape(1, 3)
+        duration = np.ascontiguousarray(goals.duration, dtype=np.float64)
+        fused.generate_into(
+            p0,
+            v0,
+            a0,
+            np.ascontiguousarray(goals.position, dtype=np.float64),
+            np.ascontiguousarray(goals.velocity, dtype=np.float64),
+            np.ascontiguousarray(goals.acceleration, dtype=np.float64),
+            duration,
+            alpha,
+            beta,
+            gamma,
+            cost,
+        )
+        selection = self.selection_cost(cost, goals)
+        codes = np.full(n, _UNCHECKED, dtype=np.int8)
+        codes[~safe] = Outcome.INFEASIBLE_STOP
+        witness = np.full(n, np.nan)
+        clearance = np.full(n, np.inf)
+        obstacles = fused.obstacle_arrays(
+            env.spheres if with_obstacles else (), env.cylinders if with_obstacles else ()
+        )
+        k = obstacles[2].shape[0]
+        scratch = self._scratch.get(k)
+        if scratch is None:
+            scratch = self._scratch[k] = fused.make_scratch(k)
+
+        def check(order: NDArray[np.int64], lo: int, hi: int) -> int:
+            return int(
+                fused.check_into(
+                    order, lo, hi, p0, v0, a0, alpha, beta, gamma, duration,
+                    self._limit_vector, *self._plane_arrays, *obstacles,
+                    False, codes, witness, clearance, scratch,
+                )
+            )  # fmt: skip
+
+        best = -1
+        extras = np.flatnonzero(safe[sampled:]).astype(np.int64) + sampled
+        for j in range(extras.size):  # the committed end state(s) first: an incumbent
+            if check(extras, j, j + 1) >= 0 and (
+                best < 0 or selection[extras[j]] < selection[best]
+            ):
+                best = int(extras[j])
+        bound = selection[best] if best >= 0 else np.inf
+        # sampled candidates that could beat it (ties go to the lower index, as in argmin)
+        cand = np.flatnonzero(safe[:sampled] & (selection[:sampled] <= bound))
+        values = selection[cand]
+        size = _FIRST_BUCKET
+        exhausted = False
+        first = True
+        while cand.size:
+            if not first and deadline is not None and self._clock() > deadline:
+                exhausted = True
+                break
+            first = False
+            if cand.size > size:
+                take = values <= np.partition(values, size - 1)[size - 1]
+            else:
+                take = np.ones(cand.size, dtype=bool)
+            bucket = cand[take]
+            order = bucket[np.argsort(values[take], kind="stable")].astype(np.int64)
+            pos = check(order, 0, order.size)
+            if pos >= 0:
+                best = int(order[pos])
+                break
+            cand = cand[~take]
+            values = values[~take]
+            size *= 2
+        chosen = None
+        if best >= 0:
+            chosen = Primitive(
+                p0=p0.copy(),
+                v0=v0.copy(),
+                a0=a0.copy(),
+                alpha=alpha[best : best + 1].copy(),
+                beta=beta[best : best + 1].copy(),
+                gamma=gamma[best : best + 1].copy(),
+                duration=duration[best : best + 1].copy(),
+                cost=cost[best : best + 1].copy(),
+            )
+            for arr in (chosen.p0, chosen.v0, chosen.a0, chosen.alpha, chosen.beta):
+                arr.setflags(write=False)
+            for arr in (chosen.gamma, chosen.duration, chosen.cost):
+                arr.setflags(write=False)
+        return self._result(goals, best, chosen, selection, clearance, codes, exhausted, t0)
+
+    def _result(
+        self,
+        goals: GoalSet,
+        best: int,
+        chosen: Primitive | None,
+        selection: FloatArray,
+        clearance: FloatArray,
+        codes: NDArray[np.int8],
+        exhausted: bool,
+        t0: float,
+    ) -> Plan:
+        checked = codes[codes >= 0]
+        counts = count_by_reason(checked)
+        n = len(goals)
+        if best < 0 or chosen is None:
             nan3 = np.full(3, np.nan)
             return Plan(
                 status=PlanStatus.NO_FEASIBLE,
@@ -257,24 +458,22 @@ class Planner:
                 min_clearance=float("nan"),
                 candidates=n,
                 counts=counts,
+                evaluated=int(checked.size),
+                budget_exhausted=exhausted,
                 calculation_duration=self._clock() - t0,
             )
-        selection = (
-            prim.cost[alive]
-            + self.params.duration_weight * prim.duration[alive]
-            + self.params.angle_weight * goals.approach_angle[alive] ** 2
-        )
-        best = int(alive[int(np.argmin(selection))])
         self.last_goals = goals.take([best])
         return Plan(
             status=PlanStatus.OK,
-            primitive=prim.take([best]),
-            cost=float(selection.min()),
-            horizon=float(prim.duration[best]),
+            primitive=chosen,
+            cost=float(selection[best]),
+            horizon=float(goals.duration[best]),
             tip=goals.tip[best].copy(),
             direction=goals.direction[best].copy(),
             min_clearance=float(clearance[best]),
             candidates=n,
             counts=counts,
+            evaluated=int(checked.size),
+            budget_exhausted=exhausted,
             calculation_duration=self._clock() - t0,
         )

@@ -28,6 +28,7 @@ are scheduled on the event loop's monotonic clock.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import gc
 import logging
@@ -120,17 +121,19 @@ def build_mission(config: CompanionConfig) -> RingCatchingMission:
     )
 
 
-def warm_up(config: CompanionConfig, steps: int = 5) -> float:
-    """Run a throwaway mission on synthetic data for a few steps; returns the seconds it took.
+def warm_up(config: CompanionConfig, steps: int = 5) -> dict[str, float]:
+    """Compile the planner's kernels, then run a throwaway mission on synthetic data.
 
-    The first planning step pays one-off costs (lazily built tables, first calls into numpy
-    and scipy, allocator growth) that can exceed the watchdog's limit on a busy machine; paid
-    here, before arming, the first real step is as fast as any other.
+    The first planning step pays one-off costs (compiling or loading the fused kernels, lazily
+    built tables, first calls into numpy and scipy, allocator growth) that can exceed the
+    watchdog's limit on a busy machine; paid here, before arming, the first real step is as
+    fast as any other. Returns ``{"seconds": total, "kernel_seconds": compile or load}``.
     """
     from companion.estimation.detection_format import RingDetection
 
     started = time.perf_counter()
     mission = build_mission(config)
+    kernels = mission.planner.warm_up()
     lower = np.asarray(config.environment.tank.lower, dtype=np.float64)
     upper = np.asarray(config.environment.tank.upper, dtype=np.float64)
     centre = 0.5 * (lower + upper)
@@ -148,7 +151,7 @@ def warm_up(config: CompanionConfig, steps: int = 5) -> float:
         mission.estimator.add(detection, now=stamp)
     for k in range(steps):
         mission.step(now + k / config.mission.rate, vehicle)
-    return time.perf_counter() - started
+    return {"seconds": time.perf_counter() - started, "kernel_seconds": kernels}
 
 
 def new_run_directory(parent: str | Path) -> Path:
@@ -232,7 +235,7 @@ async def _run(
         if not await _preflight(config, link, run_log, notifier, summary):
             return summary
         # off the loop, which keeps serving telemetry meanwhile
-        run_log.event("warmed_up", seconds=await asyncio.to_thread(warm_up, config))
+        run_log.event("warmed_up", **await asyncio.to_thread(warm_up, config))
         # everything allocated so far lives for the run: out of the collector's way, so that
         # a full collection in the control loop stays short (one took ~50 ms otherwise)
         gc.collect()
@@ -449,6 +452,7 @@ async def _control_loop(
         loop.call_soon_threadsafe(woken.set)
 
     watchdog = _start_watchdog(config, mission, link, run_log, armed, wake)
+    planning = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hippo-planning")
     try:
         while not stop.is_set():
             if watchdog is not None and watchdog.tripped.is_set():
@@ -459,7 +463,11 @@ async def _control_loop(
                 and mission.steps > config.mission.rate
             ):
                 raise LinkError(f"PX4 left offboard (flight mode {link.flight_mode})")
-            result = mission.step(clock(), VehicleSnapshot.of(estimate))
+            # the step (planning) runs in its own thread — the kernels release the GIL — so
+            # the loop keeps serving telemetry and the detection link meanwhile
+            result = await loop.run_in_executor(
+                planning, mission.step, clock(), VehicleSnapshot.of(estimate)
+            )
             await link.send(result.command)
             if watchdog is not None:
                 watchdog.kick()
@@ -487,6 +495,7 @@ async def _control_loop(
             raise
         watchdog.stop()  # a setpoint refused after the watchdog latched the link: the trip
     finally:
+        planning.shutdown(wait=True)
         if watchdog is not None:
             watchdog.stop()
     if watchdog is not None and watchdog.tripped.is_set():

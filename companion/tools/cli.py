@@ -24,6 +24,7 @@ from companion import __version__
 BENCHMARKS = {
     "primitive": ("companion.tools.bench.primitive", "min-jerk primitive generation throughput"),
     "planner": ("companion.tools.bench.planner", "generation + thrust/rate/wall/obstacle checks"),
+    "replan": ("companion.tools.bench.replan", "plan time per step of the lock-step mission"),
     "estimator": (
         "companion.tools.bench.ring_estimator",
         "ring Kalman filter and datagram parsing",

@@ -1,9 +1,13 @@
 """``hippo bench planner``: generation + thrust + body-rate + wall (+ obstacle) checks per second.
 
-``candidates_per_second`` runs every check on every candidate of the batch;
-``cascade_candidates_per_second`` checks walls only for candidates not already rejected by the
-input check (the order a planner uses; same verdicts). ``obstacle_ns`` is per obstacle and
-candidate, on the same batch.
+Both implementations on the same candidates, side by side: the fused compiled kernels
+(:mod:`companion.planning.fused`, what the planner runs) and the numpy reference.
+``candidates_per_second`` is the fused path running generation and every check (thrust, body
+rate, the 6 walls) on every candidate of the batch; ``numpy_candidates_per_second`` the same
+with the reference; ``numpy_cascade_candidates_per_second`` the reference checking walls only
+for candidates the input check did not reject (same verdicts). ``obstacle_ns`` and
+``numpy_obstacle_ns`` are per obstacle and candidate, on the same batch. The verdicts of the
+two paths are compared and must be identical (``identical_verdicts``).
 
 The batch is a realistic candidate distribution (:func:`realistic_candidates`): hippo3 in the
 2 × 4 × 1.5 m tank, moving at up to 1 m/s with a thrust consistent with its start
@@ -23,6 +27,7 @@ from threadpoolctl import threadpool_info, threadpool_limits
 
 from companion.model.environment import CylinderObstacle, Environment, SphereObstacle, Tank
 from companion.model.vehicle import HIPPO3, VehicleParams
+from companion.planning import fused
 from companion.planning.collision import check_obstacles, check_walls, wall_planes
 from companion.planning.feasibility import (
     FeasibilityLimits,
@@ -176,6 +181,67 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
         codes[alive] = np.maximum(codes[alive], walls.outcome)
         return codes
 
+    # the fused path: generation into buffers kept between calls, then every check
+    n_rows = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in batch.items()}
+    alpha, beta, gamma = (np.empty((n, 3)) for _ in range(3))
+    cost = np.empty(n)
+    order = np.arange(n, dtype=np.int64)
+    codes_f = np.zeros(n, dtype=np.int8)
+    witness_f = np.full(n, np.nan)
+    clearance_f = np.full(n, np.inf)
+    planes = fused.plane_arrays(normals, offsets)
+    lim = fused.limit_vector(limits)
+    compile_s = fused.warm_up()
+
+    def fused_pipeline(obstacles: tuple[np.ndarray, ...]) -> np.ndarray:
+        fused.generate_into(
+            n_rows["p0"],
+            n_rows["v0"],
+            n_rows["a0"],
+            n_rows["pf"],
+            n_rows["vf"],
+            n_rows["af"],
+            n_rows["T"],
+            alpha,
+            beta,
+            gamma,
+            cost,
+        )
+        fused.check_into(
+            order,
+            0,
+            n,
+            n_rows["p0"],
+            n_rows["v0"],
+            n_rows["a0"],
+            alpha,
+            beta,
+            gamma,
+            n_rows["T"],
+            lim,
+            *planes,
+            *obstacles,
+            True,
+            codes_f,
+            witness_f,
+            clearance_f,
+            scratch[len(obstacles[2])],
+        )
+        return codes_f.copy()
+
+    none = fused.obstacle_arrays((), ())
+    some = fused.obstacle_arrays(env.spheres, env.cylinders)
+    scratch = {0: fused.make_scratch(0), len(some[2]): fused.make_scratch(len(some[2]))}
+    t_fused = best_time(lambda: fused_pipeline(none), args.repeats)
+    t_fused_generate = best_time(
+        lambda: fused.generate_into(
+            n_rows["p0"], n_rows["v0"], n_rows["a0"], n_rows["pf"], n_rows["vf"],
+            n_rows["af"], n_rows["T"], alpha, beta, gamma, cost,
+        ),
+        args.repeats,
+    )  # fmt: skip
+    fused_codes = fused_pipeline(none)
+
     t_generate = best_time(lambda: generate(**batch), args.repeats)
     t_inputs = best_time(lambda: check_inputs(primitive, limits), args.repeats)
     t_walls = best_time(
@@ -186,15 +252,22 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
     codes = pipeline()
     if not np.array_equal(is_feasible(codes), is_feasible(cascade())):
         raise RuntimeError("cascade and full pipeline disagree")  # pragma: no cover
+    identical = bool(np.array_equal(codes, fused_codes))
     figures: dict[str, Any] = {
         "benchmark": "planner",
         "batch": n,
-        "candidates_per_second": n / t_pipeline,
-        "pipeline_ns": t_pipeline / n * 1e9,
-        "cascade_candidates_per_second": n / t_cascade,
-        "generate_ns": t_generate / n * 1e9,
-        "input_ns": t_inputs / n * 1e9,
-        "walls_ns": t_walls / n * 1e9,
+        "candidates_per_second": n / t_fused,
+        "pipeline_ns": t_fused / n * 1e9,
+        "generate_ns": t_fused_generate / n * 1e9,
+        "numpy_candidates_per_second": n / t_pipeline,
+        "numpy_pipeline_ns": t_pipeline / n * 1e9,
+        "numpy_cascade_candidates_per_second": n / t_cascade,
+        "numpy_generate_ns": t_generate / n * 1e9,
+        "numpy_input_ns": t_inputs / n * 1e9,
+        "numpy_walls_ns": t_walls / n * 1e9,
+        "speedup": t_pipeline / t_fused,
+        "identical_verdicts": identical,
+        "compile_or_load_s": compile_s,
         "obstacles": args.obstacles,
     }
     if args.obstacles:
@@ -207,10 +280,16 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
                 max(1, args.repeats // 4),
             ),
         )
-        figures["obstacle_ns"] = t_obstacles / (n * args.obstacles) * 1e9
+        figures["numpy_obstacle_ns"] = t_obstacles / (n * args.obstacles) * 1e9
         codes = combine(codes, obstacles.outcome)
+        t_all = best_time(lambda: fused_pipeline(some), max(1, args.repeats // 4))
+        figures["obstacle_ns"] = max(t_all - t_fused, 0.0) / (n * args.obstacles) * 1e9
+        figures["identical_verdicts"] = identical and bool(
+            np.array_equal(codes, fused_pipeline(some))
+        )
     else:
         figures["obstacle_ns"] = None
+        figures["numpy_obstacle_ns"] = None
     figures["indeterminable_fraction"] = float(np.mean(is_indeterminable(codes)))
     figures["feasible_fraction"] = float(np.mean(codes == 0))
     figures["counts"] = count_by_reason(codes)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -9,9 +11,12 @@ from companion.control.controller import start_acceleration
 from companion.model.environment import Environment, SphereObstacle
 from companion.model.rotations import from_axis_angle
 from companion.model.vehicle import HIPPO3
+from companion.params import ConfigError
 from companion.planning.feasibility import FeasibilityLimits, force, force_rate, tip_position
-from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry
+from companion.planning.goal_sampler import GoalSamplingParams, GoalSet, RingGeometry
 from companion.planning.planner import Planner, PlannerParams, PlanStatus, StartState
+from companion.planning.primitive import generate
+from companion.tools.bench.planner import benchmark_obstacles
 
 LIMITS = FeasibilityLimits.from_vehicle(HIPPO3)
 SAMPLING = GoalSamplingParams()
@@ -50,8 +55,10 @@ def test_plan_reaches_the_predicted_ring_with_a_flyable_primitive():
     plan = planner.plan(at_rest(), positions, normals, T)
     assert plan.status is PlanStatus.OK
     assert plan.candidates == SAMPLING.candidate_count
-    assert sum(plan.counts.values()) == plan.candidates
-    assert 0 < plan.feasible <= plan.candidates
+    # the fused backend checks the cheapest first and stops at the first feasible one
+    assert sum(plan.counts.values()) == plan.evaluated
+    assert 0 < plan.evaluated < plan.candidates
+    assert plan.feasible == 1 and not plan.budget_exhausted
     assert plan.calculation_duration > 0
     prim = plan.primitive
     assert prim is not None and len(prim) == 1
@@ -132,3 +139,107 @@ def test_starting_without_thrust_is_infeasible_at_t0():
 def test_bad_start_state_is_a_clear_error():
     with pytest.raises(ValueError, match="start velocity must be 3 finite numbers"):
         StartState(np.zeros(3), np.array([np.nan, 0, 0]), np.zeros(3))
+
+
+def test_numpy_backend_checks_every_candidate():
+    planner = Planner(HIPPO3, LIMITS, params=PlannerParams(backend="numpy"))
+    positions, normals, T = ring_prediction()
+    plan = planner.plan(at_rest(), positions, normals, T)
+    assert plan.evaluated == plan.candidates == sum(plan.counts.values())
+    assert plan.feasible > 1
+
+
+def _random_problem(rng):
+    """A start somewhere in the tank, moving, pushing; a ring ahead; maybe obstacles."""
+    start = StartState(
+        rng.uniform([0.5, 0.5, 0.4], [1.5, 1.5, 1.1]),
+        rng.uniform(-0.3, 0.3, size=3),
+        rng.uniform(-0.5, 0.5, size=3) + np.array([0.0, 1.0, 0.0]),
+    )
+    centre = rng.uniform([0.5, 2.2, 0.4], [1.5, 3.3, 1.1])
+    normal = np.array([rng.uniform(-0.3, 0.3), 1.0, rng.uniform(-0.3, 0.3)])
+    velocity = rng.uniform(-0.2, 0.2, size=3)
+    positions, normals, T = ring_prediction(tuple(centre), tuple(velocity), tuple(normal))
+    normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    env = benchmark_obstacles(rng, int(rng.integers(0, 3)))
+    return start, positions, normals, T, np.tile(velocity, (len(T), 1)), env
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_fused_and_numpy_backends_choose_the_same_candidate(seed):
+    rng = np.random.default_rng(seed)
+    start, positions, normals, T, velocities, env = _random_problem(rng)
+    plans = []
+    for backend in ("numpy", "fused"):
+        planner = Planner(HIPPO3, LIMITS, environment=env, params=PlannerParams(backend=backend))
+        first = planner.plan(start, positions, normals, T, 0.3, 0.0, velocities)
+        # the next step offers the committed end state besides the sampled ones
+        extra = planner.last_goals if first.status is PlanStatus.OK else None
+        plans.append(
+            (first, planner.plan(start, positions, normals, T, 1.1, 0.5, velocities, extra))
+        )
+    for reference, fast in zip(*plans):
+        assert fast.status is reference.status
+        assert fast.candidates == reference.candidates
+        assert fast.evaluated <= reference.evaluated
+        if reference.status is PlanStatus.OK:
+            assert fast.cost == pytest.approx(reference.cost, rel=1e-12)
+            assert fast.horizon == reference.horizon
+            np.testing.assert_array_equal(fast.tip, reference.tip)
+            np.testing.assert_allclose(
+                fast.primitive.alpha, reference.primitive.alpha, rtol=1e-12, atol=1e-12
+            )
+            if np.isfinite(reference.min_clearance):
+                assert fast.min_clearance == pytest.approx(reference.min_clearance, abs=1e-9)
+        # the candidates the fused search checked got the reference's verdicts
+        for name, count in fast.counts.items():
+            assert count <= reference.counts[name] or name == "FEASIBLE"
+
+
+class _Clock:
+    """A clock that advances by ``tick`` [s] every time it is read."""
+
+    def __init__(self, tick):
+        self.t = 0.0
+        self.tick = tick
+
+    def __call__(self):
+        self.t += self.tick
+        return self.t
+
+
+def test_deadline_returns_the_best_found_so_far():
+    positions, normals, T = ring_prediction(velocity=(0.0, 0.0, 0.0))
+    unlimited = Planner(HIPPO3, LIMITS)
+    best = unlimited.plan(at_rest(), positions, normals, T)
+    assert best.status is PlanStatus.OK and not best.budget_exhausted
+    committed = unlimited.last_goals
+    assert isinstance(committed, GoalSet)
+    # every clock reading is 1 s later: the deadline has passed once the first bucket is done
+    planner = Planner(HIPPO3, LIMITS, clock=_Clock(1.0))
+    hurried = planner.plan(at_rest(), positions, normals, T, deadline=0.5)
+    assert hurried.evaluated <= 256 + hurried.counts["INFEASIBLE_STOP"]
+    assert hurried.budget_exhausted == (hurried.status is PlanStatus.NO_FEASIBLE)
+    # a feasible committed end state is checked first: the hurried plan flies at least that
+    later = dataclasses.replace(committed, duration=committed.duration * 1.2)
+    rushed = planner.plan(at_rest(), positions, normals, T, extra_goals=later, deadline=0.5)
+    offered = Planner(HIPPO3, LIMITS, params=PlannerParams(backend="numpy"))
+    reference = offered.plan(at_rest(), positions, normals, T, extra_goals=later)
+    assert rushed.status is PlanStatus.OK
+    assert reference.cost <= rushed.cost
+    assert rushed.cost <= offered.selection_cost(np.array([_cost_of(later, offered)]), later)[0] * (
+        1 + 1e-12
+    )
+
+
+def _cost_of(goals, planner):
+    """Min-jerk cost J of the single goal from the test's start state."""
+    s = at_rest()
+    prim = generate(s.position, s.velocity, s.acceleration, goals.position, goals.velocity,
+                    goals.acceleration, goals.duration)  # fmt: skip
+    return float(prim.cost[0])
+
+
+def test_backend_is_validated():
+    with pytest.raises(ConfigError, match=r"planner\.backend must be one of fused, numpy"):
+        PlannerParams.from_mapping({"backend": "cuda"})

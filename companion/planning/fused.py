@@ -1,0 +1,1116 @@
+"""Compiled kernels of the planner's hot path: generation, inputs, walls and obstacles fused.
+
+The numpy modules (:mod:`~companion.planning.primitive`, :mod:`~companion.planning.feasibility`,
+:mod:`~companion.planning.collision`, :mod:`~companion.planning.bernstein`) define the
+algorithms and stay their reference; the kernels here compute the same thing candidate by
+candidate in compiled code (numba, ``nogil``: a planning thread does not hold the GIL), without
+temporaries of the batch's size:
+
+* :func:`generate_into` — Mueller's closed form per axis and its cost, written into arrays the
+  caller keeps between steps;
+* :func:`check_into` — for the candidates ``order[lo:hi]``, in that order: thrust and body
+  rates (degree-8 Bernstein bounds), walls and half-spaces (degree 5), obstacles (degree 10
+  and 5, branch and bound on the clearance), each by the same recursive halving, the same
+  tolerances and the same per-candidate section budget as the reference, so that verdicts
+  (reason codes included), witness times and clearances agree. The reference decides
+  sections level by level for the whole batch; a kernel does the same levels for one
+  candidate at a time, which gives the same sections in the same order.
+
+Modes of :func:`check_into`: *cascade* (what the planner runs) stops checking a candidate at
+its first failed check, in the order inputs → walls → obstacles (inputs reject the most), and
+returns at the first proven-feasible candidate; *exhaustive* runs every check on every
+candidate and combines the verdicts by maximum (what :func:`companion.planning.collision.
+check_candidates` returns), for benchmarks and tests.
+
+The kernels are compiled on first use and cached on disk (``cache=True``); :func:`warm_up`
+compiles and runs them on a small batch, which the service does before it arms the vehicle.
+
+Units and frames: SI, world NED, as in the reference modules.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from companion.model.environment import (
+    CylinderObstacle,
+    Environment,
+    HalfSpace,
+    SphereObstacle,
+)
+from companion.planning.bernstein import (
+    SECTION_BUDGET,
+    bernstein_at_nodes,
+    halving_matrices,
+    interpolation_nodes,
+    monomial_at_nodes,
+    monomial_to_bernstein,
+    values_to_bernstein,
+)
+from companion.planning.collision import ABS_TOL, axis_bounds, obstacle_set, wall_planes
+from companion.planning.feasibility import (
+    REL_TOL,
+    FeasibilityLimits,
+    Outcome,
+    validate_primitive,
+)
+from companion.planning.primitive import _GAINS, Primitive
+
+FloatArray = NDArray[np.float64]
+
+_njit: Any = njit  # numba's stubs do not list the ``_nrt`` flag
+
+
+def _kernel(inline: bool = False, contract: bool = True) -> Any:
+    """The compile options of every kernel here.
+
+    ``cache``: compiled once per machine, loaded from disk afterwards; ``nogil``: a planning
+    thread runs beside the asyncio loop; ``_nrt=False``: no numba runtime, hence no reference
+    counting of arrays (atomic operations that took half the time of the checks) — the
+    kernels allocate nothing, every buffer comes from the caller; ``fastmath={"contract"}``:
+    multiply-adds may fuse in the checks (the only relaxation; bounds and clearances stay
+    within 1e-14 relative of the reference, far inside the checks' 1e-9 rounding slack). The
+    generation keeps strict IEEE order (``contract=False``): its coefficients and costs equal
+    the reference's bit for bit, cancellations included.
+    """
+    return _njit(
+        cache=True,
+        nogil=True,
+        _nrt=False,
+        fastmath={"contract"} if contract else False,
+        inline="always" if inline else "never",
+    )
+
+
+# ---- constants of the algorithms (the same matrices the reference uses) ----
+_GAIN = np.ascontiguousarray(_GAINS)
+_N8 = np.ascontiguousarray(interpolation_nodes(8))
+# Matrices acting from the left are stored transposed ([input, output]): the kernels
+# accumulate all outputs at once (independent sums, in the reference's order of inputs).
+_F_AT_NODES = np.ascontiguousarray(monomial_at_nodes(4, 8).T)  # (5, 9): F at the nodes
+_DF_AT_NODES = np.ascontiguousarray(monomial_at_nodes(4, 8, derivative=1).T)  # dF/ds
+_W8 = np.ascontiguousarray(values_to_bernstein(8).T)
+_E8 = np.ascontiguousarray(bernstein_at_nodes(8).T)
+_L8 = np.ascontiguousarray(halving_matrices(8)[0])
+_R8 = np.ascontiguousarray(halving_matrices(8)[1])
+_N5 = np.ascontiguousarray(interpolation_nodes(5))
+_P_AT_NODES5 = np.ascontiguousarray(monomial_at_nodes(5, 5).T)  # (6, 6)
+_W5 = np.ascontiguousarray(values_to_bernstein(5).T)
+_E5 = np.ascontiguousarray(bernstein_at_nodes(5).T)
+_L5 = np.ascontiguousarray(halving_matrices(5)[0])
+_R5 = np.ascontiguousarray(halving_matrices(5)[1])
+_M5 = np.ascontiguousarray(monomial_to_bernstein(5))
+_N10 = np.ascontiguousarray(interpolation_nodes(10))
+_P_AT_NODES10 = np.ascontiguousarray(monomial_at_nodes(5, 10).T)  # (6, 11)
+_W10 = np.ascontiguousarray(values_to_bernstein(10).T)
+_L10 = np.ascontiguousarray(halving_matrices(10)[0])
+_R10 = np.ascontiguousarray(halving_matrices(10)[1])
+
+_CAP = SECTION_BUDGET
+_REL = REL_TOL
+_ABS = ABS_TOL
+_CLEARANCE_REFINEMENT = 16.0  # as in the reference's obstacle branch and bound
+
+_OK = 0
+_VIOLATED = 1
+_UNDECIDED = 2
+
+_IND_THRUST = int(Outcome.INDETERMINABLE_THRUST)
+_IND_RATES = int(Outcome.INDETERMINABLE_RATES)
+_IND_WALLS = int(Outcome.INDETERMINABLE_WALLS)
+_IND_OBST = int(Outcome.INDETERMINABLE_OBSTACLES)
+_BAD_RATES = int(Outcome.INFEASIBLE_RATES)
+_BAD_LOW = int(Outcome.INFEASIBLE_THRUST_LOW)
+_BAD_HIGH = int(Outcome.INFEASIBLE_THRUST_HIGH)
+_BAD_WALLS = int(Outcome.INFEASIBLE_WALLS)
+_BAD_OBST = int(Outcome.INFEASIBLE_OBSTACLES)
+
+LIMIT_FIELDS = (
+    "mass",
+    "damping",
+    "f_min",
+    "f_max",
+    "omega_max",
+    "min_section_time",
+    "vehicle_radius",
+    "obstacle_margin",
+    "clearance_tolerance",
+    "clearance_relative_tolerance",
+    "force_offset_x",
+    "force_offset_y",
+    "force_offset_z",
+)
+"""Order of the scalars in the ``limits`` vector the kernels take (:func:`limit_vector`)."""
+
+_MASS, _DAMP, _FMIN, _FMAX, _WMAX, _MINSEC, _VRAD, _OMARGIN, _CTOL, _CRTOL, _FBX = range(11)
+
+
+# ---------------------------------------------------------------------------------------------
+# Generation
+# ---------------------------------------------------------------------------------------------
+
+
+@_kernel(contract=False)
+def generate_into(p0, v0, a0, pf, vf, af, duration, alpha, beta, gamma, cost):
+    """Jerk coefficients (N, 3) and cost (N,) of every candidate, written into the outputs.
+
+    Start states are (1, 3) (shared) or (N, 3); end states (N, 3) with NaN marking a free
+    component; ``duration`` (N,) > 0 [s]. Same closed form as
+    :func:`companion.planning.primitive.generate`, which validates (this does not).
+    """
+    n = duration.shape[0]
+    shared = p0.shape[0] == 1
+    for i in range(n):
+        s = 0 if shared else i
+        t = duration[i]
+        inv = 1.0 / t
+        inv3 = inv * inv * inv
+        total = 0.0
+        for k in range(3):
+            fp = not math.isnan(pf[i, k])
+            fv = not math.isnan(vf[i, k])
+            fa = not math.isnan(af[i, k])
+            case = 4 * fp + 2 * fv + fa
+            x0 = pf[i, k] - p0[s, k] - v0[s, k] * t - 0.5 * a0[s, k] * t * t if fp else 0.0
+            x1 = (vf[i, k] - v0[s, k] - a0[s, k] * t) * t if fv else 0.0
+            x2 = (af[i, k] - a0[s, k]) * (t * t) if fa else 0.0
+            A = _GAIN[case, 0, 0] * x0 + _GAIN[case, 0, 1] * x1 + _GAIN[case, 0, 2] * x2
+            B = _GAIN[case, 1, 0] * x0 + _GAIN[case, 1, 1] * x1 + _GAIN[case, 1, 2] * x2
+            G = _GAIN[case, 2, 0] * x0 + _GAIN[case, 2, 1] * x1 + _GAIN[case, 2, 2] * x2
+            alpha[i, k] = A * (inv3 * inv * inv)
+            beta[i, k] = B * (inv3 * inv)
+            gamma[i, k] = G * inv3
+            total += G * G + B * G + (B * B + A * G) / 3.0 + A * B / 4.0 + A * A / 20.0
+        cost[i] = total * (inv3 * inv3)
+
+
+# ---------------------------------------------------------------------------------------------
+# Scratch layout
+# ---------------------------------------------------------------------------------------------
+# Every buffer is allocated once per kernel call and indexed, never sliced: a view per
+# section or candidate would cost reference counting in the inner loops. Sections of one
+# candidate live in ping-pong buffers ``[parity, section, ...]``.
+#   vec  (8, 18)   rows: 0 S (‖F‖², ‖dF/ds‖² at the nodes), 1 C, 2 f, 3 g, 4 PV, 5 GV, 7 sq
+#   tt   (2, 2, CAP)  [parity, 0 = t0 / 1 = h, section]
+#   ints (3, CAP)  rows: 0 verdict, 1 reason, 2 sections to split
+#   wits (CAP,)    witness s of each section, or its clearance bound (obstacles)
+_S, _C, _F, _G, _PV, _GV, _SQ = 0, 1, 2, 3, 4, 5, 7
+
+
+# Small matrix-vector products: the inputs are read into scalars first and each output is
+# one expression, so that stores cannot alias the inputs and the compiler vectorises over
+# the outputs (sums in ascending input order, as the accumulating loops would have them).
+
+
+@_kernel(inline=True)
+def _load9(A, i0, i1, i2):
+    return (
+        A[i0, i1, i2, 0],
+        A[i0, i1, i2, 1],
+        A[i0, i1, i2, 2],
+        A[i0, i1, i2, 3],
+        A[i0, i1, i2, 4],
+        A[i0, i1, i2, 5],
+        A[i0, i1, i2, 6],
+        A[i0, i1, i2, 7],
+        A[i0, i1, i2, 8],
+    )
+
+
+@_kernel(inline=True)
+def _row9(M, j, b):
+    return (
+        M[0, j] * b[0]
+        + M[1, j] * b[1]
+        + M[2, j] * b[2]
+        + M[3, j] * b[3]
+        + M[4, j] * b[4]
+        + M[5, j] * b[5]
+        + M[6, j] * b[6]
+        + M[7, j] * b[7]
+        + M[8, j] * b[8]
+    )
+
+
+@_kernel(inline=True)
+def _load6(A, i0, i1, i2):
+    return (
+        A[i0, i1, i2, 0],
+        A[i0, i1, i2, 1],
+        A[i0, i1, i2, 2],
+        A[i0, i1, i2, 3],
+        A[i0, i1, i2, 4],
+        A[i0, i1, i2, 5],
+    )
+
+
+@_kernel(inline=True)
+def _row6(M, j, b):
+    return (
+        M[0, j] * b[0]
+        + M[1, j] * b[1]
+        + M[2, j] * b[2]
+        + M[3, j] * b[3]
+        + M[4, j] * b[4]
+        + M[5, j] * b[5]
+    )
+
+
+@_kernel(inline=True)
+def _load11(A, i0, i1, i2):
+    return (
+        A[i0, i1, i2, 0],
+        A[i0, i1, i2, 1],
+        A[i0, i1, i2, 2],
+        A[i0, i1, i2, 3],
+        A[i0, i1, i2, 4],
+        A[i0, i1, i2, 5],
+        A[i0, i1, i2, 6],
+        A[i0, i1, i2, 7],
+        A[i0, i1, i2, 8],
+        A[i0, i1, i2, 9],
+        A[i0, i1, i2, 10],
+    )
+
+
+@_kernel(inline=True)
+def _row11(M, j, b):
+    return (
+        M[0, j] * b[0]
+        + M[1, j] * b[1]
+        + M[2, j] * b[2]
+        + M[3, j] * b[3]
+        + M[4, j] * b[4]
+        + M[5, j] * b[5]
+        + M[6, j] * b[6]
+        + M[7, j] * b[7]
+        + M[8, j] * b[8]
+        + M[9, j] * b[9]
+        + M[10, j] * b[10]
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Thrust and body rates
+# ---------------------------------------------------------------------------------------------
+
+
+@_kernel(inline=True)
+def _input_section(B, par, q, vec, have_values, lim):
+    """Classify section q of the input polynomials: (verdict, reason, witness s).
+
+    ``B[par, q, 0]``/``B[par, q, 1]``: Bernstein coefficients (9,) of ‖F‖² and
+    ω²‖F‖² − ‖Ḟ‖²; ``vec[_PV]``/``vec[_GV]``: their values at the nodes (computed here
+    unless ``have_values``).
+    """
+    fmax2 = lim[_FMAX] * lim[_FMAX]
+    fmin2 = lim[_FMIN] * lim[_FMIN]
+    w2 = lim[_WMAX] * lim[_WMAX]
+    has_lower = lim[_FMIN] > 0.0
+    p_max = B[par, q, 0, 0]
+    p_min = p_max
+    g_min = B[par, q, 1, 0]
+    g_max = g_min
+    for j in range(1, 9):
+        p_max = max(p_max, B[par, q, 0, j])
+        p_min = min(p_min, B[par, q, 0, j])
+        g_min = min(g_min, B[par, q, 1, j])
+        g_max = max(g_max, B[par, q, 1, j])
+    p_abs = max(p_max, -p_min)
+    p_tol = _REL * max(fmax2, p_abs)
+    g_tol = _REL * (2.0 * w2 * p_abs + max(g_max, -g_min))
+    thrust_ok = p_max <= fmax2 - p_tol
+    if has_lower:
+        thrust_ok = thrust_ok and p_min >= fmin2 + p_tol
+    if thrust_ok and g_min >= g_tol:
+        return _OK, _IND_RATES, 0.0
+    verdict = _UNDECIDED
+    reason = _IND_RATES if thrust_ok else _IND_THRUST
+    wit_out = 0.0
+    if not have_values:
+        pb = _load9(B, par, q, 0)
+        gb = _load9(B, par, q, 1)
+        for j in range(9):
+            vec[_PV, j] = _row9(_E8, j, pb)
+            vec[_GV, j] = _row9(_E8, j, gb)
+    hi_bad = fmax2 + p_tol
+    lo_bad = fmin2 - p_tol if has_lower else -np.inf
+    # lowest precedence first: rates, thrust low, thrust high; witness = last violating node
+    wit = -1.0
+    for j in range(9):
+        if vec[_GV, j] < -g_tol:
+            wit = _N8[j]
+    if wit >= 0.0:
+        verdict, reason, wit_out = _VIOLATED, _BAD_RATES, wit
+    wit = -1.0
+    for j in range(9):
+        if vec[_PV, j] < lo_bad:
+            wit = _N8[j]
+    if wit >= 0.0:
+        verdict, reason, wit_out = _VIOLATED, _BAD_LOW, wit
+    wit = -1.0
+    for j in range(9):
+        if vec[_PV, j] > hi_bad:
+            wit = _N8[j]
+    if wit >= 0.0:
+        verdict, reason, wit_out = _VIOLATED, _BAD_HIGH, wit
+    return verdict, reason, wit_out
+
+
+@_kernel()
+def _check_inputs_one(i, s, p0, v0, a0, alpha, beta, gamma, duration, lim, vec, B, tt, ints, wits):
+    """Thrust and body-rate verdict of candidate i: (code, witness time [s])."""
+    m = lim[_MASS]
+    d = lim[_DAMP]
+    w2 = lim[_WMAX] * lim[_WMAX]
+    T = duration[i]
+    T2 = T * T
+    T3 = T2 * T
+    T4 = T3 * T
+    # F per axis in s = t/T: (5,) coefficients, then F and dF/ds at the 9 nodes
+    for j in range(18):
+        vec[_S, j] = 0.0
+    for k in range(3):
+        vec[_C, 0] = m * a0[s, k] + d * v0[s, k] + lim[_FBX + k]
+        vec[_C, 1] = (m * gamma[i, k] + d * a0[s, k]) * T
+        vec[_C, 2] = (0.5 * m * beta[i, k] + 0.5 * d * gamma[i, k]) * T2
+        vec[_C, 3] = (m / 6.0 * alpha[i, k] + d / 6.0 * beta[i, k]) * T3
+        vec[_C, 4] = (d / 24.0 * alpha[i, k]) * T4
+        c0 = vec[_C, 0]
+        c1 = vec[_C, 1]
+        c2 = vec[_C, 2]
+        c3 = vec[_C, 3]
+        c4 = vec[_C, 4]
+        for j in range(9):
+            f = (
+                _F_AT_NODES[0, j] * c0
+                + _F_AT_NODES[1, j] * c1
+                + _F_AT_NODES[2, j] * c2
+                + _F_AT_NODES[3, j] * c3
+                + _F_AT_NODES[4, j] * c4
+            )
+            g = (
+                _DF_AT_NODES[0, j] * c0
+                + _DF_AT_NODES[1, j] * c1
+                + _DF_AT_NODES[2, j] * c2
+                + _DF_AT_NODES[3, j] * c3
+                + _DF_AT_NODES[4, j] * c4
+            )
+            vec[_S, j] += f * f
+            vec[_S, 9 + j] += g * g
+    for j in range(9):
+        vec[_PV, j] = vec[_S, j]
+        vec[_GV, j] = vec[_S, 9 + j] / -T2 + w2 * vec[_S, j]
+    pv = (
+        vec[_PV, 0],
+        vec[_PV, 1],
+        vec[_PV, 2],
+        vec[_PV, 3],
+        vec[_PV, 4],
+        vec[_PV, 5],
+        vec[_PV, 6],
+        vec[_PV, 7],
+        vec[_PV, 8],
+    )
+    gv = (
+        vec[_GV, 0],
+        vec[_GV, 1],
+        vec[_GV, 2],
+        vec[_GV, 3],
+        vec[_GV, 4],
+        vec[_GV, 5],
+        vec[_GV, 6],
+        vec[_GV, 7],
+        vec[_GV, 8],
+    )
+    for j in range(9):
+        B[0, 0, 0, j] = _row9(_W8, j, pv)
+        B[0, 0, 1, j] = _row9(_W8, j, gv)
+    return _bisect_inputs(T, lim, vec, B, tt, ints, wits)
+
+
+@_kernel()
+def _bisect_inputs(T, lim, vec, B, tt, ints, wits):
+    """Recursive halving of the input sections of one candidate (level 1 in ``B[0, 0]``)."""
+    par = 0
+    tt[0, 0, 0] = 0.0
+    tt[0, 1, 0] = T
+    live = 1
+    code = 0
+    witness = np.nan
+    have_values = True
+    min_sec = lim[_MINSEC]
+    while True:
+        any_bad = False
+        for q in range(live):
+            v, r, w = _input_section(B, par, q, vec, have_values, lim)
+            ints[0, q] = v
+            ints[1, q] = r
+            wits[q] = w
+            if v == _VIOLATED:
+                any_bad = True
+                code = max(code, r)
+        have_values = False
+        if any_bad:
+            for q in range(live):
+                if ints[0, q] == _VIOLATED and ints[1, q] == code:
+                    witness = tt[par, 0, q] + wits[q] * tt[par, 1, q]
+            break
+        split = 0
+        for q in range(live):
+            if ints[0, q] == _UNDECIDED:
+                if 0.5 * tt[par, 1, q] < min_sec:
+                    code = max(code, ints[1, q])
+                else:
+                    ints[2, split] = q
+                    split += 1
+        if split == 0:
+            break
+        if 2 * split > _CAP:
+            for r in range(split):
+                code = max(code, ints[1, ints[2, r]])
+            break
+        nxt = 1 - par
+        for r in range(split):
+            q = ints[2, r]
+            half = 0.5 * tt[par, 1, q]
+            for poly in range(2):
+                b = _load9(B, par, q, poly)
+                for j in range(9):
+                    B[nxt, r, poly, j] = _row9(_L8, j, b)
+                    B[nxt, split + r, poly, j] = _row9(_R8, j, b)
+            tt[nxt, 0, r] = tt[par, 0, q]
+            tt[nxt, 0, split + r] = tt[par, 0, q] + half
+            tt[nxt, 1, r] = half
+            tt[nxt, 1, split + r] = half
+        live = 2 * split
+        par = nxt
+    return code, witness
+
+
+# ---------------------------------------------------------------------------------------------
+# Walls and half-spaces
+# ---------------------------------------------------------------------------------------------
+
+
+@_kernel(inline=True)
+def _wall_section(B, par, q, X, have_values, lower, upper, g_norm, g_off):
+    """Classify section q of the position ``B[par, q]`` (3, 6): (verdict, witness s)."""
+    ok = True
+    for a in range(3):
+        b_max = B[par, q, a, 0]
+        b_min = b_max
+        for j in range(1, 6):
+            b_max = max(b_max, B[par, q, a, j])
+            b_min = min(b_min, B[par, q, a, j])
+        if not (b_max <= upper[a] - _ABS and b_min >= lower[a] + _ABS):
+            ok = False
+    hg = g_norm.shape[0]
+    for p in range(hg):
+        worst = -np.inf
+        for j in range(6):
+            v = (
+                g_norm[p, 0] * B[par, q, 0, j]
+                + g_norm[p, 1] * B[par, q, 1, j]
+                + g_norm[p, 2] * B[par, q, 2, j]
+            )
+            worst = max(worst, v - g_off[p])
+        if not worst <= -_ABS:
+            ok = False
+    if ok:
+        return _OK, 0.0
+    if not have_values:
+        for a in range(3):
+            b = _load6(B, par, q, a)
+            for j in range(6):
+                X[a, j] = _row6(_E5, j, b)
+    wit = -1.0
+    for j in range(6):
+        hit = False
+        for a in range(3):
+            if X[a, j] > upper[a] + _ABS or X[a, j] < lower[a] - _ABS:
+                hit = True
+        for p in range(hg):
+            v = g_norm[p, 0] * X[0, j] + g_norm[p, 1] * X[1, j] + g_norm[p, 2] * X[2, j]
+            if v - g_off[p] > _ABS:
+                hit = True
+        if hit:
+            wit = _N5[j]
+    if wit >= 0.0:
+        return _VIOLATED, wit
+    return _UNDECIDED, 0.0
+
+
+@_kernel()
+def _check_walls_one(
+    i,
+    s,
+    p0,
+    v0,
+    a0,
+    alpha,
+    beta,
+    gamma,
+    duration,
+    lim,
+    lower,
+    upper,
+    g_norm,
+    g_off,
+    vec,
+    X,
+    B,
+    tt,
+    ints,
+    wits,
+):
+    """Wall and half-space verdict of candidate i: (code, witness time [s])."""
+    T = duration[i]
+    T2 = T * T
+    T3 = T2 * T
+    T4 = T3 * T
+    for k in range(3):
+        vec[_C, 0] = p0[s, k]
+        vec[_C, 1] = v0[s, k] * T
+        vec[_C, 2] = a0[s, k] / 2.0 * T2
+        vec[_C, 3] = gamma[i, k] / 6.0 * T3
+        vec[_C, 4] = beta[i, k] / 24.0 * T4
+        vec[_C, 5] = alpha[i, k] / 120.0 * (T4 * T)
+        cc = (vec[_C, 0], vec[_C, 1], vec[_C, 2], vec[_C, 3], vec[_C, 4], vec[_C, 5])
+        for j in range(6):
+            X[k, j] = _row6(_P_AT_NODES5, j, cc)
+        x = (X[k, 0], X[k, 1], X[k, 2], X[k, 3], X[k, 4], X[k, 5])
+        for j in range(6):
+            B[0, 0, k, j] = _row6(_W5, j, x)
+    par = 0
+    tt[0, 0, 0] = 0.0
+    tt[0, 1, 0] = T
+    live = 1
+    code = 0
+    witness = np.nan
+    have_values = True
+    min_sec = lim[_MINSEC]
+    while True:
+        any_bad = False
+        for q in range(live):
+            v, w = _wall_section(B, par, q, X, have_values, lower, upper, g_norm, g_off)
+            ints[0, q] = v
+            if v == _VIOLATED:
+                any_bad = True
+                witness = tt[par, 0, q] + w * tt[par, 1, q]
+        have_values = False
+        if any_bad:
+            code = _BAD_WALLS
+            break
+        split = 0
+        for q in range(live):
+            if ints[0, q] == _UNDECIDED:
+                if 0.5 * tt[par, 1, q] < min_sec:
+                    code = _IND_WALLS
+                else:
+                    ints[2, split] = q
+                    split += 1
+        if split == 0:
+            break
+        if 2 * split > _CAP:
+            code = _IND_WALLS
+            break
+        nxt = 1 - par
+        for r in range(split):
+            q = ints[2, r]
+            half = 0.5 * tt[par, 1, q]
+            for a in range(3):
+                b = _load6(B, par, q, a)
+                for j in range(6):
+                    B[nxt, r, a, j] = _row6(_L5, j, b)
+                    B[nxt, split + r, a, j] = _row6(_R5, j, b)
+            tt[nxt, 0, r] = tt[par, 0, q]
+            tt[nxt, 0, split + r] = tt[par, 0, q] + half
+            tt[nxt, 1, r] = half
+            tt[nxt, 1, split + r] = half
+        live = 2 * split
+        par = nxt
+    return code, witness
+
+
+# ---------------------------------------------------------------------------------------------
+# Obstacles
+# ---------------------------------------------------------------------------------------------
+
+
+@_kernel(inline=True)
+def _obstacle_section(RB, ZB, par, q, radius, height, is_cyl, vrad):
+    """Clearance of section q [m]: (lower bound, value at s = 0, value at s = 1)."""
+    lower = np.inf
+    e0 = np.inf
+    e1 = np.inf
+    for o in range(radius.shape[0]):
+        r_min = RB[par, q, o, 0]
+        for j in range(1, 11):
+            r_min = min(r_min, RB[par, q, o, j])
+        z_min = ZB[par, q, o, 0]
+        z_max = z_min
+        for j in range(1, 6):
+            z_min = min(z_min, ZB[par, q, o, j])
+            z_max = max(z_max, ZB[par, q, o, j])
+        rad_lo = math.sqrt(max(r_min, 0.0)) - radius[o]
+        rad0 = math.sqrt(max(RB[par, q, o, 0], 0.0)) - radius[o]
+        rad1 = math.sqrt(max(RB[par, q, o, 10], 0.0)) - radius[o]
+        if is_cyl[o]:
+            z0 = ZB[par, q, o, 0]
+            z1 = ZB[par, q, o, 5]
+            lo = max(rad_lo, max(-z_max, z_min - height[o]))
+            c0 = max(rad0, max(-z0, z0 - height[o]))
+            c1 = max(rad1, max(-z1, z1 - height[o]))
+        else:
+            lo = rad_lo
+            c0 = rad0
+            c1 = rad1
+        lower = min(lower, lo - vrad)
+        e0 = min(e0, c0 - vrad)
+        e1 = min(e1, c1 - vrad)
+    return lower, e0, e1
+
+
+@_kernel()
+def _check_obstacles_one(
+    i,
+    s,
+    p0,
+    v0,
+    a0,
+    alpha,
+    beta,
+    gamma,
+    duration,
+    lim,
+    center,
+    velocity,
+    radius,
+    height,
+    is_cyl,
+    vec,
+    C,
+    X,
+    RB,
+    ZB,
+    tt,
+    ints,
+    wits,
+):
+    """Obstacle verdict of candidate i: (code, witness time [s], min clearance [m])."""
+    T = duration[i]
+    K = radius.shape[0]
+    T2 = T * T
+    T3 = T2 * T
+    T4 = T3 * T
+    for k in range(3):
+        C[0, k] = p0[s, k]
+        C[1, k] = v0[s, k] * T
+        C[2, k] = a0[s, k] / 2.0 * T2
+        C[3, k] = gamma[i, k] / 6.0 * T3
+        C[4, k] = beta[i, k] / 24.0 * T4
+        C[5, k] = alpha[i, k] / 120.0 * (T4 * T)
+    for j in range(11):
+        for k in range(3):
+            X[j, k] = 0.0
+    for c in range(6):
+        for j in range(11):
+            w = _P_AT_NODES10[c, j]
+            for k in range(3):
+                X[j, k] += w * C[c, k]
+    for o in range(K):
+        for j in range(11):
+            tn = _N10[j] * T
+            dx = X[j, 0] - (center[o, 0] + velocity[o, 0] * tn)
+            dy = X[j, 1] - (center[o, 1] + velocity[o, 1] * tn)
+            sq = dx * dx + dy * dy
+            if not is_cyl[o]:
+                dz = X[j, 2] - (center[o, 2] + velocity[o, 2] * tn)
+                sq += dz * dz
+            vec[_SQ, j] = sq
+        x = (
+            vec[_SQ, 0],
+            vec[_SQ, 1],
+            vec[_SQ, 2],
+            vec[_SQ, 3],
+            vec[_SQ, 4],
+            vec[_SQ, 5],
+            vec[_SQ, 6],
+            vec[_SQ, 7],
+            vec[_SQ, 8],
+            vec[_SQ, 9],
+            vec[_SQ, 10],
+        )
+        for j in range(11):
+            RB[0, 0, o, j] = _row11(_W10, j, x)
+        for j in range(6):
+            ZB[0, 0, o, j] = 0.0
+        for c in range(6):
+            zc = C[c, 2]
+            if c == 0:
+                zc -= center[o, 2]
+            elif c == 1:
+                zc -= velocity[o, 2] * T
+            for j in range(6):
+                ZB[0, 0, o, j] += _M5[c, j] * zc
+    margin = lim[_OMARGIN]
+    tol = lim[_CTOL]
+    rel_tol = lim[_CRTOL]
+    min_sec = lim[_MINSEC]
+    floor = min_sec / _CLEARANCE_REFINEMENT
+    vrad = lim[_VRAD]
+    par = 0
+    tt[0, 0, 0] = 0.0
+    tt[0, 1, 0] = T
+    live = 1
+    upper = np.inf
+    dropped = np.inf
+    witness = np.nan
+    while live > 0:
+        had_witness = not math.isnan(witness)
+        for q in range(live):
+            lo, e0, e1 = _obstacle_section(RB, ZB, par, q, radius, height, is_cyl, vrad)
+            wits[q] = lo
+            e = min(e0, e1)
+            upper = min(upper, e)
+            if e < margin - _ABS and not had_witness:
+                witness = tt[par, 0, q] + (0.0 if e0 <= e1 else tt[par, 1, q])
+        alive = upper >= margin - _ABS
+        split = 0
+        for q in range(live):
+            lo = wits[q]
+            h = tt[par, 1, q]
+            undecided = alive and lo < margin + _ABS and 0.5 * h >= min_sec
+            loose = alive and lo < upper - tol - rel_tol * (upper - margin) and 0.5 * h >= floor
+            if undecided or loose:
+                ints[2, split] = q
+                split += 1
+            else:
+                dropped = min(dropped, lo)
+        if split == 0:
+            break
+        if 2 * split > _CAP:
+            for r in range(split):
+                dropped = min(dropped, wits[ints[2, r]])
+            break
+        nxt = 1 - par
+        for r in range(split):
+            q = ints[2, r]
+            half = 0.5 * tt[par, 1, q]
+            for o in range(K):
+                b = _load11(RB, par, q, o)
+                for j in range(11):
+                    RB[nxt, r, o, j] = _row11(_L10, j, b)
+                    RB[nxt, split + r, o, j] = _row11(_R10, j, b)
+                z = _load6(ZB, par, q, o)
+                for j in range(6):
+                    ZB[nxt, r, o, j] = _row6(_L5, j, z)
+                    ZB[nxt, split + r, o, j] = _row6(_R5, j, z)
+            tt[nxt, 0, r] = tt[par, 0, q]
+            tt[nxt, 0, split + r] = tt[par, 0, q] + half
+            tt[nxt, 1, r] = half
+            tt[nxt, 1, split + r] = half
+        live = 2 * split
+        par = nxt
+    clearance = min(upper, dropped)
+    if upper < margin - _ABS:
+        return _BAD_OBST, witness, clearance
+    return (0 if clearance >= margin + _ABS else _IND_OBST), np.nan, clearance
+
+
+# ---------------------------------------------------------------------------------------------
+# Driver
+# ---------------------------------------------------------------------------------------------
+
+
+@_kernel()
+def check_into(
+    order,
+    lo,
+    hi,
+    p0,
+    v0,
+    a0,
+    alpha,
+    beta,
+    gamma,
+    duration,
+    lim,
+    lower,
+    upper,
+    g_norm,
+    g_off,
+    center,
+    velocity,
+    radius,
+    height,
+    is_cyl,
+    exhaustive,
+    codes,
+    witness,
+    clearance,
+    scratch,
+):
+    """Check the candidates ``order[lo:hi]`` in that order; returns the position of the first
+    proven-feasible one in cascade mode (−1 if none, or always in exhaustive mode).
+
+    Start states (1, 3) or (N, 3); coefficients (N, 3); ``duration`` (N,) [s]; ``lim`` from
+    :func:`limit_vector`; walls as per-axis bounds ``lower``/``upper`` (3,) plus general planes
+    ``g_norm`` (Hg, 3) · p ≤ ``g_off`` (Hg,); obstacles as in :func:`obstacle_arrays`
+    (K = 0: none). Writes ``codes`` (int8), ``witness`` [s] and ``clearance`` [m] (+inf
+    without obstacles) of the candidates it checks.
+    """
+    shared = p0.shape[0] == 1
+    K = radius.shape[0]
+    vec, tt, ints, wits, B8, B5, X36, C63, X113, RB, ZB = scratch
+    for pos in range(lo, hi):
+        i = order[pos]
+        s = 0 if shared else i
+        code, wit = _check_inputs_one(
+            i, s, p0, v0, a0, alpha, beta, gamma, duration, lim, vec, B8, tt, ints, wits
+        )
+        if exhaustive or code == 0:
+            c2, w2 = _check_walls_one(
+                i,
+                s,
+                p0,
+                v0,
+                a0,
+                alpha,
+                beta,
+                gamma,
+                duration,
+                lim,
+                lower,
+                upper,
+                g_norm,
+                g_off,
+                vec,
+                X36,
+                B5,
+                tt,
+                ints,
+                wits,
+            )
+            if c2 > code:
+                code = c2
+                wit = w2
+        clr = np.inf
+        if K > 0 and (exhaustive or code == 0):
+            c3, w3, clr = _check_obstacles_one(
+                i,
+                s,
+                p0,
+                v0,
+                a0,
+                alpha,
+                beta,
+                gamma,
+                duration,
+                lim,
+                center,
+                velocity,
+                radius,
+                height,
+                is_cyl,
+                vec,
+                C63,
+                X113,
+                RB,
+                ZB,
+                tt,
+                ints,
+                wits,
+            )
+            if c3 > code:
+                code = c3
+                wit = w3
+        codes[i] = code
+        witness[i] = wit
+        clearance[i] = clr
+        if code == 0 and not exhaustive:
+            return pos
+    return -1
+
+
+# ---------------------------------------------------------------------------------------------
+# Python-side helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
+    """Scratch buffers of :func:`check_into` for ``obstacles`` obstacles (reuse between calls)."""
+    k = max(obstacles, 1)
+    return (
+        np.zeros((8, 18)),
+        np.zeros((2, 2, _CAP)),
+        np.zeros((3, _CAP), dtype=np.int64),
+        np.zeros(_CAP),
+        np.zeros((2, _CAP, 2, 9)),
+        np.zeros((2, _CAP, 3, 6)),
+        np.zeros((3, 6)),
+        np.zeros((6, 3)),
+        np.zeros((11, 3)),
+        np.zeros((2, _CAP, k, 11)),
+        np.zeros((2, _CAP, k, 6)),
+    )
+
+
+def limit_vector(limits: FeasibilityLimits) -> FloatArray:
+    """The scalars of ``limits`` in :data:`LIMIT_FIELDS` order, as the kernels take them."""
+    fb = limits.force_offset
+    values = [getattr(limits, name) for name in LIMIT_FIELDS[:-3]] + list(fb)
+    return np.array(values, dtype=np.float64)
+
+
+def plane_arrays(
+    normals: FloatArray, offsets: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Planes ``normals · p ≤ offsets`` as (lower (3,), upper (3,), general normals, offsets)."""
+    lower, upper, aligned = axis_bounds(normals, offsets)
+    return (
+        np.ascontiguousarray(lower),
+        np.ascontiguousarray(upper),
+        np.ascontiguousarray(normals[~aligned], dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(offsets[~aligned], dtype=np.float64),
+    )
+
+
+def obstacle_arrays(
+    spheres: Sequence[SphereObstacle], cylinders: Sequence[CylinderObstacle]
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Obstacles as (centre (K, 3), velocity (K, 3), radius (K,), height (K,), is_cylinder)."""
+    o = obstacle_set(spheres, cylinders)
+    return (
+        np.ascontiguousarray(o.center),
+        np.ascontiguousarray(o.velocity),
+        np.ascontiguousarray(o.radius),
+        np.ascontiguousarray(o.height),
+        np.ascontiguousarray(o.is_cylinder),
+    )
+
+
+def _rows(a: FloatArray) -> FloatArray:
+    return np.ascontiguousarray(np.asarray(a, dtype=np.float64).reshape(-1, 3))
+
+
+def check_primitive(
+    primitive: Primitive,
+    environment: Environment,
+    limits: FeasibilityLimits,
+    obstacles: bool = True,
+) -> tuple[NDArray[np.int8], FloatArray, FloatArray]:
+    """Every check on every candidate of ``primitive`` (exhaustive mode).
+
+    The compiled counterpart of :func:`companion.planning.collision.check_candidates`:
+    returns (combined codes (N,) int8, witness time of the highest code [s], minimum obstacle
+    clearance [m]). Validates the primitive like the reference does.
+    """
+    validate_primitive(primitive)
+    n = len(primitive)
+    normals, offsets = wall_planes(environment, limits.wall_distance)
+    lower, upper, g_norm, g_off = plane_arrays(normals, offsets)
+    obs = obstacle_arrays(
+        environment.spheres if obstacles else (), environment.cylinders if obstacles else ()
+    )
+    codes = np.zeros(n, dtype=np.int8)
+    witness = np.full(n, np.nan)
+    clearance = np.full(n, np.inf)
+    check_into(
+        np.arange(n, dtype=np.int64),
+        0,
+        n,
+        _rows(primitive.p0),
+        _rows(primitive.v0),
+        _rows(primitive.a0),
+        _rows(primitive.alpha),
+        _rows(primitive.beta),
+        _rows(primitive.gamma),
+        np.ascontiguousarray(primitive.duration, dtype=np.float64),
+        limit_vector(limits),
+        lower,
+        upper,
+        g_norm,
+        g_off,
+        *obs,
+        True,
+        codes,
+        witness,
+        clearance,
+        make_scratch(len(obs[2])),
+    )
+    return codes, witness, clearance
+
+
+def generate_arrays(
+    p0: FloatArray,
+    v0: FloatArray,
+    a0: FloatArray,
+    pf: FloatArray,
+    vf: FloatArray,
+    af: FloatArray,
+    duration: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """(alpha, beta, gamma (N, 3), cost (N,)) by :func:`generate_into` in new arrays."""
+    n = duration.shape[0]
+    alpha = np.empty((n, 3))
+    beta = np.empty((n, 3))
+    gamma = np.empty((n, 3))
+    cost = np.empty(n)
+    generate_into(
+        _rows(p0),
+        _rows(v0),
+        _rows(a0),
+        _rows(pf),
+        _rows(vf),
+        _rows(af),
+        np.ascontiguousarray(duration, dtype=np.float64),
+        alpha,
+        beta,
+        gamma,
+        cost,
+    )
+    return alpha, beta, gamma, cost
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) and run every kernel once; returns the time it took [s].
+
+    The service calls this before arming, so that no control step pays for compilation.
+    """
+    from companion.model.vehicle import HIPPO3
+
+    t0 = time.perf_counter()
+    limits = FeasibilityLimits.from_vehicle(HIPPO3)
+    env = Environment(
+        spheres=(SphereObstacle(center=(1.0, 2.0, 0.75), radius=0.1),),
+        cylinders=(CylinderObstacle(center=(1.0, 1.0), radius=0.05, z_range=(0.5, 1.5)),),
+        half_spaces=(HalfSpace(normal=(0.6, 0.8, 0.0), offset=10.0),),
+    )
+    z = np.zeros((1, 3))
+    pf = np.array([[1.0, 2.0, 0.75], [0.5, 1.0, 0.5]])
+    vf = np.array([[0.0, 0.5, 0.0], [np.nan, 0.0, np.nan]])
+    T = np.array([2.0, 1.5])
+    start = np.array([[1.0, 0.5, 0.75]])
+    a0 = np.array([[0.0, 1.0, 0.0]])
+    alpha, beta, gamma, cost = generate_arrays(start, z, a0, pf, vf, np.zeros((2, 3)), T)
+    prim = Primitive(
+        p0=np.repeat(start, 2, axis=0),
+        v0=np.zeros((2, 3)),
+        a0=np.repeat(a0, 2, axis=0),
+        alpha=alpha,
+        beta=beta,
+        gamma=gamma,
+        duration=T,
+        cost=cost,
+    )
+    check_primitive(prim, env, limits)
+    return time.perf_counter() - t0

@@ -1,0 +1,222 @@
+"""The compiled kernels against their numpy reference: the same numbers, the same verdicts, sound.
+
+The reference modules (primitive, feasibility, collision) define the algorithms; the fused
+kernels must agree with them exactly in verdict (reason codes included) and to 1e-12 in
+coefficients and costs, on large random batches, and their verdicts must hold against dense
+sampling on their own (the soundness property tests run on the fast path too).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from companion.model.environment import Environment, HalfSpace, SphereObstacle
+from companion.model.vehicle import HIPPO3
+from companion.planning import fused
+from companion.planning.collision import check_candidates, wall_planes
+from companion.planning.feasibility import FeasibilityConfig, FeasibilityLimits, Outcome
+from companion.planning.primitive import generate
+from companion.tools.bench.planner import benchmark_obstacles, realistic_candidates
+from tests.companion import reference_checks as ref
+from tests.companion.planning.test_collision import _random_obstacles
+
+LIMITS = FeasibilityLimits.from_vehicle(HIPPO3)
+
+
+def _states(n):
+    vec = lambda lo, hi: hnp.arrays(  # noqa: E731
+        np.float64, (n, 3), elements=st.floats(lo, hi, allow_nan=False, width=64)
+    )
+    return st.tuples(
+        vec(0.2, 1.8),
+        vec(-1.0, 1.0),
+        vec(-2.0, 2.0),
+        vec(0.2, 1.8),
+        vec(-1.0, 1.0),
+        vec(-2.0, 2.0),
+        hnp.arrays(np.float64, (n,), elements=st.floats(0.05, 5.0)),
+        hnp.arrays(np.bool_, (n, 3, 3)),
+    )
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.integers(1, 8).flatmap(_states))
+def test_generation_matches_the_reference_in_every_end_constraint_case(data):
+    p0, v0, a0, pf, vf, af, T, free = data
+    pf = np.where(free[:, 0], np.nan, pf)
+    vf = np.where(free[:, 1], np.nan, vf)
+    af = np.where(free[:, 2], np.nan, af)
+    prim = generate(p0, v0, a0, pf, vf, af, T)
+    alpha, beta, gamma, cost = fused.generate_arrays(p0, v0, a0, pf, vf, af, T)
+    for mine, theirs in ((alpha, prim.alpha), (beta, prim.beta), (gamma, prim.gamma)):
+        scale = np.maximum(np.abs(theirs), 1e-300).max(axis=1, keepdims=True)
+        assert np.all(np.abs(mine - theirs) <= 1e-12 * scale)
+    assert np.all(np.abs(cost - prim.cost) <= 1e-12 * np.maximum(np.abs(prim.cost), 1e-300))
+
+
+def test_shared_start_state_equals_a_repeated_one():
+    b = realistic_candidates(np.random.default_rng(5), 50, LIMITS)
+    one = [b[k][:1] for k in ("p0", "v0", "a0")]
+    rep = [np.repeat(x, 50, axis=0) for x in one]
+    shared = fused.generate_arrays(*one, b["pf"], b["vf"], b["af"], b["T"])
+    repeated = fused.generate_arrays(*rep, b["pf"], b["vf"], b["af"], b["T"])
+    for x, y in zip(shared, repeated):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_identical_verdicts_on_large_random_batches(seed):
+    rng = np.random.default_rng(seed)
+    prim = generate(**realistic_candidates(rng, 20_000, LIMITS))
+    env = dataclasses.replace(
+        benchmark_obstacles(rng, 3),
+        half_spaces=(HalfSpace(normal=(0.3, 0.9, 0.1), offset=3.0),),
+    )
+    reference = check_candidates(prim, env, LIMITS)
+    codes, witness, clearance = fused.check_primitive(prim, env, LIMITS)
+    np.testing.assert_array_equal(codes, reference.outcome)
+    # every outcome a realistic batch produces is represented
+    assert {Outcome.FEASIBLE, Outcome.INFEASIBLE_RATES, Outcome.INFEASIBLE_WALLS} <= set(
+        codes.tolist()
+    )
+    np.testing.assert_allclose(clearance, reference.obstacles.min_clearance, rtol=0, atol=1e-9)
+    # the witness is the one the reference reports for the deciding check
+    for check, low, high in (
+        (reference.inputs, Outcome.INFEASIBLE_RATES, Outcome.INFEASIBLE_THRUST_HIGH),
+        (reference.walls, Outcome.INFEASIBLE_WALLS, Outcome.INFEASIBLE_WALLS),
+        (reference.obstacles, Outcome.INFEASIBLE_OBSTACLES, Outcome.INFEASIBLE_OBSTACLES),
+    ):
+        decided = (codes >= low) & (codes <= high) & (check.outcome == codes)
+        np.testing.assert_allclose(witness[decided], check.witness_time[decided], atol=1e-12)
+
+
+def _paths(n):
+    vec = lambda lo, hi: hnp.arrays(  # noqa: E731
+        np.float64, (n, 3), elements=st.floats(lo, hi, allow_nan=False, width=64)
+    )
+    return st.tuples(
+        vec(0.0, 2.0),
+        vec(-1.5, 1.5),
+        vec(-2.0, 2.0),
+        vec(0.0, 2.0),
+        vec(-1.5, 1.5),
+        hnp.arrays(np.float64, (n,), elements=st.floats(0.05, 5.0)),
+    )
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    data=st.integers(1, 6).flatmap(_paths),
+    seed=st.integers(0, 2**32 - 1),
+    k=st.integers(0, 2),
+    omega=st.floats(0.5, 20.0),
+    f_max=st.floats(3.0, 60.0),
+    f_min=st.floats(0.0, 2.5),
+    normal=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(
+        lambda v: math.hypot(*v) > 0.1
+    ),
+    offset=st.floats(0.5, 4.0),
+)
+def test_fast_path_verdicts_agree_with_dense_sampling(
+    data, seed, k, omega, f_max, f_min, normal, offset
+):
+    """Every check, combined: FEASIBLE holds everywhere, each rejection has a real witness."""
+    p0, v0, a0, pf, vf, T = data
+    prim = generate(p0, v0, a0, pf, vf, np.full_like(pf, np.nan), T)
+    lim = FeasibilityConfig(f_min=f_min, f_max=f_max, omega_max=omega).resolve(HIPPO3)
+    spheres, cylinders = _random_obstacles(np.random.default_rng(seed), k)
+    env = Environment(
+        spheres=spheres, cylinders=cylinders, half_spaces=(HalfSpace(normal, offset),)
+    )
+    codes, witness, clearance = fused.check_primitive(prim, env, lim)
+    np.testing.assert_array_equal(codes, check_candidates(prim, env, lim).outcome)
+    normals, offsets = wall_planes(env, lim.wall_distance)
+    sampled = ref.obstacle_clearance(prim, spheres, cylinders, lim.vehicle_radius)
+    assert np.all(clearance <= sampled + 1e-9)  # a true lower bound
+    m, d, w = lim.mass, lim.damping, lim.omega_max
+    for i, code in enumerate(codes):
+        fmax, fmin, rate = ref.force_extrema(prim, i, m, d, w, lim.force_offset)
+        t = float(witness[i])
+        if code == Outcome.FEASIBLE:
+            assert fmax <= lim.f_max * (1 + 1e-9) and fmin >= lim.f_min * (1 - 1e-9)
+            assert rate <= 1e-9 * fmax**2 * (1 + w**2)
+            worst = max(ref.plane_maximum(prim, i, nv, ov) for nv, ov in zip(normals, offsets))
+            assert worst <= 1e-9
+            assert sampled[i] >= lim.obstacle_margin - 1e-9
+        elif code >= Outcome.INFEASIBLE_RATES:
+            assert 0.0 <= t <= prim.duration[i]
+            tt = np.zeros(len(prim))
+            tt[i] = t
+            if code == Outcome.INFEASIBLE_OBSTACLES:
+                at = ref.clearance_at(prim, i, t, spheres, cylinders, lim.vehicle_radius)
+                assert at < lim.obstacle_margin
+            elif code == Outcome.INFEASIBLE_WALLS:
+                p = prim.position(tt)[i]
+                assert np.any(normals @ p - offsets > 0)
+            else:
+                f, df = ref.force_values(prim, i, t, m, d, lim.force_offset)
+                if code == Outcome.INFEASIBLE_THRUST_HIGH:
+                    assert f > lim.f_max
+                elif code == Outcome.INFEASIBLE_THRUST_LOW:
+                    assert f < lim.f_min
+                else:
+                    assert df > w * f
+
+
+def test_pathological_candidate_stays_indeterminable_within_its_own_budget():
+    """‖F‖ = f_max along the whole horizon: undecided, given up — the others are decided."""
+    b = realistic_candidates(np.random.default_rng(2), 200, LIMITS)
+    prim = generate(**b)
+    F = 2.0
+    cruise = generate(
+        [1.0, 2.0, 0.7], [0.0, 0.0, 0.0], [F / LIMITS.mass, 0.0, 0.0],
+        [np.nan] * 3, [np.nan] * 3, [F / LIMITS.mass, 0.0, 0.0], 0.5,
+    )  # fmt: skip
+    # no damping, no buoyancy: F = m̃ a, a constant thrust exactly at the limit
+    lim = dataclasses.replace(LIMITS, f_max=F, damping=0.0, force_offset=(0.0, 0.0, 0.0))
+    both = generate(
+        np.vstack([cruise.p0, prim.p0]), np.vstack([cruise.v0, prim.v0]),
+        np.vstack([cruise.a0, prim.a0]),
+        np.vstack([[[np.nan] * 3], b["pf"]]), np.vstack([[[np.nan] * 3], b["vf"]]),
+        np.vstack([cruise.a0, b["af"]]), np.concatenate([[0.5], b["T"]]),
+    )  # fmt: skip
+    codes, _, _ = fused.check_primitive(both, Environment(), lim)
+    reference = check_candidates(both, Environment(), lim).outcome
+    np.testing.assert_array_equal(codes, reference)
+    assert codes[0] == Outcome.INDETERMINABLE_THRUST
+
+
+def test_empty_batch_and_bad_input():
+    prim = generate(np.zeros((0, 3)), np.zeros(3), np.zeros(3), np.zeros((0, 3)),
+                    np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))  # fmt: skip
+    codes, witness, clearance = fused.check_primitive(prim, Environment(), LIMITS)
+    assert codes.shape == witness.shape == clearance.shape == (0,)
+    good = generate(**realistic_candidates(np.random.default_rng(0), 3, LIMITS))
+    bad = dataclasses.replace(good, alpha=np.full((3, 3), np.nan))
+    with pytest.raises(ValueError, match="non-finite"):
+        fused.check_primitive(bad, Environment(), LIMITS)
+
+
+def test_warm_up_compiles_every_kernel():
+    seconds = fused.warm_up()
+    assert seconds > 0.0
+    for kernel in (fused.generate_into, fused.check_into):
+        assert kernel.signatures, kernel
+
+
+def test_obstacle_arrays_and_limit_vector_follow_the_declared_order():
+    lim = fused.limit_vector(LIMITS)
+    assert lim.shape == (len(fused.LIMIT_FIELDS),)
+    assert lim[fused.LIMIT_FIELDS.index("omega_max")] == LIMITS.omega_max
+    assert tuple(lim[-3:]) == LIMITS.force_offset
+    center, velocity, radius, _, is_cyl = fused.obstacle_arrays(
+        (SphereObstacle(center=(1.0, 2.0, 0.5), radius=0.2),), ()
+    )
+    assert center.shape == velocity.shape == (1, 3) and radius[0] == 0.2 and not is_cyl[0]
