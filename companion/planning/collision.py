@@ -86,10 +86,16 @@ def wall_planes(environment: Environment, distance: float) -> tuple[FloatArray, 
 
 
 def position_bernstein(primitive: Primitive) -> tuple[FloatArray, FloatArray]:
-    """p(t) on [0, T] per axis [m]: (Bernstein coefficients, values at the nodes), (3, 6, N)."""
+    """p(t) on [0, T] per axis [m]: (Bernstein coefficients, values at the nodes), (3, 6, N).
+
+    The coefficients come straight from the monomial ones (b = a M, triangular), so that a
+    section proven inside the walls needs no node values (the compiled kernel evaluates them
+    only when the hull does not prove the bound).
+    """
     C = scaled_coefficients(primitive.coefficients(0), primitive.duration)  # (6, 3, N)
-    values = monomial_at_nodes(5, 5) @ C.transpose(1, 0, 2)  # (3, 6, N)
-    return values_to_bernstein(5) @ values, values
+    by_axis = C.transpose(1, 0, 2)  # (3, 6, N)
+    values = monomial_at_nodes(5, 5) @ by_axis
+    return monomial_to_bernstein(5).T @ by_axis, values
 
 
 def axis_bounds(

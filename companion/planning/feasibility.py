@@ -468,22 +468,28 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
         idx = np.flatnonzero(open_)
         if idx.size == 0:
             return verdict, reason, wit
-        hi_bad = fmax2 + p_tol[idx]  # (K,)
-        lo_bad = fmin2 - p_tol[idx] if has_lower else np.full(idx.size, -np.inf)
         # exact values at the 9 nodes (ends included) of the open sections: witnesses
         if node_values is not None:
             values = np.take(node_values, idx, axis=-1)
         else:
             values = at_nodes @ np.take(B, idx, axis=-1)  # (2, 9, K)
         Pv, Gv = values[0], values[1]
+        # the slack of a violation from the node values' own magnitudes (the compiled kernels
+        # test the nodes before converting to Bernstein form; a proof and a violation
+        # exclude each other either way, the coefficients' hull containing the values)
+        pv_abs = np.abs(Pv).max(axis=0)  # (K,)
+        pv_tol = REL_TOL * np.maximum(fmax2, pv_abs)
+        gv_tol = REL_TOL * (2.0 * w2 * pv_abs + np.abs(Gv).max(axis=0))
+        hi_bad = fmax2 + pv_tol  # (K,)
+        lo_bad = fmin2 - pv_tol if has_lower else np.full(idx.size, -np.inf)
         column = nodes[:, None]
         # lowest precedence first so that the highest applies; the witness is the last
         # violating node (any violating node will do)
         for bad, code, node_bad in (
             (
-                Gv.min(axis=0) < -g_tol[idx],
+                Gv.min(axis=0) < -gv_tol,
                 Outcome.INFEASIBLE_RATES,
-                lambda r: np.compress(r, Gv, axis=1) < -g_tol[idx[r]],
+                lambda r: np.compress(r, Gv, axis=1) < -gv_tol[r],
             ),
             (
                 Pv.min(axis=0) < lo_bad,

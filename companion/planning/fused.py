@@ -331,15 +331,40 @@ def _input_section(B, par, q, vec, have_values, lim):
         thrust_ok = thrust_ok and p_min >= fmin2 + p_tol
     if thrust_ok and g_min >= g_tol:
         return _OK, _IND_RATES, 0.0
-    verdict = _UNDECIDED
     reason = _IND_RATES if thrust_ok else _IND_THRUST
-    wit_out = 0.0
     if not have_values:
         pb = _load9(B, par, q, 0)
         gb = _load9(B, par, q, 1)
         for j in range(9):
             vec[_PV, j] = _row9(_E8, j, pb)
             vec[_GV, j] = _row9(_E8, j, gb)
+    verdict, bad_reason, wit = _input_nodes(vec, lim)
+    if verdict == _VIOLATED:
+        return verdict, bad_reason, wit
+    return _UNDECIDED, reason, 0.0
+
+
+@_kernel(inline=True)
+def _input_nodes(vec, lim):
+    """Violations among the node values ``vec[_PV]``/``vec[_GV]``: (verdict, reason, s).
+
+    VIOLATED with the highest-precedence reason (thrust high > thrust low > rates) and the
+    last violating node, else UNDECIDED; the slack comes from the values' own magnitudes.
+    """
+    fmax2 = lim[_FMAX] * lim[_FMAX]
+    fmin2 = lim[_FMIN] * lim[_FMIN]
+    w2 = lim[_WMAX] * lim[_WMAX]
+    has_lower = lim[_FMIN] > 0.0
+    pv_abs = 0.0
+    gv_abs = 0.0
+    for j in range(9):
+        pv_abs = max(pv_abs, abs(vec[_PV, j]))
+        gv_abs = max(gv_abs, abs(vec[_GV, j]))
+    p_tol = _REL * max(fmax2, pv_abs)
+    g_tol = _REL * (2.0 * w2 * pv_abs + gv_abs)
+    verdict = _UNDECIDED
+    reason = 0
+    wit_out = 0.0
     hi_bad = fmax2 + p_tol
     lo_bad = fmin2 - p_tol if has_lower else -np.inf
     # lowest precedence first: rates, thrust low, thrust high; witness = last violating node
@@ -408,6 +433,10 @@ def _check_inputs_one(i, s, p0, v0, a0, alpha, beta, gamma, duration, lim, vec, 
     for j in range(9):
         vec[_PV, j] = vec[_S, j]
         vec[_GV, j] = vec[_S, 9 + j] / -T2 + w2 * vec[_S, j]
+    # a violating node decides without the Bernstein form (a proof would exclude it)
+    verdict, reason, wit = _input_nodes(vec, lim)
+    if verdict == _VIOLATED:
+        return reason, wit * T
     pv = (
         vec[_PV, 0],
         vec[_PV, 1],
@@ -503,6 +532,14 @@ def _bisect_inputs(T, lim, vec, B, tt, ints, wits):
 @_kernel(inline=True)
 def _wall_section(B, par, q, X, have_values, lower, upper, g_norm, g_off):
     """Classify section q of the position ``B[par, q]`` (3, 6): (verdict, witness s)."""
+    if _wall_proven(B, par, q, lower, upper, g_norm, g_off):
+        return _OK, 0.0
+    return _wall_nodes(B, par, q, X, have_values, lower, upper, g_norm, g_off)
+
+
+@_kernel(inline=True)
+def _wall_proven(B, par, q, lower, upper, g_norm, g_off):
+    """Whether the hull of section q's coefficients keeps the CoG inside every plane."""
     ok = True
     for a in range(3):
         b_max = B[par, q, a, 0]
@@ -524,8 +561,13 @@ def _wall_section(B, par, q, X, have_values, lower, upper, g_norm, g_off):
             worst = max(worst, v - g_off[p])
         if not worst <= -_ABS:
             ok = False
-    if ok:
-        return _OK, 0.0
+    return ok
+
+
+@_kernel(inline=True)
+def _wall_nodes(B, par, q, X, have_values, lower, upper, g_norm, g_off):
+    """Violations among the node values X (3, 6) of section q: (VIOLATED, s) or UNDECIDED."""
+    hg = g_norm.shape[0]
     if not have_values:
         for a in range(3):
             b = _load6(B, par, q, a)
@@ -585,10 +627,15 @@ def _check_walls_one(
         vec[_C, 5] = alpha[i, k] / 120.0 * (T4 * T)
         cc = (vec[_C, 0], vec[_C, 1], vec[_C, 2], vec[_C, 3], vec[_C, 4], vec[_C, 5])
         for j in range(6):
-            X[k, j] = _row6(_P_AT_NODES5, j, cc)
-        x = (X[k, 0], X[k, 1], X[k, 2], X[k, 3], X[k, 4], X[k, 5])
+            B[0, 0, k, j] = _row6(_M5, j, cc)
+            vec[_F + k, j] = cc[j]  # kept for the node values, needed only if unproven
+    if _wall_proven(B, 0, 0, lower, upper, g_norm, g_off):
+        return 0, np.nan
+    for k in range(3):
+        cc = (vec[_F + k, 0], vec[_F + k, 1], vec[_F + k, 2], vec[_F + k, 3], vec[_F + k, 4],
+              vec[_F + k, 5])  # fmt: skip
         for j in range(6):
-            B[0, 0, k, j] = _row6(_W5, j, x)
+            X[k, j] = _row6(_P_AT_NODES5, j, cc)
     par = 0
     tt[0, 0, 0] = 0.0
     tt[0, 1, 0] = T

@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -150,6 +151,27 @@ class GoalSet:
         return GoalSet(*(np.concatenate([getattr(g, n) for g in sets]) for n in names))
 
 
+class GoalBuffers:
+    """Arrays that :func:`sample_goals` writes into, kept from one control step to the next.
+
+    Fresh arrays of a 50,000-candidate step (~9 MB) cost page faults on every first touch;
+    reused ones do not. A :class:`GoalSet` written into them is valid until the next call with
+    the same buffers: keep a copy (:meth:`GoalSet.take`) of anything needed longer.
+    """
+
+    def __init__(self) -> None:
+        self._arrays: dict[str, NDArray[Any]] = {}
+
+    def get(self, name: str, rows: int, columns: int | None, dtype: type) -> NDArray[Any]:
+        """A (rows,) or (rows, columns) view of the buffer ``name`` (grown when too small)."""
+        buf = self._arrays.get(name)
+        if buf is None or buf.shape[0] < rows or buf.dtype != dtype:
+            size = max(rows, 1024)
+            buf = np.empty((size,) if columns is None else (size, columns), dtype=dtype)
+            self._arrays[name] = buf
+        return buf[:rows]
+
+
 def disc_pattern(count: int, rotation: float = 0.0) -> FloatArray:
     """``count`` points (count, 2) in the unit disc: a Vogel spiral starting at the centre."""
     k = np.arange(count, dtype=np.float64)
@@ -181,13 +203,17 @@ def sample_goals(
     vehicle: VehicleParams,
     rotation: float = 0.0,
     ring_velocities: FloatArray | None = None,
+    append: GoalSet | None = None,
+    buffers: GoalBuffers | None = None,
 ) -> GoalSet:
     """End states for every combination of horizon × tip point × direction × speed × thrust.
 
     ``ring_positions``/``ring_normals`` (K, 3) are the predicted ring centre and unit normal at
     the K ``horizons`` (K,) [s]; ``vehicle_position`` (3,) is the current CoG (used to choose the
     approach side); ``ring_velocities`` (K, 3) [m/s] are the ring's predicted velocities (None:
-    a static ring). Returns a :class:`GoalSet` of N = K · disc · directions · speeds · thrusts.
+    a static ring). Returns a :class:`GoalSet` of N = K · disc · directions · speeds · thrusts,
+    followed by the goals of ``append`` if given (as :meth:`GoalSet.concatenate` would, without
+    the copy), written into ``buffers`` if given (see :class:`GoalBuffers`).
     """
     centres = np.asarray(ring_positions, dtype=np.float64).reshape(-1, 3)
     normals = np.asarray(ring_normals, dtype=np.float64).reshape(-1, 3)
@@ -230,31 +256,44 @@ def sample_goals(
     )
     K, D, R, S, F = T.shape[0], disc.shape[0], cap.shape[0], speeds.shape[0], thrusts.shape[0]
     shape = (K, D, R, S, F, 3)
-    tip = np.broadcast_to(tips[:, :, None, None, None, :], shape)
-    d = np.broadcast_to(dirs[:, None, :, None, None, :], shape)
+    n = K * D * R * S * F
+    e = 0 if append is None else len(append)
+    pool = buffers or GoalBuffers()
+    # every quantity on the axes it depends on, materialised once at the full shape (the
+    # same elementwise operations as on the full grid, without its temporaries)
+    tip = tips[:, :, None, None, None, :]  # (K, D, 1, 1, 1, 3)
+    d = dirs[:, None, :, None, None, :]  # (K, 1, R, 1, 1, 3)
     s = speeds[None, None, None, :, None, None]
     f = thrusts[None, None, None, None, :, None]
-    position = tip - vehicle.tip_length * d
+    position = tip - vehicle.tip_length * d  # (K, D, R, 1, 1, 3)
     ring_v = (
         np.zeros((K, 3))
         if ring_velocities is None
         else np.asarray(ring_velocities, dtype=np.float64).reshape(K, 3)
     )
-    velocity = ring_v[:, None, None, None, None, :] + s * d
+    velocity = ring_v[:, None, None, None, None, :] + s * d  # (K, 1, R, S, 1, 3)
     offset = np.asarray(vehicle.planning_force_offset)
     acceleration = (f * d - vehicle.planning_damping * velocity - offset) / vehicle.planning_mass
-    horizon_index = np.broadcast_to(np.arange(K)[:, None, None, None, None], shape[:-1])
-    n = K * D * R * S * F
+
+    def full(name: str, a: NDArray[Any], dtype: type = np.float64) -> NDArray[Any]:
+        columns = 3 if a.shape[-1:] == (3,) and a.ndim == 6 else None
+        out = pool.get(name, n + e, columns, dtype)
+        out[:n].reshape(shape if columns else shape[:-1])[...] = a
+        if append is not None:
+            out[n:] = getattr(append, name)
+        return out
+
+    index = np.arange(K)[:, None, None, None, None]
+
+    angle = np.arccos(np.clip(cap[:, 2], -1.0, 1.0))
     return GoalSet(
-        position=np.ascontiguousarray(position.reshape(n, 3)),
-        velocity=np.ascontiguousarray(np.broadcast_to(velocity, shape).reshape(n, 3)),
-        acceleration=np.ascontiguousarray(np.broadcast_to(acceleration, shape).reshape(n, 3)),
-        duration=T[horizon_index.reshape(n)],
-        tip=np.ascontiguousarray(tip.reshape(n, 3)),
-        direction=np.ascontiguousarray(d.reshape(n, 3)),
-        horizon_index=horizon_index.reshape(n).astype(np.intp),
-        relative_speed=np.broadcast_to(s[..., 0], shape[:-1]).reshape(n).astype(np.float64),
-        approach_angle=np.broadcast_to(
-            np.arccos(np.clip(cap[None, None, :, None, None, 2], -1.0, 1.0)), shape[:-1]
-        ).reshape(n),
+        position=full("position", position),
+        velocity=full("velocity", velocity),
+        acceleration=full("acceleration", acceleration),
+        duration=full("duration", T[:, None, None, None, None]),
+        tip=full("tip", tip),
+        direction=full("direction", d),
+        horizon_index=full("horizon_index", index, np.intp),
+        relative_speed=full("relative_speed", s[..., 0]),
+        approach_angle=full("approach_angle", angle[None, None, :, None, None]),
     )

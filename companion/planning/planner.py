@@ -62,6 +62,7 @@ from companion.planning.feasibility import (
     is_feasible,
 )
 from companion.planning.goal_sampler import (
+    GoalBuffers,
     GoalSamplingParams,
     GoalSet,
     RingGeometry,
@@ -202,6 +203,7 @@ class Planner:
         self._coefficients: FloatArray | None = None
         self._cost: FloatArray | None = None
         self._scratch: dict[int, tuple[NDArray[Any], ...]] = {}
+        self._goal_buffers = GoalBuffers()
         self.last_goals: GoalSet | None = None
         """The goal of the last chosen candidate (a set of one), for the next step's offer."""
 
@@ -249,10 +251,10 @@ class Planner:
             self.vehicle,
             rotation,
             ring_velocities,
+            append=extra_goals if extra_goals is not None and len(extra_goals) else None,
+            buffers=self._goal_buffers,
         )
-        sampled = len(goals)
-        if extra_goals is not None and len(extra_goals):
-            goals = GoalSet.concatenate(goals, extra_goals)
+        sampled = len(goals) - (0 if extra_goals is None else len(extra_goals))
         stops = self.stop_points(goals)
         safe = np.all(stops @ self._normals.T <= self._offsets, axis=1)
         env = self.environment.at(environment_time) if environment_time else self.environment
