@@ -73,6 +73,21 @@ from companion.planning.primitive import Primitive, generate
 FloatArray = NDArray[np.float64]
 
 BACKENDS = ("fused", "numpy")
+
+
+def _cost_order(index: NDArray[np.intp], values: FloatArray) -> NDArray[np.int64]:
+    """``index`` (ascending) sorted by ``values``, ties by index: what argmin would pick first.
+
+    numpy's default sort is several times faster than its stable one on large buckets; ties
+    (rare: exactly equal costs) are put back in index order afterwards.
+    """
+    order = np.argsort(values)
+    ranked = values[order]
+    if ranked.size > 1 and bool(np.any(ranked[1:] == ranked[:-1])):
+        order = np.lexsort((index, values))
+    return index[order].astype(np.int64)
+
+
 _FIRST_BUCKET = 256  # candidates of the cheapest cost bucket; later buckets double
 _UNCHECKED = -1  # code of candidates the search did not need to check
 
@@ -204,6 +219,9 @@ class Planner:
         self._cost: FloatArray | None = None
         self._scratch: dict[int, tuple[NDArray[Any], ...]] = {}
         self._goal_buffers = GoalBuffers()
+        self._codes: NDArray[np.int8] | None = None
+        self._witness: FloatArray | None = None
+        self._clearance: FloatArray | None = None
         self.last_goals: GoalSet | None = None
         """The goal of the last chosen candidate (a set of one), for the next step's offer."""
 
@@ -332,6 +350,17 @@ class Planner:
         assert self._cost is not None
         return c[0, :n], c[1, :n], c[2, :n], self._cost[:n]
 
+    def _verdict_buffers(self, n: int) -> tuple[NDArray[np.int8], FloatArray, FloatArray]:
+        """(codes, witness, clearance) (n,) views of arrays kept between steps (the kernel
+        writes only the candidates it checks; the planner reads only those)."""
+        if self._codes is None or self._codes.shape[0] < n:
+            size = max(n, 1024)
+            self._codes = np.empty(size, dtype=np.int8)
+            self._witness = np.empty(size)
+            self._clearance = np.empty(size)
+        assert self._witness is not None and self._clearance is not None
+        return self._codes[:n], self._witness[:n], self._clearance[:n]
+
     def _plan_fused(
         self,
         start: StartState,
@@ -363,10 +392,9 @@ class Planner:
             cost,
         )
         selection = self.selection_cost(cost, goals)
-        codes = np.full(n, _UNCHECKED, dtype=np.int8)
+        codes, witness, clearance = self._verdict_buffers(n)
+        codes[:] = _UNCHECKED
         codes[~safe] = Outcome.INFEASIBLE_STOP
-        witness = np.full(n, np.nan)
-        clearance = np.full(n, np.inf)
         obstacles = fused.obstacle_arrays(
             env.spheres if with_obstacles else (), env.cylinders if with_obstacles else ()
         )
@@ -407,8 +435,7 @@ class Planner:
                 take = values <= np.partition(values, size - 1)[size - 1]
             else:
                 take = np.ones(cand.size, dtype=bool)
-            bucket = cand[take]
-            order = bucket[np.argsort(values[take], kind="stable")].astype(np.int64)
+            order = _cost_order(cand[take], values[take])
             pos = check(order, 0, order.size)
             if pos >= 0:
                 best = int(order[pos])
