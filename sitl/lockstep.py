@@ -132,6 +132,7 @@ def run_closed_loop(
     # simulated time: no wall-clock budget, so that a run's outcome is the same on any machine
     cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, planning_budget=0.0))
     mission = build_mission(cfg)
+    mission.planner.warm_up()  # compile/load the kernels outside the measured plan times
     sim = Simulation(scen, vehicle=sim_vehicle or cfg.vehicle, seed=seed)
     cam_params = camera or CameraParams(seed=seed)
     cam = SimulatedCamera(

@@ -157,6 +157,23 @@ _MASS, _DAMP, _FMIN, _FMAX, _WMAX, _MINSEC, _VRAD, _OMARGIN, _CTOL, _CRTOL, _FBX
 # ---------------------------------------------------------------------------------------------
 
 
+@_kernel(inline=True, contract=False)
+def _axis(p0, v0, a0, pf, vf, af, t, inv, inv3):
+    """One axis of the closed form: (α, β, γ, J·T⁶ term); NaN end components are free."""
+    fp = not math.isnan(pf)
+    fv = not math.isnan(vf)
+    fa = not math.isnan(af)
+    case = 4 * fp + 2 * fv + fa
+    x0 = pf - p0 - v0 * t - 0.5 * a0 * t * t if fp else 0.0
+    x1 = (vf - v0 - a0 * t) * t if fv else 0.0
+    x2 = (af - a0) * (t * t) if fa else 0.0
+    A = _GAIN[case, 0, 0] * x0 + _GAIN[case, 0, 1] * x1 + _GAIN[case, 0, 2] * x2
+    B = _GAIN[case, 1, 0] * x0 + _GAIN[case, 1, 1] * x1 + _GAIN[case, 1, 2] * x2
+    G = _GAIN[case, 2, 0] * x0 + _GAIN[case, 2, 1] * x1 + _GAIN[case, 2, 2] * x2
+    term = G * G + B * G + (B * B + A * G) / 3.0 + A * B / 4.0 + A * A / 20.0
+    return A * (inv3 * inv * inv), B * (inv3 * inv), G * inv3, term
+
+
 @_kernel(contract=False)
 def generate_into(p0, v0, a0, pf, vf, af, duration, alpha, beta, gamma, cost):
     """Jerk coefficients (N, 3) and cost (N,) of every candidate, written into the outputs.
@@ -174,21 +191,91 @@ def generate_into(p0, v0, a0, pf, vf, af, duration, alpha, beta, gamma, cost):
         inv3 = inv * inv * inv
         total = 0.0
         for k in range(3):
-            fp = not math.isnan(pf[i, k])
-            fv = not math.isnan(vf[i, k])
-            fa = not math.isnan(af[i, k])
-            case = 4 * fp + 2 * fv + fa
-            x0 = pf[i, k] - p0[s, k] - v0[s, k] * t - 0.5 * a0[s, k] * t * t if fp else 0.0
-            x1 = (vf[i, k] - v0[s, k] - a0[s, k] * t) * t if fv else 0.0
-            x2 = (af[i, k] - a0[s, k]) * (t * t) if fa else 0.0
-            A = _GAIN[case, 0, 0] * x0 + _GAIN[case, 0, 1] * x1 + _GAIN[case, 0, 2] * x2
-            B = _GAIN[case, 1, 0] * x0 + _GAIN[case, 1, 1] * x1 + _GAIN[case, 1, 2] * x2
-            G = _GAIN[case, 2, 0] * x0 + _GAIN[case, 2, 1] * x1 + _GAIN[case, 2, 2] * x2
-            alpha[i, k] = A * (inv3 * inv * inv)
-            beta[i, k] = B * (inv3 * inv)
-            gamma[i, k] = G * inv3
-            total += G * G + B * G + (B * B + A * G) / 3.0 + A * B / 4.0 + A * A / 20.0
+            a, b, g, term = _axis(
+                p0[s, k], v0[s, k], a0[s, k], pf[i, k], vf[i, k], af[i, k], t, inv, inv3
+            )
+            alpha[i, k] = a
+            beta[i, k] = b
+            gamma[i, k] = g
+            total += term
         cost[i] = total * (inv3 * inv3)
+
+
+@_kernel(contract=False)
+def sample_into(
+    horizons, tips, directions, speeds, thrusts, ring_v, angles, consts, p0, v0, a0,
+    normals, offsets, duration, alpha, beta, gamma, cost, selection, safe,
+):  # fmt: skip
+    """The whole candidate grid of one step, straight from its factors (no goal set built).
+
+    Factors as :class:`companion.planning.goal_sampler.GoalGrid` (candidate
+    ((((k·D + d)·R + r)·S + s)·F + f)); ``consts`` = (tip length, m̃, d, f_b x, y, z,
+    duration weight, angle weight, pass length, coast factor, τ); start (1, 3). Writes per
+    candidate its horizon, jerk coefficients, cost, selection cost and whether its stop point
+    after the pass is inside the planes ``normals · p ≤ offsets`` — the numbers
+    :meth:`GoalGrid.expand`, :func:`generate_into` and the planner's stop check give.
+    """
+    K = horizons.shape[0]
+    D = tips.shape[1]
+    R = directions.shape[1]
+    S = speeds.shape[0]
+    F = thrusts.shape[0]
+    L = consts[0]
+    mass = consts[1]
+    damp = consts[2]
+    w_t = consts[6]
+    w_a = consts[7]
+    pass_length = consts[8]
+    coast = consts[9] * consts[10]
+    H = normals.shape[0]
+    i = 0
+    for k in range(K):
+        t = horizons[k]
+        inv = 1.0 / t
+        inv3 = inv * inv * inv
+        for d in range(D):
+            for r in range(R):
+                theta = angles[r]
+                for sp in range(S):
+                    speed = speeds[sp]
+                    travel = pass_length / max(speed, 0.05) + coast
+                    for f in range(F):
+                        total = 0.0
+                        ok = True
+                        st0 = 0.0
+                        st1 = 0.0
+                        st2 = 0.0
+                        for a in range(3):
+                            u = directions[k, r, a]
+                            pos = tips[k, d, a] - L * u
+                            vel = ring_v[k, a] + speed * u
+                            acc = (thrusts[f] * u - damp * vel - consts[3 + a]) / mass
+                            ca, cb, cg, term = _axis(
+                                p0[0, a], v0[0, a], a0[0, a], pos, vel, acc, t, inv, inv3
+                            )
+                            alpha[i, a] = ca
+                            beta[i, a] = cb
+                            gamma[i, a] = cg
+                            total += term
+                            stop = pos + vel * travel
+                            if a == 0:
+                                st0 = stop
+                            elif a == 1:
+                                st1 = stop
+                            else:
+                                st2 = stop
+                        for h in range(H):
+                            if not (
+                                normals[h, 0] * st0 + normals[h, 1] * st1 + normals[h, 2] * st2
+                                <= offsets[h]
+                            ):
+                                ok = False
+                        c = total * (inv3 * inv3)
+                        cost[i] = c
+                        duration[i] = t
+                        selection[i] = c + w_t * t + w_a * (theta * theta)
+                        safe[i] = ok
+                        i += 1
 
 
 # ---------------------------------------------------------------------------------------------

@@ -193,7 +193,119 @@ def cap_pattern(count: int, cap_angle: float, rotation: float = 0.0) -> FloatArr
     return np.stack([sin_theta * np.cos(phi), sin_theta * np.sin(phi), cos_theta], axis=1)
 
 
-def sample_goals(
+@dataclass(frozen=True)
+class GoalGrid:
+    """The factors of one step's candidate grid, before they are combined (world NED, SI).
+
+    Candidate ``((((k·D + d)·R + r)·S + s)·F + f)`` combines horizon k, tip point d,
+    direction r, speed s and end thrust f. :meth:`expand` builds all of them
+    (:func:`sample_goals`); :meth:`goals` only the ones asked for; the compiled planner reads
+    the factors directly and never builds the whole set.
+    """
+
+    horizons: FloatArray  # (K,) [s]
+    tips: FloatArray  # (K, D, 3) [m]
+    directions: FloatArray  # (K, R, 3) unit
+    speeds: FloatArray  # (S,) [m/s] relative to the ring
+    thrusts: FloatArray  # (F,) [N], NaN: free end acceleration
+    ring_velocities: FloatArray  # (K, 3) [m/s]
+    angles: FloatArray  # (R,) approach angle to the normal [rad]
+    tip_length: float  # [m]
+    mass: float  # planning mass m̃ [kg]
+    damping: float  # planning damping [N s/m]
+    force_offset: FloatArray  # (3,) f_b [N]
+
+    @property
+    def shape(self) -> tuple[int, int, int, int, int]:
+        """(K, D, R, S, F)."""
+        return (
+            self.horizons.shape[0],
+            self.tips.shape[1],
+            self.directions.shape[1],
+            self.speeds.shape[0],
+            self.thrusts.shape[0],
+        )
+
+    def __len__(self) -> int:
+        return int(np.prod(self.shape))
+
+    def _factors(
+        self, k: NDArray[np.intp], d: NDArray[np.intp], r: NDArray[np.intp],
+        s: NDArray[np.intp], f: NDArray[np.intp],
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:  # fmt: skip
+        """Position, velocity, acceleration, tip, direction from broadcastable index arrays."""
+        tip = self.tips[k, d]
+        direction = self.directions[k, r]
+        speed = self.speeds[s][..., None]
+        thrust = self.thrusts[f][..., None]
+        position = tip - self.tip_length * direction
+        velocity = self.ring_velocities[k] + speed * direction
+        acceleration = (
+            thrust * direction - self.damping * velocity - self.force_offset
+        ) / self.mass
+        return position, velocity, acceleration, tip, direction
+
+    def goals(self, index: NDArray[np.intp]) -> GoalSet:
+        """The candidates ``index`` (M,) as a :class:`GoalSet` (the same numbers as expand)."""
+        i = np.asarray(index, dtype=np.intp).reshape(-1)
+        _, D, R, S, F = self.shape
+        k, rest = np.divmod(i, D * R * S * F)
+        d, rest = np.divmod(rest, R * S * F)
+        r, rest = np.divmod(rest, S * F)
+        s, f = np.divmod(rest, F)
+        position, velocity, acceleration, tip, direction = self._factors(k, d, r, s, f)
+        return GoalSet(
+            position=position,
+            velocity=velocity,
+            acceleration=acceleration,
+            duration=self.horizons[k],
+            tip=tip,
+            direction=direction,
+            horizon_index=k.astype(np.intp),
+            relative_speed=self.speeds[s],
+            approach_angle=self.angles[r],
+        )
+
+    def expand(self, append: GoalSet | None = None, buffers: GoalBuffers | None = None) -> GoalSet:
+        """Every candidate, then the goals of ``append`` (written into ``buffers`` if given)."""
+        K, D, R, S, F = self.shape
+        shape = (K, D, R, S, F, 3)
+        n = K * D * R * S * F
+        e = 0 if append is None else len(append)
+        pool = buffers or GoalBuffers()
+        # every quantity on the axes it depends on, materialised once at the full shape (the
+        # same elementwise operations as on the full grid, without its temporaries)
+        tip = self.tips[:, :, None, None, None, :]  # (K, D, 1, 1, 1, 3)
+        d = self.directions[:, None, :, None, None, :]  # (K, 1, R, 1, 1, 3)
+        s = self.speeds[None, None, None, :, None, None]
+        f = self.thrusts[None, None, None, None, :, None]
+        position = tip - self.tip_length * d  # (K, D, R, 1, 1, 3)
+        velocity = self.ring_velocities[:, None, None, None, None, :] + s * d
+        acceleration = (f * d - self.damping * velocity - self.force_offset) / self.mass
+
+        def full(name: str, a: NDArray[Any], dtype: type = np.float64) -> NDArray[Any]:
+            columns = 3 if a.shape[-1:] == (3,) and a.ndim == 6 else None
+            out = pool.get(name, n + e, columns, dtype)
+            out[:n].reshape(shape if columns else shape[:-1])[...] = a
+            if append is not None:
+                out[n:] = getattr(append, name)
+            return out
+
+        index = np.arange(K)[:, None, None, None, None]
+        return GoalSet(
+            position=full("position", position),
+            velocity=full("velocity", velocity),
+            acceleration=full("acceleration", acceleration),
+            duration=full("duration", self.horizons[:, None, None, None, None]),
+            tip=full("tip", tip),
+            direction=full("direction", d),
+            horizon_index=full("horizon_index", index, np.intp),
+            relative_speed=full("relative_speed", s[..., 0]),
+            approach_angle=full("approach_angle", self.angles[None, None, :, None, None]),
+        )
+
+
+def goal_grid(
     ring_positions: FloatArray,
     ring_normals: FloatArray,
     horizons: FloatArray,
@@ -203,18 +315,8 @@ def sample_goals(
     vehicle: VehicleParams,
     rotation: float = 0.0,
     ring_velocities: FloatArray | None = None,
-    append: GoalSet | None = None,
-    buffers: GoalBuffers | None = None,
-) -> GoalSet:
-    """End states for every combination of horizon × tip point × direction × speed × thrust.
-
-    ``ring_positions``/``ring_normals`` (K, 3) are the predicted ring centre and unit normal at
-    the K ``horizons`` (K,) [s]; ``vehicle_position`` (3,) is the current CoG (used to choose the
-    approach side); ``ring_velocities`` (K, 3) [m/s] are the ring's predicted velocities (None:
-    a static ring). Returns a :class:`GoalSet` of N = K · disc · directions · speeds · thrusts,
-    followed by the goals of ``append`` if given (as :meth:`GoalSet.concatenate` would, without
-    the copy), written into ``buffers`` if given (see :class:`GoalBuffers`).
-    """
+) -> GoalGrid:
+    """The factors of the candidate grid (arguments as :func:`sample_goals`)."""
     centres = np.asarray(ring_positions, dtype=np.float64).reshape(-1, 3)
     normals = np.asarray(ring_normals, dtype=np.float64).reshape(-1, 3)
     T = np.asarray(horizons, dtype=np.float64).reshape(-1)
@@ -254,46 +356,57 @@ def sample_goals(
         + cap[None, :, 1:2] * e2[:, None, :]
         + cap[None, :, 2:3] * normals[:, None, :]
     )
-    K, D, R, S, F = T.shape[0], disc.shape[0], cap.shape[0], speeds.shape[0], thrusts.shape[0]
-    shape = (K, D, R, S, F, 3)
-    n = K * D * R * S * F
-    e = 0 if append is None else len(append)
-    pool = buffers or GoalBuffers()
-    # every quantity on the axes it depends on, materialised once at the full shape (the
-    # same elementwise operations as on the full grid, without its temporaries)
-    tip = tips[:, :, None, None, None, :]  # (K, D, 1, 1, 1, 3)
-    d = dirs[:, None, :, None, None, :]  # (K, 1, R, 1, 1, 3)
-    s = speeds[None, None, None, :, None, None]
-    f = thrusts[None, None, None, None, :, None]
-    position = tip - vehicle.tip_length * d  # (K, D, R, 1, 1, 3)
     ring_v = (
-        np.zeros((K, 3))
+        np.zeros((T.shape[0], 3))
         if ring_velocities is None
-        else np.asarray(ring_velocities, dtype=np.float64).reshape(K, 3)
+        else np.asarray(ring_velocities, dtype=np.float64).reshape(T.shape[0], 3)
     )
-    velocity = ring_v[:, None, None, None, None, :] + s * d  # (K, 1, R, S, 1, 3)
-    offset = np.asarray(vehicle.planning_force_offset)
-    acceleration = (f * d - vehicle.planning_damping * velocity - offset) / vehicle.planning_mass
-
-    def full(name: str, a: NDArray[Any], dtype: type = np.float64) -> NDArray[Any]:
-        columns = 3 if a.shape[-1:] == (3,) and a.ndim == 6 else None
-        out = pool.get(name, n + e, columns, dtype)
-        out[:n].reshape(shape if columns else shape[:-1])[...] = a
-        if append is not None:
-            out[n:] = getattr(append, name)
-        return out
-
-    index = np.arange(K)[:, None, None, None, None]
-
-    angle = np.arccos(np.clip(cap[:, 2], -1.0, 1.0))
-    return GoalSet(
-        position=full("position", position),
-        velocity=full("velocity", velocity),
-        acceleration=full("acceleration", acceleration),
-        duration=full("duration", T[:, None, None, None, None]),
-        tip=full("tip", tip),
-        direction=full("direction", d),
-        horizon_index=full("horizon_index", index, np.intp),
-        relative_speed=full("relative_speed", s[..., 0]),
-        approach_angle=full("approach_angle", angle[None, None, :, None, None]),
+    return GoalGrid(
+        horizons=T,
+        tips=np.ascontiguousarray(tips),
+        directions=np.ascontiguousarray(dirs),
+        speeds=speeds,
+        thrusts=np.asarray(thrusts, dtype=np.float64),
+        ring_velocities=ring_v,
+        angles=np.arccos(np.clip(cap[:, 2], -1.0, 1.0)),
+        tip_length=vehicle.tip_length,
+        mass=vehicle.planning_mass,
+        damping=vehicle.planning_damping,
+        force_offset=np.asarray(vehicle.planning_force_offset, dtype=np.float64),
     )
+
+
+def sample_goals(
+    ring_positions: FloatArray,
+    ring_normals: FloatArray,
+    horizons: FloatArray,
+    vehicle_position: FloatArray,
+    params: GoalSamplingParams,
+    ring: RingGeometry,
+    vehicle: VehicleParams,
+    rotation: float = 0.0,
+    ring_velocities: FloatArray | None = None,
+    append: GoalSet | None = None,
+    buffers: GoalBuffers | None = None,
+) -> GoalSet:
+    """End states for every combination of horizon × tip point × direction × speed × thrust.
+
+    ``ring_positions``/``ring_normals`` (K, 3) are the predicted ring centre and unit normal at
+    the K ``horizons`` (K,) [s]; ``vehicle_position`` (3,) is the current CoG (used to choose the
+    approach side); ``ring_velocities`` (K, 3) [m/s] are the ring's predicted velocities (None:
+    a static ring). Returns a :class:`GoalSet` of N = K · disc · directions · speeds · thrusts,
+    followed by the goals of ``append`` if given (as :meth:`GoalSet.concatenate` would, without
+    the copy), written into ``buffers`` if given (see :class:`GoalBuffers`).
+    """
+    grid = goal_grid(
+        ring_positions,
+        ring_normals,
+        horizons,
+        vehicle_position,
+        params,
+        ring,
+        vehicle,
+        rotation,
+        ring_velocities,
+    )
+    return grid.expand(append, buffers)

@@ -63,10 +63,11 @@ from companion.planning.feasibility import (
 )
 from companion.planning.goal_sampler import (
     GoalBuffers,
+    GoalGrid,
     GoalSamplingParams,
     GoalSet,
     RingGeometry,
-    sample_goals,
+    goal_grid,
 )
 from companion.planning.primitive import Primitive, generate
 
@@ -216,7 +217,8 @@ class Planner:
         self._plane_arrays = fused.plane_arrays(self._normals, self._offsets)
         self._limit_vector = fused.limit_vector(limits)
         self._coefficients: FloatArray | None = None
-        self._cost: FloatArray | None = None
+        self._per_candidate: FloatArray | None = None
+        self._safe: NDArray[np.bool_] | None = None
         self._scratch: dict[int, tuple[NDArray[Any], ...]] = {}
         self._goal_buffers = GoalBuffers()
         self._codes: NDArray[np.int8] | None = None
@@ -259,7 +261,7 @@ class Planner:
         ``clock``, None: no limit) ends the fused backend's search (module docstring).
         """
         t0 = self._clock()
-        goals = sample_goals(
+        grid = goal_grid(
             ring_positions,
             ring_normals,
             horizons,
@@ -269,17 +271,19 @@ class Planner:
             self.vehicle,
             rotation,
             ring_velocities,
-            append=extra_goals if extra_goals is not None and len(extra_goals) else None,
-            buffers=self._goal_buffers,
         )
-        sampled = len(goals) - (0 if extra_goals is None else len(extra_goals))
-        stops = self.stop_points(goals)
-        safe = np.all(stops @ self._normals.T <= self._offsets, axis=1)
+        extras = extra_goals if extra_goals is not None and len(extra_goals) else None
         env = self.environment.at(environment_time) if environment_time else self.environment
         with_obstacles = self.params.check_obstacles and bool(env.spheres or env.cylinders)
         if self.params.backend == "numpy":
-            return self._plan_numpy(start, goals, safe, env, with_obstacles, t0)
-        return self._plan_fused(start, goals, sampled, safe, env, with_obstacles, t0, deadline)
+            goals = grid.expand(extras, self._goal_buffers)
+            return self._plan_numpy(start, goals, self.stop_safe(goals), env, with_obstacles, t0)
+        return self._plan_fused(start, grid, extras, env, with_obstacles, t0, deadline)
+
+    def stop_safe(self, goals: GoalSet) -> NDArray[np.bool_]:
+        """Whether each goal's stop point after the pass is inside the walls (N,)."""
+        stops = self.stop_points(goals)
+        return np.asarray(np.all(stops @ self._normals.T <= self._offsets, axis=1))
 
     def warm_up(self) -> float:
         """Compile (or load) the fused kernels; seconds it took (0 for the numpy backend)."""
@@ -330,7 +334,8 @@ class Planner:
         selection = self.selection_cost(prim.cost, goals)
         best = int(alive[int(np.argmin(selection[alive]))]) if alive.size else -1
         chosen = prim.take([best]) if best >= 0 else None
-        return self._result(goals, best, chosen, selection, clearance, codes, False, t0)
+        goal = goals.take([best]) if best >= 0 else None
+        return self._result(n, best, goal, chosen, selection, clearance, codes, False, t0)
 
     def selection_cost(self, cost: FloatArray, goals: GoalSet) -> FloatArray:
         """``J + duration_weight · T + angle_weight · θ²`` of every candidate (N,)."""
@@ -341,14 +346,22 @@ class Planner:
         )
 
     # ---- the fused backend: cheapest first, stop at the first feasible ----
-    def _buffers(self, n: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """(alpha, beta, gamma (n, 3), cost (n,)) views of arrays kept between steps."""
+    def _buffers(
+        self, n: int
+    ) -> tuple[
+        FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]
+    ]:
+        """(alpha, beta, gamma (n, 3); duration, cost, selection (n,); safe (n,)) views of
+        arrays kept between steps."""
         if self._coefficients is None or self._coefficients.shape[1] < n:
-            self._coefficients = np.empty((3, max(n, 1024), 3))
-            self._cost = np.empty(max(n, 1024))
+            size = max(n, 1024)
+            self._coefficients = np.empty((3, size, 3))
+            self._per_candidate = np.empty((3, size))
+            self._safe = np.empty(size, dtype=bool)
         c = self._coefficients
-        assert self._cost is not None
-        return c[0, :n], c[1, :n], c[2, :n], self._cost[:n]
+        v = self._per_candidate
+        assert v is not None and self._safe is not None
+        return c[0, :n], c[1, :n], c[2, :n], v[0, :n], v[1, :n], v[2, :n], self._safe[:n]
 
     def _verdict_buffers(self, n: int) -> tuple[NDArray[np.int8], FloatArray, FloatArray]:
         """(codes, witness, clearance) (n,) views of arrays kept between steps (the kernel
@@ -364,34 +377,37 @@ class Planner:
     def _plan_fused(
         self,
         start: StartState,
-        goals: GoalSet,
-        sampled: int,
-        safe: NDArray[np.bool_],
+        grid: GoalGrid,
+        extras: GoalSet | None,
         env: Environment,
         with_obstacles: bool,
         t0: float,
         deadline: float | None,
     ) -> Plan:
-        n = len(goals)
-        alpha, beta, gamma, cost = self._buffers(n)
+        sampled = len(grid)
+        n = sampled + (0 if extras is None else len(extras))
+        alpha, beta, gamma, duration, cost, selection, safe = self._buffers(n)
         p0 = start.position.reshape(1, 3)
         v0 = start.velocity.reshape(1, 3)
         a0 = start.acceleration.reshape(1, 3)
-        duration = np.ascontiguousarray(goals.duration, dtype=np.float64)
-        fused.generate_into(
-            p0,
-            v0,
-            a0,
-            np.ascontiguousarray(goals.position, dtype=np.float64),
-            np.ascontiguousarray(goals.velocity, dtype=np.float64),
-            np.ascontiguousarray(goals.acceleration, dtype=np.float64),
-            duration,
-            alpha,
-            beta,
-            gamma,
-            cost,
-        )
-        selection = self.selection_cost(cost, goals)
+        fused.sample_into(
+            grid.horizons, grid.tips, grid.directions, grid.speeds, grid.thrusts,
+            grid.ring_velocities, grid.angles, self._grid_constants(grid), p0, v0, a0,
+            self._normals, self._offsets, duration[:sampled], alpha[:sampled],
+            beta[:sampled], gamma[:sampled], cost[:sampled], selection[:sampled],
+            safe[:sampled],
+        )  # fmt: skip
+        if extras is not None:
+            duration[sampled:] = extras.duration
+            fused.generate_into(
+                p0, v0, a0, np.ascontiguousarray(extras.position, dtype=np.float64),
+                np.ascontiguousarray(extras.velocity, dtype=np.float64),
+                np.ascontiguousarray(extras.acceleration, dtype=np.float64),
+                duration[sampled:], alpha[sampled:], beta[sampled:], gamma[sampled:],
+                cost[sampled:],
+            )  # fmt: skip
+            selection[sampled:] = self.selection_cost(cost[sampled:], extras)
+            safe[sampled:] = self.stop_safe(extras)
         codes, witness, clearance = self._verdict_buffers(n)
         codes[:] = _UNCHECKED
         codes[~safe] = Outcome.INFEASIBLE_STOP
@@ -413,12 +429,12 @@ class Planner:
             )  # fmt: skip
 
         best = -1
-        extras = np.flatnonzero(safe[sampled:]).astype(np.int64) + sampled
-        for j in range(extras.size):  # the committed end state(s) first: an incumbent
-            if check(extras, j, j + 1) >= 0 and (
-                best < 0 or selection[extras[j]] < selection[best]
+        offered = np.flatnonzero(safe[sampled:]).astype(np.int64) + sampled
+        for j in range(offered.size):  # the committed end state(s) first: an incumbent
+            if check(offered, j, j + 1) >= 0 and (
+                best < 0 or selection[offered[j]] < selection[best]
             ):
-                best = int(extras[j])
+                best = int(offered[j])
         bound = selection[best] if best >= 0 else np.inf
         # sampled candidates that could beat it (ties go to the lower index, as in argmin)
         cand = np.flatnonzero(safe[:sampled] & (selection[:sampled] <= bound))
@@ -444,7 +460,13 @@ class Planner:
             values = values[~take]
             size *= 2
         chosen = None
+        goal = None
         if best >= 0:
+            if best < sampled:
+                goal = grid.goals(np.array([best]))
+            else:
+                assert extras is not None
+                goal = extras.take([best - sampled])
             chosen = Primitive(
                 p0=p0.copy(),
                 v0=v0.copy(),
@@ -459,12 +481,31 @@ class Planner:
                 arr.setflags(write=False)
             for arr in (chosen.gamma, chosen.duration, chosen.cost):
                 arr.setflags(write=False)
-        return self._result(goals, best, chosen, selection, clearance, codes, exhausted, t0)
+        return self._result(n, best, goal, chosen, selection, clearance, codes, exhausted, t0)
+
+    def _grid_constants(self, grid: GoalGrid) -> FloatArray:
+        """The scalars :func:`companion.planning.fused.sample_into` takes."""
+        tau = self.limits.mass / max(self.limits.damping, 1e-9)
+        return np.array(
+            [
+                grid.tip_length,
+                grid.mass,
+                grid.damping,
+                *grid.force_offset,
+                self.params.duration_weight,
+                self.params.angle_weight,
+                self.params.pass_length,
+                self.params.coast_factor,
+                tau,
+            ],
+            dtype=np.float64,
+        )
 
     def _result(
         self,
-        goals: GoalSet,
+        n: int,
         best: int,
+        goal: GoalSet | None,
         chosen: Primitive | None,
         selection: FloatArray,
         clearance: FloatArray,
@@ -474,8 +515,7 @@ class Planner:
     ) -> Plan:
         checked = codes[codes >= 0]
         counts = count_by_reason(checked)
-        n = len(goals)
-        if best < 0 or chosen is None:
+        if best < 0 or chosen is None or goal is None:
             nan3 = np.full(3, np.nan)
             return Plan(
                 status=PlanStatus.NO_FEASIBLE,
@@ -491,14 +531,14 @@ class Planner:
                 budget_exhausted=exhausted,
                 calculation_duration=self._clock() - t0,
             )
-        self.last_goals = goals.take([best])
+        self.last_goals = goal
         return Plan(
             status=PlanStatus.OK,
             primitive=chosen,
             cost=float(selection[best]),
-            horizon=float(goals.duration[best]),
-            tip=goals.tip[best].copy(),
-            direction=goals.direction[best].copy(),
+            horizon=float(goal.duration[0]),
+            tip=goal.tip[0].copy(),
+            direction=goal.direction[0].copy(),
             min_clearance=float(clearance[best]),
             candidates=n,
             counts=counts,
