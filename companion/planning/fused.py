@@ -286,7 +286,7 @@ def sample_into(
 # candidate live in ping-pong buffers ``[parity, section, ...]``.
 #   vec  (8, 18)   rows: 0 S (‖F‖², ‖dF/ds‖² at the nodes), 1 C, 2 f, 3 g, 4 PV, 5 GV, 7 sq
 #   tt   (2, 2, CAP)  [parity, 0 = t0 / 1 = h, section]
-#   ints (3, CAP)  rows: 0 verdict, 1 reason, 2 sections to split
+#   ints (5, CAP)  rows: 0 verdict, 1 reason, 2 sections to split, 3–4 open axes (walls)
 #   wits (CAP,)    witness s of each section, or its clearance bound (obstacles)
 _S, _C, _F, _G, _PV, _GV, _SQ = 0, 1, 2, 3, 4, 5, 7
 
@@ -617,11 +617,24 @@ def _bisect_inputs(T, lim, vec, B, tt, ints, wits):
 
 
 @_kernel(inline=True)
-def _wall_section(B, par, q, X, have_values, lower, upper, g_norm, g_off):
-    """Classify section q of the position ``B[par, q]`` (3, 6): (verdict, witness s)."""
-    if _wall_proven(B, par, q, lower, upper, g_norm, g_off):
-        return _OK, 0.0
-    return _wall_nodes(B, par, q, X, have_values, lower, upper, g_norm, g_off)
+def _open_axes(B, par, q, mask, lower, upper):
+    """The axes of ``mask`` (bits 0–2) whose coefficients on section q do not prove the bounds.
+
+    An axis proven on a section is proven on its halves (their coefficients are convex
+    combinations of its own), and none of its nodes can violate a bound: its halves need
+    neither halving nor testing. (General planes couple the axes: with any, all stay open.)
+    """
+    out = 0
+    for a in range(3):
+        if mask & (1 << a):
+            b_max = B[par, q, a, 0]
+            b_min = b_max
+            for j in range(1, 6):
+                b_max = max(b_max, B[par, q, a, j])
+                b_min = min(b_min, B[par, q, a, j])
+            if not (b_max <= upper[a] - _ABS and b_min >= lower[a] + _ABS):
+                out |= 1 << a
+    return out
 
 
 @_kernel(inline=True)
@@ -652,19 +665,23 @@ def _wall_proven(B, par, q, lower, upper, g_norm, g_off):
 
 
 @_kernel(inline=True)
-def _wall_nodes(B, par, q, X, have_values, lower, upper, g_norm, g_off):
-    """Violations among the node values X (3, 6) of section q: (VIOLATED, s) or UNDECIDED."""
+def _wall_nodes(B, par, q, X, have_values, mask, lower, upper, g_norm, g_off):
+    """Violations among the node values X (3, 6) of section q: (VIOLATED, s) or UNDECIDED.
+
+    Only the axes of ``mask`` are evaluated and tested (the others are proven on q).
+    """
     hg = g_norm.shape[0]
     if not have_values:
         for a in range(3):
-            b = _load6(B, par, q, a)
-            for j in range(6):
-                X[a, j] = _row6(_E5, j, b)
+            if mask & (1 << a):
+                b = _load6(B, par, q, a)
+                for j in range(6):
+                    X[a, j] = _row6(_E5, j, b)
     wit = -1.0
     for j in range(6):
         hit = False
         for a in range(3):
-            if X[a, j] > upper[a] + _ABS or X[a, j] < lower[a] - _ABS:
+            if mask & (1 << a) and (X[a, j] > upper[a] + _ABS or X[a, j] < lower[a] - _ABS):
                 hit = True
         for p in range(hg):
             v = g_norm[p, 0] * X[0, j] + g_norm[p, 1] * X[1, j] + g_norm[p, 2] * X[2, j]
@@ -726,6 +743,8 @@ def _check_walls_one(
     par = 0
     tt[0, 0, 0] = 0.0
     tt[0, 1, 0] = T
+    hg = g_norm.shape[0]
+    ints[3, 0] = 7  # open axes of each section: rows 3 + parity
     live = 1
     code = 0
     witness = np.nan
@@ -734,7 +753,14 @@ def _check_walls_one(
     while True:
         any_bad = False
         for q in range(live):
-            v, w = _wall_section(B, par, q, X, have_values, lower, upper, g_norm, g_off)
+            mask = 7 if hg else _open_axes(B, par, q, ints[3 + par, q], lower, upper)
+            if hg and _wall_proven(B, par, q, lower, upper, g_norm, g_off):
+                mask = 0
+            ints[3 + par, q] = mask
+            if mask == 0:
+                ints[0, q] = _OK
+                continue
+            v, w = _wall_nodes(B, par, q, X, have_values, mask, lower, upper, g_norm, g_off)
             ints[0, q] = v
             if v == _VIOLATED:
                 any_bad = True
@@ -760,11 +786,15 @@ def _check_walls_one(
         for r in range(split):
             q = ints[2, r]
             half = 0.5 * tt[par, 1, q]
+            mask = ints[3 + par, q]
             for a in range(3):
-                b = _load6(B, par, q, a)
-                for j in range(6):
-                    B[nxt, r, a, j] = _row6(_L5, j, b)
-                    B[nxt, split + r, a, j] = _row6(_R5, j, b)
+                if mask & (1 << a):
+                    b = _load6(B, par, q, a)
+                    for j in range(6):
+                        B[nxt, r, a, j] = _row6(_L5, j, b)
+                        B[nxt, split + r, a, j] = _row6(_R5, j, b)
+            ints[3 + nxt, r] = mask
+            ints[3 + nxt, split + r] = mask
             tt[nxt, 0, r] = tt[par, 0, q]
             tt[nxt, 0, split + r] = tt[par, 0, q] + half
             tt[nxt, 1, r] = half
@@ -1086,7 +1116,7 @@ def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
     return (
         np.zeros((8, 18)),
         np.zeros((2, 2, _CAP)),
-        np.zeros((3, _CAP), dtype=np.int64),
+        np.zeros((5, _CAP), dtype=np.int64),
         np.zeros(_CAP),
         np.zeros((2, _CAP, 2, 9)),
         np.zeros((2, _CAP, 3, 6)),

@@ -286,8 +286,35 @@ class Planner:
         return np.asarray(np.all(stops @ self._normals.T <= self._offsets, axis=1))
 
     def warm_up(self) -> float:
-        """Compile (or load) the fused kernels; seconds it took (0 for the numpy backend)."""
-        return fused.warm_up() if self.params.backend == "fused" else 0.0
+        """Compile (or load) the fused kernels and plan twice on a synthetic ring; seconds.
+
+        The two plans (the second offering the first one's goal, as the mission does) run
+        exactly the calls of a control step, so every kernel specialisation a step needs
+        exists afterwards. Leaves no state behind (``last_goals`` is reset). 0 for numpy.
+        """
+        if self.params.backend != "fused":
+            return 0.0
+        t0 = time.perf_counter()
+        fused.warm_up()
+        tank = self.environment.tank
+        lower = np.asarray(tank.lower, dtype=np.float64)
+        upper = np.asarray(tank.upper, dtype=np.float64)
+        centre = 0.5 * (lower + upper)
+        across = np.array([0.0, 0.25 * (upper[1] - lower[1]), 0.0])
+        horizons = self.sampling.horizons()
+        k = horizons.shape[0]
+        ring = np.tile(centre + across, (k, 1))
+        normal = np.tile([0.0, 1.0, 0.0], (k, 1))
+        start = StartState(
+            centre - across,
+            np.zeros(3),
+            (np.array([0.0, 2.0, 0.0]) - np.asarray(self.limits.force_offset)) / self.limits.mass,
+        )
+        first = self.plan(start, ring, normal, horizons, ring_velocities=np.zeros((k, 3)))
+        if first.status is PlanStatus.OK:
+            self.plan(start, ring, normal, horizons, 0.5, 1.0, np.zeros((k, 3)), self.last_goals)
+        self.last_goals = None
+        return time.perf_counter() - t0
 
     # ---- the numpy reference: every check on every candidate ----
     def _plan_numpy(

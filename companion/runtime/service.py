@@ -81,6 +81,11 @@ class ServiceSummary:
     """Detections the camera numbered between the first and the last accepted one."""
     detection_cpu_seconds: float = 0.0
     """CPU time of the detection receiver thread [s]."""
+    budget_exhausted: int = 0
+    """Steps whose planning ran into the mission's planning budget."""
+    warm_up: dict[str, float] | None = None
+    """Seconds the warm-up before arming took (``kernel_seconds``: compiling or loading the
+    planner's kernels)."""
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict for JSON output."""
@@ -91,8 +96,12 @@ class ServiceSummary:
             "steps": self.steps,
             "catch_time": self.catch_time,
             "overruns": self.overruns,
+            "overrun_fraction": self.overruns / self.steps if self.steps else 0.0,
+            "budget_exhausted": self.budget_exhausted,
+            "warm_up": self.warm_up,
             "run_directory": self.run_directory,
             "plan_time_median_ms": float(np.median(times) * 1e3) if times.size else None,
+            "plan_time_p99_ms": float(np.percentile(times, 99) * 1e3) if times.size else None,
             "plan_time_max_ms": float(times.max() * 1e3) if times.size else None,
             "detections": self.detection_counts,
             "estimator": self.estimator_counts,
@@ -235,7 +244,8 @@ async def _run(
         if not await _preflight(config, link, run_log, notifier, summary):
             return summary
         # off the loop, which keeps serving telemetry meanwhile
-        run_log.event("warmed_up", **await asyncio.to_thread(warm_up, config))
+        summary.warm_up = await asyncio.to_thread(warm_up, config)
+        run_log.event("warmed_up", **summary.warm_up)
         # everything allocated so far lives for the run: out of the collector's way, so that
         # a full collection in the control loop stays short (one took ~50 ms otherwise)
         gc.collect()
@@ -478,6 +488,7 @@ async def _control_loop(
             run_log.step(result.record)
             if result.plan is not None:
                 summary.plan_times.append(result.plan.calculation_duration)
+                summary.budget_exhausted += int(result.plan.budget_exhausted)
             if result.phase.terminal:
                 run_log.event(result.phase.name.lower(), reason=mission.reason)
                 log.info("mission %s: %s", result.phase.name, mission.reason)

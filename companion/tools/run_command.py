@@ -311,6 +311,14 @@ def format_summary(
     lines.append(
         ("overruns", f"{figures['overruns']} (control steps started late, after a slow one)")
     )
+    if figures.get("budget_exhausted"):
+        lines.append(
+            (
+                "planning budget",
+                f"{figures['budget_exhausted']} steps flew the best plan found within "
+                f"{config.mission.planning_budget * 1e3:.0f} ms",
+            )
+        )
     lines.append(("detections", _counts(figures["detections"])))
     lines.append(("ring estimator", _counts(figures["estimator"])))
     if simulator is not None:

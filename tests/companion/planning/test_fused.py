@@ -220,3 +220,45 @@ def test_obstacle_arrays_and_limit_vector_follow_the_declared_order():
         (SphereObstacle(center=(1.0, 2.0, 0.5), radius=0.2),), ()
     )
     assert center.shape == velocity.shape == (1, 3) and radius[0] == 0.2 and not is_cyl[0]
+
+
+def test_sample_into_equals_the_goal_set_the_generation_and_the_stop_check():
+    """The grid kernel gives the numbers of expand → generate → selection → stop check."""
+    from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry, goal_grid
+    from companion.planning.planner import Planner, PlannerParams, StartState
+
+    rng = np.random.default_rng(11)
+    sampling = GoalSamplingParams(horizon_count=4, disc_count=5, direction_count=6)
+    planner = Planner(HIPPO3, LIMITS, sampling=sampling, params=PlannerParams(backend="numpy"))
+    start = StartState(np.array([1.0, 0.8, 0.7]), np.array([0.1, 0.2, 0.0]), np.array([0, 1.0, 0]))
+    T = sampling.horizons()
+    positions = rng.uniform([0.5, 2.0, 0.4], [1.5, 3.0, 1.1], size=(len(T), 3))
+    normals = np.tile([0.0, 1.0, 0.1], (len(T), 1))
+    velocities = rng.uniform(-0.2, 0.2, size=(len(T), 3))
+    grid = goal_grid(positions, normals, T, start.position, sampling, RingGeometry(), HIPPO3,
+                     0.4, velocities)  # fmt: skip
+    goals = grid.expand()
+    prim = generate(start.position, start.velocity, start.acceleration, goals.position,
+                    goals.velocity, goals.acceleration, goals.duration)  # fmt: skip
+    n = len(grid)
+    out = [np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n),
+           np.empty(n), np.empty(n, dtype=bool)]  # fmt: skip
+    fused.sample_into(
+        grid.horizons, grid.tips, grid.directions, grid.speeds, grid.thrusts,
+        grid.ring_velocities, grid.angles, planner._grid_constants(grid),
+        start.position.reshape(1, 3), start.velocity.reshape(1, 3),
+        start.acceleration.reshape(1, 3), planner._normals, planner._offsets, *out,
+    )  # fmt: skip
+    duration, alpha, beta, gamma, cost, selection, safe = out
+    np.testing.assert_array_equal(duration, goals.duration)
+    for mine, theirs in ((alpha, prim.alpha), (beta, prim.beta), (gamma, prim.gamma)):
+        np.testing.assert_array_equal(mine, theirs)
+    np.testing.assert_array_equal(cost, prim.cost)
+    np.testing.assert_allclose(selection, planner.selection_cost(prim.cost, goals), rtol=1e-15)
+    np.testing.assert_array_equal(safe, planner.stop_safe(goals))
+    assert 0 < safe.sum() < n  # both outcomes of the stop check occur here
+    # single goals are built with the same numbers as the whole set
+    some = np.array([0, 7, n - 1])
+    picked, whole = grid.goals(some), goals.take(some)
+    for name in ("position", "velocity", "acceleration", "duration", "tip", "direction"):
+        np.testing.assert_array_equal(getattr(picked, name), getattr(whole, name))
