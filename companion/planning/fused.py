@@ -1,20 +1,22 @@
-"""Compiled kernels of the planner's hot path: generation, inputs, walls and obstacles fused.
+"""Compiled kernels of the planner's hot path: sampling, generation and every check fused.
 
-The numpy modules (:mod:`~companion.planning.primitive`, :mod:`~companion.planning.feasibility`,
-:mod:`~companion.planning.collision`, :mod:`~companion.planning.bernstein`) define the
-algorithms and stay their reference; the kernels here compute the same thing candidate by
-candidate in compiled code (numba, ``nogil``: a planning thread does not hold the GIL), without
-temporaries of the batch's size:
+The numpy modules (:mod:`~companion.planning.goal_sampler`, :mod:`~companion.planning.primitive`,
+:mod:`~companion.planning.feasibility`, :mod:`~companion.planning.collision`,
+:mod:`~companion.planning.bernstein`) define the algorithms and stay their reference; the
+kernels here compute the same numbers in compiled code (numba, ``nogil``: a planning thread
+does not hold the GIL), without temporaries of the batch's size:
 
-* :func:`generate_into` — Mueller's closed form per axis and its cost, written into arrays the
-  caller keeps between steps;
+* :func:`sample_into` — a step's whole candidate grid from its factors: end states, Mueller's
+  closed form, cost, selection cost and the stop check, into arrays kept between steps;
+* :func:`generate_into` — the closed form for given end states (the committed goal);
 * :func:`check_into` — for the candidates ``order[lo:hi]``, in that order: thrust and body
   rates (degree-8 Bernstein bounds), walls and half-spaces (degree 5), obstacles (degree 10
   and 5, branch and bound on the clearance), each by the same recursive halving, the same
   tolerances and the same per-candidate section budget as the reference, so that verdicts
-  (reason codes included), witness times and clearances agree. The reference decides
-  sections level by level for the whole batch; a kernel does the same levels for one
-  candidate at a time, which gives the same sections in the same order.
+  (reason codes included), witness times and clearances agree. The first level runs for
+  blocks of candidates at once (vectorised over candidates); the reference decides sections
+  level by level for the whole batch, a kernel does the same levels for one candidate at a
+  time, which gives the same sections in the same order.
 
 Modes of :func:`check_into`: *cascade* (what the planner runs) stops checking a candidate at
 its first failed check, in the order inputs → walls → obstacles (inputs reject the most), and
@@ -23,7 +25,8 @@ candidate and combines the verdicts by maximum (what :func:`companion.planning.c
 check_candidates` returns), for benchmarks and tests.
 
 The kernels are compiled on first use and cached on disk (``cache=True``); :func:`warm_up`
-compiles and runs them on a small batch, which the service does before it arms the vehicle.
+compiles and runs them on a small batch, :meth:`companion.planning.planner.Planner.warm_up`
+plans on a synthetic ring; the service does both before it arms the vehicle.
 
 Units and frames: SI, world NED, as in the reference modules.
 """
@@ -74,7 +77,10 @@ def _kernel(inline: bool = False, contract: bool = True) -> Any:
     ``cache``: compiled once per machine, loaded from disk afterwards; ``nogil``: a planning
     thread runs beside the asyncio loop; ``_nrt=False``: no numba runtime, hence no reference
     counting of arrays (atomic operations that took half the time of the checks) — the
-    kernels allocate nothing, every buffer comes from the caller; ``fastmath={"contract"}``:
+    kernels allocate nothing, every buffer comes from the caller; ``error_model="numpy"``: a
+    division is a division (no zero test and exception path, which keeps a loop from being
+    vectorised; every divisor here is a positive duration, mass or constant);
+    ``fastmath={"contract"}``:
     multiply-adds may fuse in the checks (the only relaxation; bounds and clearances stay
     within 1e-14 relative of the reference, far inside the checks' 1e-9 rounding slack). The
     generation keeps strict IEEE order (``contract=False``): its coefficients and costs equal
@@ -85,6 +91,7 @@ def _kernel(inline: bool = False, contract: bool = True) -> Any:
         nogil=True,
         _nrt=False,
         fastmath={"contract"} if contract else False,
+        error_model="numpy",
         inline="always" if inline else "never",
     )
 
@@ -477,84 +484,12 @@ def _input_nodes(vec, lim):
 
 
 @_kernel()
-def _check_inputs_one(i, s, p0, v0, a0, alpha, beta, gamma, duration, lim, vec, B, tt, ints, wits):
-    """Thrust and body-rate verdict of candidate i: (code, witness time [s])."""
-    m = lim[_MASS]
-    d = lim[_DAMP]
-    w2 = lim[_WMAX] * lim[_WMAX]
-    T = duration[i]
-    T2 = T * T
-    T3 = T2 * T
-    T4 = T3 * T
-    # F per axis in s = t/T: (5,) coefficients, then F and dF/ds at the 9 nodes
-    for j in range(18):
-        vec[_S, j] = 0.0
-    for k in range(3):
-        vec[_C, 0] = m * a0[s, k] + d * v0[s, k] + lim[_FBX + k]
-        vec[_C, 1] = (m * gamma[i, k] + d * a0[s, k]) * T
-        vec[_C, 2] = (0.5 * m * beta[i, k] + 0.5 * d * gamma[i, k]) * T2
-        vec[_C, 3] = (m / 6.0 * alpha[i, k] + d / 6.0 * beta[i, k]) * T3
-        vec[_C, 4] = (d / 24.0 * alpha[i, k]) * T4
-        c0 = vec[_C, 0]
-        c1 = vec[_C, 1]
-        c2 = vec[_C, 2]
-        c3 = vec[_C, 3]
-        c4 = vec[_C, 4]
-        for j in range(9):
-            f = (
-                _F_AT_NODES[0, j] * c0
-                + _F_AT_NODES[1, j] * c1
-                + _F_AT_NODES[2, j] * c2
-                + _F_AT_NODES[3, j] * c3
-                + _F_AT_NODES[4, j] * c4
-            )
-            g = (
-                _DF_AT_NODES[0, j] * c0
-                + _DF_AT_NODES[1, j] * c1
-                + _DF_AT_NODES[2, j] * c2
-                + _DF_AT_NODES[3, j] * c3
-                + _DF_AT_NODES[4, j] * c4
-            )
-            vec[_S, j] += f * f
-            vec[_S, 9 + j] += g * g
-    for j in range(9):
-        vec[_PV, j] = vec[_S, j]
-        vec[_GV, j] = vec[_S, 9 + j] / -T2 + w2 * vec[_S, j]
-    # a violating node decides without the Bernstein form (a proof would exclude it)
-    verdict, reason, wit = _input_nodes(vec, lim)
-    if verdict == _VIOLATED:
-        return reason, wit * T
-    pv = (
-        vec[_PV, 0],
-        vec[_PV, 1],
-        vec[_PV, 2],
-        vec[_PV, 3],
-        vec[_PV, 4],
-        vec[_PV, 5],
-        vec[_PV, 6],
-        vec[_PV, 7],
-        vec[_PV, 8],
-    )
-    gv = (
-        vec[_GV, 0],
-        vec[_GV, 1],
-        vec[_GV, 2],
-        vec[_GV, 3],
-        vec[_GV, 4],
-        vec[_GV, 5],
-        vec[_GV, 6],
-        vec[_GV, 7],
-        vec[_GV, 8],
-    )
-    for j in range(9):
-        B[0, 0, 0, j] = _row9(_W8, j, pv)
-        B[0, 0, 1, j] = _row9(_W8, j, gv)
-    return _bisect_inputs(T, lim, vec, B, tt, ints, wits)
-
-
-@_kernel()
 def _bisect_inputs(T, lim, vec, B, tt, ints, wits):
-    """Recursive halving of the input sections of one candidate (level 1 in ``B[0, 0]``)."""
+    """Recursive halving of the input sections of one candidate of duration T [s].
+
+    Level 1 comes from :func:`_inputs_block`: its coefficients in ``B[0, 0]``, its node
+    values in ``vec[_PV]``/``vec[_GV]``. Returns (code, witness time [s]).
+    """
     par = 0
     tt[0, 0, 0] = 0.0
     tt[0, 1, 0] = T
@@ -991,6 +926,203 @@ def _check_obstacles_one(
 
 
 # ---------------------------------------------------------------------------------------------
+# The first level across candidates
+# ---------------------------------------------------------------------------------------------
+# The first level of the input and wall checks is the same arithmetic for every candidate, so
+# it runs for a block of up to ``BLOCK`` candidates at once, the candidate innermost: each loop
+# below is one simple expression per candidate over (row, candidate) arrays, with the row's
+# constants hoisted, which the compiler vectorises. Only what it leaves undecided goes on to
+# the halving, one candidate at a time. Same formulas, in the same order, as the scalar
+# first level of _check_walls_one and the numpy reference (feasibility.input_bernstein).
+
+BLOCK = 64
+"""Candidates per block of the first level."""
+
+# lane scalars: rows of ``LS``
+_QA, _QG, _QPT, _QGT, _QWR, _QWL, _QWH, _QPX, _QPN, _QGN, _QGX, _QWIT = range(12)
+
+
+@_kernel()
+def _gather_force(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, LC, LT):
+    """F's coefficients in s = t/T of candidates ``order[base:base + m]``: LC (15, m)."""
+    shared = p0.shape[0] == 1
+    mass = lim[_MASS]
+    d = lim[_DAMP]
+    for l in range(m):
+        i = order[base + l]
+        s = 0 if shared else i
+        T = duration[i]
+        T2 = T * T
+        T3 = T2 * T
+        T4 = T3 * T
+        LT[l] = T
+        for k in range(3):
+            LC[5 * k, l] = mass * a0[s, k] + d * v0[s, k] + lim[_FBX + k]
+            LC[5 * k + 1, l] = (mass * gamma[i, k] + d * a0[s, k]) * T
+            LC[5 * k + 2, l] = (0.5 * mass * beta[i, k] + 0.5 * d * gamma[i, k]) * T2
+            LC[5 * k + 3, l] = (mass / 6.0 * alpha[i, k] + d / 6.0 * beta[i, k]) * T3
+            LC[5 * k + 4, l] = (d / 24.0 * alpha[i, k]) * T4
+
+
+@_kernel()
+def _inputs_block(m, lim, LC, LT, PV, GV, PB, GB, LS, LI):
+    """First level of the input check of a block (after :func:`_gather_force`).
+
+    ``LI[0, l]``: OK, VIOLATED or UNDECIDED; ``LI[1, l]``: the violation's reason, its node
+    in ``LS[_QWIT, l]``; node values PV/GV and coefficients PB/GB (9, m) stay for the halving.
+    """
+    w2 = lim[_WMAX] * lim[_WMAX]
+    fmax2 = lim[_FMAX] * lim[_FMAX]
+    fmin2 = lim[_FMIN] * lim[_FMIN]
+    has_lower = lim[_FMIN] > 0.0
+    for j in range(9):
+        a0 = _F_AT_NODES[0, j]
+        a1 = _F_AT_NODES[1, j]
+        a2 = _F_AT_NODES[2, j]
+        a3 = _F_AT_NODES[3, j]
+        a4 = _F_AT_NODES[4, j]
+        b0 = _DF_AT_NODES[0, j]
+        b1 = _DF_AT_NODES[1, j]
+        b2 = _DF_AT_NODES[2, j]
+        b3 = _DF_AT_NODES[3, j]
+        b4 = _DF_AT_NODES[4, j]
+        for l in range(m):
+            f0 = a0 * LC[0, l] + a1 * LC[1, l] + a2 * LC[2, l] + a3 * LC[3, l] + a4 * LC[4, l]
+            f1 = a0 * LC[5, l] + a1 * LC[6, l] + a2 * LC[7, l] + a3 * LC[8, l] + a4 * LC[9, l]
+            f2 = (
+                a0 * LC[10, l] + a1 * LC[11, l] + a2 * LC[12, l] + a3 * LC[13, l]
+                + a4 * LC[14, l]
+            )  # fmt: skip
+            g0 = b0 * LC[0, l] + b1 * LC[1, l] + b2 * LC[2, l] + b3 * LC[3, l] + b4 * LC[4, l]
+            g1 = b0 * LC[5, l] + b1 * LC[6, l] + b2 * LC[7, l] + b3 * LC[8, l] + b4 * LC[9, l]
+            g2 = (
+                b0 * LC[10, l] + b1 * LC[11, l] + b2 * LC[12, l] + b3 * LC[13, l]
+                + b4 * LC[14, l]
+            )  # fmt: skip
+            p = f0 * f0 + f1 * f1 + f2 * f2
+            t = LT[l]
+            PV[j, l] = p
+            GV[j, l] = (g0 * g0 + g1 * g1 + g2 * g2) / -(t * t) + w2 * p
+    # violations at the nodes, as _input_nodes
+    for l in range(m):
+        LS[_QA, l] = 0.0
+        LS[_QG, l] = 0.0
+        LS[_QWR, l] = -1.0
+        LS[_QWL, l] = -1.0
+        LS[_QWH, l] = -1.0
+    for j in range(9):
+        for l in range(m):
+            LS[_QA, l] = max(LS[_QA, l], abs(PV[j, l]))
+            LS[_QG, l] = max(LS[_QG, l], abs(GV[j, l]))
+    for l in range(m):
+        LS[_QPT, l] = _REL * max(fmax2, LS[_QA, l])
+        LS[_QGT, l] = _REL * (2.0 * w2 * LS[_QA, l] + LS[_QG, l])
+    low = fmin2 if has_lower else -np.inf
+    for j in range(9):
+        node = _N8[j]
+        for l in range(m):
+            pv = PV[j, l]
+            pt = LS[_QPT, l]
+            LS[_QWR, l] = node if GV[j, l] < -LS[_QGT, l] else LS[_QWR, l]
+            LS[_QWL, l] = node if pv < low - pt else LS[_QWL, l]
+            LS[_QWH, l] = node if pv > fmax2 + pt else LS[_QWH, l]
+    # Bernstein coefficients and their hull, as _input_section on the first level
+    for j in range(9):
+        w0 = _W8[0, j]
+        w1 = _W8[1, j]
+        w2_ = _W8[2, j]
+        w3 = _W8[3, j]
+        w4 = _W8[4, j]
+        w5 = _W8[5, j]
+        w6 = _W8[6, j]
+        w7 = _W8[7, j]
+        w8 = _W8[8, j]
+        for l in range(m):
+            PB[j, l] = (
+                w0 * PV[0, l] + w1 * PV[1, l] + w2_ * PV[2, l] + w3 * PV[3, l] + w4 * PV[4, l]
+                + w5 * PV[5, l] + w6 * PV[6, l] + w7 * PV[7, l] + w8 * PV[8, l]
+            )  # fmt: skip
+            GB[j, l] = (
+                w0 * GV[0, l] + w1 * GV[1, l] + w2_ * GV[2, l] + w3 * GV[3, l] + w4 * GV[4, l]
+                + w5 * GV[5, l] + w6 * GV[6, l] + w7 * GV[7, l] + w8 * GV[8, l]
+            )  # fmt: skip
+    for l in range(m):
+        LS[_QPX, l] = PB[0, l]
+        LS[_QPN, l] = PB[0, l]
+        LS[_QGN, l] = GB[0, l]
+        LS[_QGX, l] = GB[0, l]
+    for j in range(1, 9):
+        for l in range(m):
+            LS[_QPX, l] = max(LS[_QPX, l], PB[j, l])
+            LS[_QPN, l] = min(LS[_QPN, l], PB[j, l])
+            LS[_QGN, l] = min(LS[_QGN, l], GB[j, l])
+            LS[_QGX, l] = max(LS[_QGX, l], GB[j, l])
+    for l in range(m):
+        if LS[_QWH, l] >= 0.0:
+            LI[0, l] = _VIOLATED
+            LI[1, l] = _BAD_HIGH
+            LS[_QWIT, l] = LS[_QWH, l]
+        elif LS[_QWL, l] >= 0.0:
+            LI[0, l] = _VIOLATED
+            LI[1, l] = _BAD_LOW
+            LS[_QWIT, l] = LS[_QWL, l]
+        elif LS[_QWR, l] >= 0.0:
+            LI[0, l] = _VIOLATED
+            LI[1, l] = _BAD_RATES
+            LS[_QWIT, l] = LS[_QWR, l]
+        else:
+            p_max = LS[_QPX, l]
+            p_min = LS[_QPN, l]
+            g_min = LS[_QGN, l]
+            p_abs = max(p_max, -p_min)
+            p_tol = _REL * max(fmax2, p_abs)
+            g_tol = _REL * (2.0 * w2 * p_abs + max(LS[_QGX, l], -g_min))
+            thrust_ok = p_max <= fmax2 - p_tol
+            if has_lower:
+                thrust_ok = thrust_ok and p_min >= fmin2 + p_tol
+            LI[0, l] = _OK if (thrust_ok and g_min >= g_tol) else _UNDECIDED
+
+
+@_kernel()
+def _walls_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower, upper, LW, LP):
+    """Whether the first-level coefficients prove every axis bound of candidates
+    ``order[base:base + m]``: ``LW[l]`` OK or UNDECIDED (axis-aligned planes only)."""
+    shared = p0.shape[0] == 1
+    for l in range(m):
+        i = order[base + l]
+        s = 0 if shared else i
+        T = duration[i]
+        T2 = T * T
+        T3 = T2 * T
+        T4 = T3 * T
+        for k in range(3):
+            LP[6 * k, l] = p0[s, k]
+            LP[6 * k + 1, l] = v0[s, k] * T
+            LP[6 * k + 2, l] = a0[s, k] / 2.0 * T2
+            LP[6 * k + 3, l] = gamma[i, k] / 6.0 * T3
+            LP[6 * k + 4, l] = beta[i, k] / 24.0 * T4
+            LP[6 * k + 5, l] = alpha[i, k] / 120.0 * (T4 * T)
+        LW[l] = _OK
+    for k in range(3):
+        hi = upper[k] - _ABS
+        lo = lower[k] + _ABS
+        r = 6 * k
+        for j in range(6):
+            m0 = _M5[0, j]
+            m1 = _M5[1, j]
+            m2 = _M5[2, j]
+            m3 = _M5[3, j]
+            m4 = _M5[4, j]
+            m5 = _M5[5, j]
+            for l in range(m):
+                b = (
+                    m0 * LP[r, l] + m1 * LP[r + 1, l] + m2 * LP[r + 2, l]
+                    + m3 * LP[r + 3, l] + m4 * LP[r + 4, l] + m5 * LP[r + 5, l]
+                )  # fmt: skip
+                LW[l] = LW[l] if (b <= hi and b >= lo) else _UNDECIDED
+
+
+# ---------------------------------------------------------------------------------------------
 # Driver
 # ---------------------------------------------------------------------------------------------
 
@@ -1034,74 +1166,82 @@ def check_into(
     """
     shared = p0.shape[0] == 1
     K = radius.shape[0]
-    vec, tt, ints, wits, B8, B5, X36, C63, X113, RB, ZB = scratch
-    for pos in range(lo, hi):
-        i = order[pos]
-        s = 0 if shared else i
-        code, wit = _check_inputs_one(
-            i, s, p0, v0, a0, alpha, beta, gamma, duration, lim, vec, B8, tt, ints, wits
-        )
-        if exhaustive or code == 0:
-            c2, w2 = _check_walls_one(
-                i,
-                s,
-                p0,
-                v0,
-                a0,
-                alpha,
-                beta,
-                gamma,
-                duration,
-                lim,
-                lower,
-                upper,
-                g_norm,
-                g_off,
-                vec,
-                X36,
-                B5,
-                tt,
-                ints,
-                wits,
+    vec, tt, ints, wits, B8, B5, X36, C63, X113, RB, ZB = scratch[:11]
+    LC, LT, PV, GV, PB, GB, LS, LI, LW, LP = scratch[11:]
+    axis_only = g_norm.shape[0] == 0
+    for base in range(lo, hi, BLOCK):
+        m = min(BLOCK, hi - base)
+        _gather_force(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, LC, LT)
+        _inputs_block(m, lim, LC, LT, PV, GV, PB, GB, LS, LI)
+        if exhaustive and axis_only:
+            _walls_block(
+                order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower, upper, LW, LP
             )
-            if c2 > code:
-                code = c2
-                wit = w2
-        clr = np.inf
-        if K > 0 and (exhaustive or code == 0):
-            c3, w3, clr = _check_obstacles_one(
-                i,
-                s,
-                p0,
-                v0,
-                a0,
-                alpha,
-                beta,
-                gamma,
-                duration,
-                lim,
-                center,
-                velocity,
-                radius,
-                height,
-                is_cyl,
-                vec,
-                C63,
-                X113,
-                RB,
-                ZB,
-                tt,
-                ints,
-                wits,
-            )
-            if c3 > code:
-                code = c3
-                wit = w3
-        codes[i] = code
-        witness[i] = wit
-        clearance[i] = clr
-        if code == 0 and not exhaustive:
-            return pos
+        for l in range(m):
+            pos = base + l
+            i = order[pos]
+            s = 0 if shared else i
+            state = LI[0, l]
+            if state == _VIOLATED:
+                code = LI[1, l]
+                wit = LS[_QWIT, l] * duration[i]
+            elif state == _OK:
+                code = 0
+                wit = np.nan
+            else:
+                for j in range(9):
+                    B8[0, 0, 0, j] = PB[j, l]
+                    B8[0, 0, 1, j] = GB[j, l]
+                    vec[_PV, j] = PV[j, l]
+                    vec[_GV, j] = GV[j, l]
+                code, wit = _bisect_inputs(duration[i], lim, vec, B8, tt, ints, wits)
+            if exhaustive or code == 0:
+                if exhaustive and axis_only and LW[l] == _OK:
+                    c2 = 0
+                    w2 = np.nan
+                else:
+                    c2, w2 = _check_walls_one(
+                        i, s, p0, v0, a0, alpha, beta, gamma, duration, lim, lower, upper,
+                        g_norm, g_off, vec, X36, B5, tt, ints, wits,
+                    )  # fmt: skip
+                if c2 > code:
+                    code = c2
+                    wit = w2
+            clr = np.inf
+            if K > 0 and (exhaustive or code == 0):
+                c3, w3, clr = _check_obstacles_one(
+                    i,
+                    s,
+                    p0,
+                    v0,
+                    a0,
+                    alpha,
+                    beta,
+                    gamma,
+                    duration,
+                    lim,
+                    center,
+                    velocity,
+                    radius,
+                    height,
+                    is_cyl,
+                    vec,
+                    C63,
+                    X113,
+                    RB,
+                    ZB,
+                    tt,
+                    ints,
+                    wits,
+                )
+                if c3 > code:
+                    code = c3
+                    wit = w3
+            codes[i] = code
+            witness[i] = wit
+            clearance[i] = clr
+            if code == 0 and not exhaustive:
+                return pos
     return -1
 
 
@@ -1125,6 +1265,16 @@ def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
         np.zeros((11, 3)),
         np.zeros((2, _CAP, k, 11)),
         np.zeros((2, _CAP, k, 6)),
+        np.zeros((15, BLOCK)),
+        np.zeros(BLOCK),
+        np.zeros((9, BLOCK)),
+        np.zeros((9, BLOCK)),
+        np.zeros((9, BLOCK)),
+        np.zeros((9, BLOCK)),
+        np.zeros((12, BLOCK)),
+        np.zeros((2, BLOCK), dtype=np.int64),
+        np.zeros(BLOCK, dtype=np.int64),
+        np.zeros((18, BLOCK)),
     )
 
 
