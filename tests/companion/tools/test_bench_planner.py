@@ -25,17 +25,22 @@ def test_figures_have_the_documented_fields():
     figures = run(_args("--n", "300", "--repeats", "1", "--obstacles", "2"))
     for key in (
         "candidates_per_second",
-        "cascade_candidates_per_second",
+        "numpy_candidates_per_second",
+        "numpy_cascade_candidates_per_second",
         "generate_ns",
-        "input_ns",
-        "walls_ns",
+        "numpy_input_ns",
+        "numpy_walls_ns",
         "obstacle_ns",
+        "numpy_obstacle_ns",
         "indeterminable_fraction",
+        "compile_or_load_s",
         "batch",
     ):
         assert key in figures, key
     assert figures["batch"] == 300
-    assert figures["candidates_per_second"] > 0 and figures["obstacle_ns"] > 0
+    assert figures["candidates_per_second"] > 0 and figures["numpy_obstacle_ns"] > 0
+    # the compiled path and the reference agree on every candidate, obstacles included
+    assert figures["identical_verdicts"] is True
     assert 0.0 <= figures["indeterminable_fraction"] < 0.05
     assert sum(figures["counts"].values()) == 300
 
@@ -71,3 +76,17 @@ def test_realistic_candidates_start_inside_and_end_at_the_ring():
     # the nose (CoG + L_tip along the end velocity, where F = d·vf) sits in the ring region
     tip = prim.end_state()[0] + lim.tip_length * batch["vf"] / speed[:, None]
     assert np.all((tip >= 0.45) & (tip <= np.array([2, 4, 1.5]) - 0.45))
+
+
+def test_replan_benchmark_reports_plan_times_per_step_and_the_outcomes(capsys):
+    argv = ["bench", "replan", "--scenarios", "static", "--max-time", "6", "--no-large"]
+    assert main([*argv, "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["benchmark"] == "replan" and figures["backend"] == "fused"
+    assert 0 < figures["plan_p50_ms"] <= figures["plan_p99_ms"] <= figures["plan_max_ms"]
+    assert figures["planning_steps"] > 0
+    # up to the default 5,760 (fewer horizons when the arrival is committed) + the committed goal
+    assert 0 < figures["candidates_per_step"] <= 5760 + 1
+    assert 0 < figures["evaluated_per_step"] <= figures["candidates_per_step"]
+    assert set(figures["outcomes"]) == {"static"}
+    assert "large" not in figures
