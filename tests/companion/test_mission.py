@@ -21,12 +21,14 @@ from companion.planning.planner import Planner
 DT = 0.02
 
 
-def make_mission(**mission):
+def make_mission(clock=None, **mission):
+    """The mission on the planning model; no wall-clock budget unless asked (deterministic)."""
     sampling = GoalSamplingParams(horizon_min=0.3, horizon_max=4.0, horizon_count=10)
-    planner = Planner(HIPPO3, FeasibilityLimits.from_vehicle(HIPPO3), sampling=sampling)
-    return RingCatchingMission(
-        planner, TrajectoryController(HIPPO3), RingEstimator(), MissionParams(**mission)
-    )
+    limits = FeasibilityLimits.from_vehicle(HIPPO3)
+    extra = {} if clock is None else {"clock": clock}
+    planner = Planner(HIPPO3, limits, sampling=sampling, **extra)
+    params = MissionParams(**{"planning_budget": 0.0, **mission})
+    return RingCatchingMission(planner, TrajectoryController(HIPPO3), RingEstimator(), params)
 
 
 def see_ring(mission, t, centre, normal=(0.0, 1.0, 0.0), seq=0):
@@ -123,3 +125,50 @@ def test_mission_timeout():
     # terminal phases stay terminal with neutral setpoints
     again = mission.step(0.3, vehicle.snapshot())
     assert again.phase is MissionPhase.ABORTED and again.command.thrust == 0.0
+
+
+class _SlowClock:
+    """A planner clock that advances 1 s every time it is read: every search runs late."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        self.t += 1.0
+        return self.t
+
+
+def test_the_planning_budget_ends_a_long_search_and_is_recorded():
+    mission = make_mission(clock=_SlowClock(), planning_budget=0.5)
+    vehicle = PointMass([1.0, 0.7, 0.7])
+    plans = []
+    for k in range(60):
+        t = k * DT
+        if k % 3 == 0:
+            see_ring(mission, t, [1.0, 2.7, 0.7], seq=k)
+        result = mission.step(t, vehicle.snapshot())
+        if "plan" in result.record:
+            plans.append(result.record["plan"])
+        vehicle.apply(result.command, DT)
+    assert plans, "the ring was confirmed and planned for"
+    for plan in plans:
+        # past the deadline after the first cost bucket: at most that bucket (+ the
+        # committed goal) is checked beyond the stop check's verdicts
+        assert plan["evaluated"] - plan["counts"]["INFEASIBLE_STOP"] <= 256 + 1
+        if plan["status"] == "NO_FEASIBLE":
+            assert plan["budget_exhausted"]
+    assert any(p["status"] == "OK" for p in plans)  # the cheapest candidates are checked first
+
+
+def test_without_a_budget_the_search_is_never_cut():
+    mission = make_mission()
+    vehicle = PointMass([1.0, 0.7, 0.7])
+    for k in range(30):
+        t = k * DT
+        if k % 3 == 0:
+            see_ring(mission, t, [1.0, 2.7, 0.7], seq=k)
+        result = mission.step(t, vehicle.snapshot())
+        plan = result.record.get("plan")
+        if plan is not None:
+            assert not plan["budget_exhausted"]
+        vehicle.apply(result.command, DT)
