@@ -68,12 +68,12 @@ class MissionParams:
     rate: float = 50.0
     """Control rate [Hz]: one plan and one setpoint per step."""
     idle_thrust: float = 2.0
+    """Forward thrust [N] while tracking without any plan (must exceed feasibility.f_min)."""
     creep_thrust: float = 1.0
     """Forward thrust [N] before the first plan (must exceed feasibility.f_min, so that a plan
     can start from it; ≈ 0.1 m/s)."""
     first_plan_timeout: float = 6.0
     """Abort when no plan was found this long [s] after the ring was confirmed."""
-    """Forward thrust [N] while tracking without any plan (must exceed feasibility.f_min)."""
     max_no_plan_time: float = 1.5
     """Abort after this long [s] without a fresh feasible plan."""
     max_hold_time: float = 0.4

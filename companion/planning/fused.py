@@ -109,7 +109,6 @@ _L8 = np.ascontiguousarray(halving_matrices(8)[0])
 _R8 = np.ascontiguousarray(halving_matrices(8)[1])
 _N5 = np.ascontiguousarray(interpolation_nodes(5))
 _P_AT_NODES5 = np.ascontiguousarray(monomial_at_nodes(5, 5).T)  # (6, 6)
-_W5 = np.ascontiguousarray(values_to_bernstein(5).T)
 _E5 = np.ascontiguousarray(bernstein_at_nodes(5).T)
 _L5 = np.ascontiguousarray(halving_matrices(5)[0])
 _R5 = np.ascontiguousarray(halving_matrices(5)[1])
@@ -291,11 +290,12 @@ def sample_into(
 # Every buffer is allocated once per kernel call and indexed, never sliced: a view per
 # section or candidate would cost reference counting in the inner loops. Sections of one
 # candidate live in ping-pong buffers ``[parity, section, ...]``.
-#   vec  (8, 18)   rows: 0 S (‖F‖², ‖dF/ds‖² at the nodes), 1 C, 2 f, 3 g, 4 PV, 5 GV, 7 sq
+#   vec  (11, 18)  rows: 1 C (one axis' coefficients), 4 PV, 5 GV (input node values),
+#                  7 sq (squared distances), 8–10 the wall coefficients of the three axes
 #   tt   (2, 2, CAP)  [parity, 0 = t0 / 1 = h, section]
 #   ints (5, CAP)  rows: 0 verdict, 1 reason, 2 sections to split, 3–4 open axes (walls)
 #   wits (CAP,)    witness s of each section, or its clearance bound (obstacles)
-_S, _C, _F, _G, _PV, _GV, _SQ = 0, 1, 2, 3, 4, 5, 7
+_C, _PV, _GV, _SQ, _WC = 1, 4, 5, 7, 8
 
 
 # Small matrix-vector products: the inputs are read into scalars first and each output is
@@ -667,12 +667,12 @@ def _check_walls_one(
         cc = (vec[_C, 0], vec[_C, 1], vec[_C, 2], vec[_C, 3], vec[_C, 4], vec[_C, 5])
         for j in range(6):
             B[0, 0, k, j] = _row6(_M5, j, cc)
-            vec[_F + k, j] = cc[j]  # kept for the node values, needed only if unproven
+            vec[_WC + k, j] = cc[j]  # kept for the node values, needed only if unproven
     if _wall_proven(B, 0, 0, lower, upper, g_norm, g_off):
         return 0, np.nan
     for k in range(3):
-        cc = (vec[_F + k, 0], vec[_F + k, 1], vec[_F + k, 2], vec[_F + k, 3], vec[_F + k, 4],
-              vec[_F + k, 5])  # fmt: skip
+        cc = (vec[_WC + k, 0], vec[_WC + k, 1], vec[_WC + k, 2], vec[_WC + k, 3],
+              vec[_WC + k, 4], vec[_WC + k, 5])  # fmt: skip
         for j in range(6):
             X[k, j] = _row6(_P_AT_NODES5, j, cc)
     par = 0
@@ -1254,7 +1254,7 @@ def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
     """Scratch buffers of :func:`check_into` for ``obstacles`` obstacles (reuse between calls)."""
     k = max(obstacles, 1)
     return (
-        np.zeros((8, 18)),
+        np.zeros((11, 18)),
         np.zeros((2, 2, _CAP)),
         np.zeros((5, _CAP), dtype=np.int64),
         np.zeros(_CAP),

@@ -3,9 +3,10 @@
 One call of :meth:`Planner.plan` is one control step's worth of planning (thesis 3.3–3.5,
 "implicit feedback" 3.6): end states are sampled around the predicted ring
 (:mod:`companion.planning.goal_sampler`), a closed-form minimum-jerk primitive is generated for
-each (:mod:`companion.planning.primitive`), and the batch is filtered by the sound checks — tank
-walls and extra half-spaces, thrust and body rates (:mod:`companion.planning.feasibility`), then
-obstacles for the survivors only (:mod:`companion.planning.collision`). Only candidates *proven*
+each (:mod:`companion.planning.primitive`), and the batch is filtered by the sound checks —
+thrust and body rates (:mod:`companion.planning.feasibility`), tank walls and extra half-spaces,
+then obstacles (:mod:`companion.planning.collision`), each on the survivors of the one before.
+Only candidates *proven*
 feasible are eligible; indeterminable ones are never flown. The cheapest by
 ``J + duration_weight · T + angle_weight · θ²`` wins: the min-jerk cost J falls with T, the
 duration weight keeps the selection from always taking the longest horizon; θ is the end
@@ -34,8 +35,10 @@ reject the most), so their reason counts agree too.
 
 The returned :class:`Plan` carries the chosen primitive, counts of every outcome of the
 candidates checked, how many were checked and the time the call took
-(``calculation_duration``), after ruckig's measured-output style. No I/O, no clocks other than
-the injected ``clock`` used for the measurement and the deadline.
+(``calculation_duration``), after ruckig's measured-output style. Arrays of the size of the
+batch are kept between calls (a planner serves one control loop; a :class:`Plan` owns its
+own copies). No I/O, no clocks other than the injected ``clock`` used for the measurement and
+the deadline.
 """
 
 from __future__ import annotations

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from companion.control.controller import TrajectoryController
+from companion.estimation.detection_format import RingDetection
 from companion.estimation.ring_estimator import RingEstimator, TrackState
 from companion.mission import MissionPhase, RingCatchingMission, VehicleSnapshot
 from companion.planning.planner import Planner
@@ -112,6 +113,34 @@ class ServiceSummary:
         }
 
 
+class StepDeferredSink:
+    """The detection callback while control steps run in a worker thread.
+
+    Detections arrive on the event loop; a step reads the ring estimator in the planning
+    thread. While a step is in flight (``busy``) detections are kept, in order, and fused
+    when it has returned (:meth:`flush`, on the loop): the estimator is never touched by two
+    threads, and a detection waits at most one planning time (its receive time is kept, so
+    the filter fuses it at the right time).
+    """
+
+    def __init__(self, sink: Callable[[RingDetection, float], None]) -> None:
+        self._sink = sink
+        self.busy = False
+        self._pending: list[tuple[RingDetection, float]] = []
+
+    def __call__(self, detection: RingDetection, received_at: float) -> None:
+        if self.busy:
+            self._pending.append((detection, received_at))
+        else:
+            self._sink(detection, received_at)
+
+    def flush(self) -> None:
+        """Fuse the detections kept during the step, in their order of arrival."""
+        pending, self._pending = self._pending, []
+        for detection, received_at in pending:
+            self._sink(detection, received_at)
+
+
 def build_mission(config: CompanionConfig) -> RingCatchingMission:
     """The mission with planner, controller and estimator as the configuration says."""
     planner = Planner(
@@ -138,8 +167,6 @@ def warm_up(config: CompanionConfig, steps: int = 5) -> dict[str, float]:
     watchdog's limit on a busy machine; paid here, before arming, the first real step is as
     fast as any other. Returns ``{"seconds": total, "kernel_seconds": compile or load}``.
     """
-    from companion.estimation.detection_format import RingDetection
-
     started = time.perf_counter()
     mission = build_mission(config)
     kernels = mission.planner.warm_up()
@@ -217,7 +244,8 @@ async def _run(
     notifier: SystemdNotifier,
 ) -> ServiceSummary:
     mission = build_mission(config)
-    listener = DetectionListener(config.detections, estimator_sink(mission.estimator), clock=clock)
+    detections = StepDeferredSink(estimator_sink(mission.estimator))
+    listener = DetectionListener(config.detections, detections, clock=clock)
     link = MavsdkLink(config.link)
     summary = ServiceSummary(
         phase=MissionPhase.WAITING.name,
@@ -270,7 +298,9 @@ async def _run(
         log.info("offboard started: mission running at %g Hz", config.mission.rate)
         if keepalive is not None:  # from now on only the control steps ping systemd
             keepalive.cancel()
-        await _control_loop(config, mission, link, run_log, stop, clock, summary, notifier, armed)
+        await _control_loop(
+            config, mission, link, run_log, stop, clock, summary, notifier, armed, detections
+        )
     except WatchdogTripped as exc:
         summary.reason = f"watchdog: {exc}"
         log.error("watchdog: %s", exc)
@@ -452,6 +482,7 @@ async def _control_loop(
     summary: ServiceSummary,
     notifier: SystemdNotifier,
     armed: dict[str, bool],
+    detections: StepDeferredSink,
 ) -> None:
     loop = asyncio.get_running_loop()
     period = 1.0 / config.mission.rate
@@ -475,9 +506,14 @@ async def _control_loop(
                 raise LinkError(f"PX4 left offboard (flight mode {link.flight_mode})")
             # the step (planning) runs in its own thread — the kernels release the GIL — so
             # the loop keeps serving telemetry and the detection link meanwhile
-            result = await loop.run_in_executor(
-                planning, mission.step, clock(), VehicleSnapshot.of(estimate)
-            )
+            detections.busy = True  # the estimator belongs to the step until it returns
+            try:
+                result = await loop.run_in_executor(
+                    planning, mission.step, clock(), VehicleSnapshot.of(estimate)
+                )
+            finally:
+                detections.busy = False
+                detections.flush()
             await link.send(result.command)
             if watchdog is not None:
                 watchdog.kick()
