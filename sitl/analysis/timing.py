@@ -3,8 +3,10 @@
 The planning steps are those of a lock-step ring-catching run (default: the ``obstacles``
 scenario): for every recorded control step the planner's inputs are rebuilt (the measured
 start state, the ring where it was) and each stage is timed on the whole candidate batch:
-goal sampling, primitive generation, wall check, thrust + body-rate check, obstacle check,
-and the planner as it runs on the vehicle (walls → inputs → obstacles on the survivors only).
+goal sampling, primitive generation, wall check, thrust + body-rate check, obstacle check
+(the numpy reference), the same generation and every check on every candidate in the compiled
+kernels (``fused``), and the whole planner on both backends: ``numpy`` checks every candidate,
+``fused`` (what the vehicle runs) checks the cheapest first and stops at the first feasible one.
 Reported per stage: median, 95th percentile and maximum per planning step [ms] and the median
 cost per candidate [ns]. The figure is a box plot per stage. Timings are wall time on this
 machine, with one BLAS thread (as the service runs).
@@ -13,6 +15,7 @@ machine, with one BLAS thread (as the service runs).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -22,10 +25,11 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from companion.control.controller import start_acceleration
+from companion.planning import fused
 from companion.planning.collision import check_obstacles, check_walls, wall_planes
 from companion.planning.feasibility import check_inputs
 from companion.planning.goal_sampler import sample_goals
-from companion.planning.planner import StartState
+from companion.planning.planner import Planner, StartState
 from companion.planning.primitive import generate
 from companion.runtime.service import build_mission
 from sitl.analysis.report import Report, progress_for
@@ -52,6 +56,15 @@ def run(args: argparse.Namespace) -> Report:
     config = companion_config_for(scenario)
     recorded = run_closed_loop(scenario, config, seed=args.seed, max_time=20.0)
     planner = build_mission(config).planner
+    planner.warm_up()
+    reference = Planner(
+        planner.vehicle,
+        planner.limits,
+        planner.environment,
+        planner.sampling,
+        planner.ring,
+        dataclasses.replace(planner.params, backend="numpy"),
+    )
     limits = planner.limits
     normals, offsets = wall_planes(planner.environment, limits.wall_distance)
     horizons = planner.sampling.horizons()
@@ -59,7 +72,18 @@ def run(args: argparse.Namespace) -> Report:
     if args.quick:
         steps = steps[:: max(1, len(steps) // 25)]
     stages: dict[str, list[float]] = {
-        k: [] for k in ("sample", "generate", "walls", "inputs", "obstacles", "planner")
+        k: []
+        for k in (
+            "sample",
+            "generate",
+            "walls",
+            "inputs",
+            "obstacles",
+            "generate (fused)",
+            "all checks (fused)",
+            "planner (numpy)",
+            "planner (fused)",
+        )
     }
     candidates = 0
     progress = progress_for("timing", len(steps), args)
@@ -105,8 +129,25 @@ def run(args: argparse.Namespace) -> Report:
         stages["obstacles"].append(
             _timed(check_obstacles, prim, env.spheres, env.cylinders, limits)[0]
         )
-        stages["planner"].append(_timed(planner.plan, start, ring_p, ring_n, horizons, 0.3 * k)[0])
-        progress.case(f"planning step {k + 1}", f"planner {stages['planner'][-1] * 1e3:.1f} ms")
+        stages["generate (fused)"].append(
+            _timed(
+                fused.generate_arrays,
+                start.position.reshape(1, 3),
+                start.velocity.reshape(1, 3),
+                start.acceleration.reshape(1, 3),
+                goals.position,
+                goals.velocity,
+                goals.acceleration,
+                goals.duration,
+            )[0]
+        )
+        stages["all checks (fused)"].append(_timed(fused.check_primitive, prim, env, limits)[0])
+        plan_args = (start, ring_p, ring_n, horizons, 0.3 * k)
+        stages["planner (numpy)"].append(_timed(reference.plan, *plan_args)[0])
+        stages["planner (fused)"].append(_timed(planner.plan, *plan_args)[0])
+        progress.case(
+            f"planning step {k + 1}", f"planner {stages['planner (fused)'][-1] * 1e3:.1f} ms"
+        )
     rows = []
     for name, times in stages.items():
         t = np.asarray(times)

@@ -62,8 +62,19 @@ def test_timing_reports_every_stage(tmp_path):
     )
     summary = check_outputs(tmp_path)
     stages = [r["stage"] for r in table(tmp_path)]
-    assert stages == ["sample", "generate", "walls", "inputs", "obstacles", "planner"]
+    assert stages == [
+        "sample",
+        "generate",
+        "walls",
+        "inputs",
+        "obstacles",
+        "generate (fused)",
+        "all checks (fused)",
+        "planner (numpy)",
+        "planner (fused)",
+    ]
     assert summary["candidates"] > 1000 and summary["planning_steps"] > 5
+    assert all(float(r["median_ms"]) > 0 for r in table(tmp_path))
 
 
 def test_unknown_option_is_an_error():
