@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from companion.control.controller import start_acceleration
-from companion.model.environment import Environment, SphereObstacle
+from companion.model.environment import Environment, HalfSpace, SphereObstacle
 from companion.model.rotations import from_axis_angle
 from companion.model.vehicle import HIPPO3
 from companion.params import ConfigError
@@ -151,21 +151,34 @@ def test_numpy_backend_checks_every_candidate():
 
 def _random_problem(rng):
     """A start somewhere in the tank, moving, pushing; a ring ahead; maybe obstacles."""
-    start = StartState(
-        rng.uniform([0.5, 0.5, 0.4], [1.5, 1.5, 1.1]),
-        rng.uniform(-0.3, 0.3, size=3),
-        rng.uniform(-0.5, 0.5, size=3) + np.array([0.0, 1.0, 0.0]),
+    # at rest or gliding towards the ring (north), nose east-ish, pushing 1–3 N
+    rest = at_rest(tuple(rng.uniform([0.5, 0.5, 0.4], [1.5, 1.0, 1.1])), rng.uniform(1.0, 3.0))
+    start = StartState(rest.position, np.array([0.0, rng.uniform(0.0, 0.15), 0.0]),
+                       rest.acceleration)  # fmt: skip
+    centre = np.clip(
+        rest.position + rng.uniform([-0.3, 1.0, -0.2], [0.3, 1.5, 0.2]), 0.45, [1.55, 2.5, 1.05]
     )
-    centre = rng.uniform([0.5, 2.2, 0.4], [1.5, 3.3, 1.1])
     normal = np.array([rng.uniform(-0.3, 0.3), 1.0, rng.uniform(-0.3, 0.3)])
     velocity = rng.uniform(-0.2, 0.2, size=3)
     positions, normals, T = ring_prediction(tuple(centre), tuple(velocity), tuple(normal))
     normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     env = benchmark_obstacles(rng, int(rng.integers(0, 3)))
+    if rng.random() < 0.5:  # a sloping extra wall: general planes in the wall check
+        env = dataclasses.replace(env, half_spaces=(HalfSpace((0.2, 1.0, 0.1), 3.6),))
     return start, positions, normals, T, np.tile(velocity, (len(T), 1)), env
 
 
-@pytest.mark.parametrize("seed", range(12))
+def test_the_random_problems_cover_plans_and_failures():
+    """The equivalence below is only worth something if it meets both outcomes."""
+    statuses = []
+    for seed in range(16):
+        start, positions, normals, T, velocities, env = _random_problem(np.random.default_rng(seed))
+        planner = Planner(HIPPO3, LIMITS, environment=env)
+        statuses.append(planner.plan(start, positions, normals, T, 0.3, 0.0, velocities).status)
+    assert statuses.count(PlanStatus.OK) >= 5 and statuses.count(PlanStatus.NO_FEASIBLE) >= 5
+
+
+@pytest.mark.parametrize("seed", range(16))
 def test_fused_and_numpy_backends_choose_the_same_candidate(seed):
     rng = np.random.default_rng(seed)
     start, positions, normals, T, velocities, env = _random_problem(rng)
