@@ -1251,30 +1251,34 @@ def check_into(
 
 
 def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
-    """Scratch buffers of :func:`check_into` for ``obstacles`` obstacles (reuse between calls)."""
+    """Scratch buffers of :func:`check_into` for ``obstacles`` obstacles (reuse between calls).
+
+    The order is the one :func:`check_into` unpacks; the layouts are described at
+    "Scratch layout" and "The first level across candidates" above.
+    """
     k = max(obstacles, 1)
     return (
-        np.zeros((11, 18)),
-        np.zeros((2, 2, _CAP)),
-        np.zeros((5, _CAP), dtype=np.int64),
-        np.zeros(_CAP),
-        np.zeros((2, _CAP, 2, 9)),
-        np.zeros((2, _CAP, 3, 6)),
-        np.zeros((3, 6)),
-        np.zeros((6, 3)),
-        np.zeros((11, 3)),
-        np.zeros((2, _CAP, k, 11)),
-        np.zeros((2, _CAP, k, 6)),
-        np.zeros((15, BLOCK)),
-        np.zeros(BLOCK),
-        np.zeros((9, BLOCK)),
-        np.zeros((9, BLOCK)),
-        np.zeros((9, BLOCK)),
-        np.zeros((9, BLOCK)),
-        np.zeros((12, BLOCK)),
-        np.zeros((2, BLOCK), dtype=np.int64),
-        np.zeros(BLOCK, dtype=np.int64),
-        np.zeros((18, BLOCK)),
+        np.zeros((11, 18)),  # vec
+        np.zeros((2, 2, _CAP)),  # tt: t0 / h of the sections
+        np.zeros((5, _CAP), dtype=np.int64),  # ints
+        np.zeros(_CAP),  # wits
+        np.zeros((2, _CAP, 2, 9)),  # B8: input sections
+        np.zeros((2, _CAP, 3, 6)),  # B5: wall sections
+        np.zeros((3, 6)),  # X36: wall node values
+        np.zeros((6, 3)),  # C63: path coefficients (obstacles)
+        np.zeros((11, 3)),  # X113: path at the degree-10 nodes
+        np.zeros((2, _CAP, k, 11)),  # RB: squared distances, per obstacle
+        np.zeros((2, _CAP, k, 6)),  # ZB: z − z_top, per obstacle
+        np.zeros((15, BLOCK)),  # LC: force coefficients of the block
+        np.zeros(BLOCK),  # LT: durations
+        np.zeros((9, BLOCK)),  # PV: ‖F‖² at the nodes
+        np.zeros((9, BLOCK)),  # GV: ω²‖F‖² − ‖Ḟ‖² at the nodes
+        np.zeros((9, BLOCK)),  # PB: their Bernstein coefficients
+        np.zeros((9, BLOCK)),  # GB
+        np.zeros((12, BLOCK)),  # LS: lane scalars
+        np.zeros((2, BLOCK), dtype=np.int64),  # LI: first-level verdict, reason
+        np.zeros(BLOCK, dtype=np.int64),  # LW: first-level wall proof (exhaustive mode)
+        np.zeros((18, BLOCK)),  # LP: path coefficients of the block
     )
 
 
