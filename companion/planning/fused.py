@@ -483,7 +483,7 @@ def _input_nodes(vec, lim):
     return verdict, reason, wit_out
 
 
-@_kernel()
+@_kernel(inline=True)
 def _bisect_inputs(T, lim, vec, B, tt, ints, wits):
     """Recursive halving of the input sections of one candidate of duration T [s].
 
@@ -629,7 +629,7 @@ def _wall_nodes(B, par, q, X, have_values, mask, lower, upper, g_norm, g_off):
     return _UNDECIDED, 0.0
 
 
-@_kernel()
+@_kernel(inline=True)
 def _check_walls_one(
     i,
     s,
