@@ -15,6 +15,7 @@ the simulation, independently of what the companion believes.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -118,6 +119,7 @@ def run_closed_loop(
     max_time: float = 30.0,
     coast_time: float = 1.0,
     keep_records: bool = True,
+    planner_clock: Callable[[], float] | None = None,
 ) -> LockstepResult:
     """Run one ring-catching mission against the simulator in simulated time.
 
@@ -125,13 +127,19 @@ def run_closed_loop(
     ``sim_vehicle`` is the *simulated* vehicle (default: the companion's — set it to another
     vehicle for model mismatch). After the mission ends the vehicle coasts ``coast_time``
     seconds with the neutral setpoint so that a pass the companion declared is seen (or not)
-    by the simulator too.
+    by the simulator too. ``planner_clock``: the planner measures its time on this clock and
+    the mission's planning budget stays on (default: no budget, the run is deterministic).
     """
     scen = load_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg = config or companion_config_for(scen)
-    # simulated time: no wall-clock budget, so that a run's outcome is the same on any machine
-    cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, planning_budget=0.0))
-    mission = build_mission(cfg)
+    if planner_clock is None:
+        # simulated time: no wall-clock budget, so that the outcome is the same on any machine
+        cfg = dataclasses.replace(
+            cfg, mission=dataclasses.replace(cfg.mission, planning_budget=0.0)
+        )
+        mission = build_mission(cfg)
+    else:  # the budget on, against the given clock (e.g. a model of a slower computer)
+        mission = build_mission(cfg, planner_clock)
     mission.planner.warm_up()  # compile/load the kernels outside the measured plan times
     sim = Simulation(scen, vehicle=sim_vehicle or cfg.vehicle, seed=seed)
     cam_params = camera or CameraParams(seed=seed)

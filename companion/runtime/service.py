@@ -141,8 +141,14 @@ class StepDeferredSink:
             self._sink(detection, received_at)
 
 
-def build_mission(config: CompanionConfig) -> RingCatchingMission:
-    """The mission with planner, controller and estimator as the configuration says."""
+def build_mission(
+    config: CompanionConfig, planner_clock: Callable[[], float] = time.perf_counter
+) -> RingCatchingMission:
+    """The mission with planner, controller and estimator as the configuration says.
+
+    ``planner_clock`` [s] measures the planning and ends it at the budget (a simulation can
+    pass a clock of its own to model a slower computer).
+    """
     planner = Planner(
         config.vehicle,
         config.feasibility.resolve(config.vehicle),
@@ -150,6 +156,7 @@ def build_mission(config: CompanionConfig) -> RingCatchingMission:
         sampling=config.sampling,
         ring=config.ring,
         params=config.planner,
+        clock=planner_clock,
     )
     return RingCatchingMission(
         planner,

@@ -60,3 +60,30 @@ def test_level_start_ring_0_6_m_deeper_is_caught():
     assert result.caught and result.phase == "CAUGHT", result.summary()
     assert result.wall_collisions == result.obstacle_collisions == 0
     # the hull still grazes the rim on this pass (the campaign counts it as a contact)
+
+
+class _PlanningTicks:
+    """A planner clock that advances ``tick`` seconds at every reading: a model of a computer
+    on which each cost bucket takes that long (deterministic, unlike the wall clock)."""
+
+    def __init__(self, tick: float) -> None:
+        self.t = 0.0
+        self.tick = tick
+
+    def __call__(self) -> float:
+        self.t += self.tick
+        return self.t
+
+
+def test_a_much_slower_computer_still_catches_within_the_planning_budget():
+    """8 ms a bucket against the 10 ms budget: a step checks the committed goal and the 256
+    cheapest candidates, no more — the ring is still caught without contact."""
+    result = run_closed_loop("obstacles", planner_clock=_PlanningTicks(0.008), max_time=25.0)
+    assert result.caught and result.phase == "CAUGHT", result.reason
+    contacts = result.wall_collisions + result.obstacle_collisions + result.ring_contacts
+    assert contacts == 0
+    plans = [r["plan"] for r in result.records if "plan" in r]
+    cut = [p for p in plans if p["budget_exhausted"]]
+    assert cut, "the budget really ended searches"
+    for plan in cut:
+        assert plan["evaluated"] - plan["counts"]["INFEASIBLE_STOP"] <= 256 + 1
