@@ -180,6 +180,19 @@ def _axis(p0, v0, a0, pf, vf, af, t, inv, inv3):
     return A * (inv3 * inv * inv), B * (inv3 * inv), G * inv3, term
 
 
+@_kernel(inline=True, contract=False)
+def _axis_fixed(p0, v0, a0, pf, vf, af, t, inv, inv3):
+    """:func:`_axis` with every end component fixed (no branch): the same numbers."""
+    x0 = pf - p0 - v0 * t - 0.5 * a0 * t * t
+    x1 = (vf - v0 - a0 * t) * t
+    x2 = (af - a0) * (t * t)
+    A = _GAIN[7, 0, 0] * x0 + _GAIN[7, 0, 1] * x1 + _GAIN[7, 0, 2] * x2
+    B = _GAIN[7, 1, 0] * x0 + _GAIN[7, 1, 1] * x1 + _GAIN[7, 1, 2] * x2
+    G = _GAIN[7, 2, 0] * x0 + _GAIN[7, 2, 1] * x1 + _GAIN[7, 2, 2] * x2
+    term = G * G + B * G + (B * B + A * G) / 3.0 + A * B / 4.0 + A * A / 20.0
+    return A * (inv3 * inv * inv), B * (inv3 * inv), G * inv3, term
+
+
 @_kernel(contract=False)
 def generate_into(p0, v0, a0, pf, vf, af, duration, alpha, beta, gamma, cost):
     """Jerk coefficients (N, 3) and cost (N,) of every candidate, written into the outputs.
@@ -234,6 +247,7 @@ def sample_into(
     pass_length = consts[8]
     coast = consts[9] * consts[10]
     H = normals.shape[0]
+    free_acc = math.isnan(thrusts[0])  # all end thrusts are given, or none (free end acceleration)
     i = 0
     for k in range(K):
         t = horizons[k]
@@ -256,9 +270,14 @@ def sample_into(
                             pos = tips[k, d, a] - L * u
                             vel = ring_v[k, a] + speed * u
                             acc = (thrusts[f] * u - damp * vel - consts[3 + a]) / mass
-                            ca, cb, cg, term = _axis(
-                                p0[0, a], v0[0, a], a0[0, a], pos, vel, acc, t, inv, inv3
-                            )
+                            if free_acc:
+                                ca, cb, cg, term = _axis(
+                                    p0[0, a], v0[0, a], a0[0, a], pos, vel, acc, t, inv, inv3
+                                )
+                            else:
+                                ca, cb, cg, term = _axis_fixed(
+                                    p0[0, a], v0[0, a], a0[0, a], pos, vel, acc, t, inv, inv3
+                                )
                             alpha[i, a] = ca
                             beta[i, a] = cb
                             gamma[i, a] = cg

@@ -28,9 +28,9 @@ first one proven feasible: that one is the cheapest feasible candidate, the same
 reference (``backend = "numpy"``, every check on every candidate) picks. The end state committed
 to by the previous step (``extra_goals``) is checked first: when it is still feasible it bounds
 the search to the candidates that would beat it. Candidates are taken in cost buckets (256,
-then doubling), and between buckets the planner looks at its ``deadline``: past it, it returns
-the best proven-feasible candidate found so far (the committed one, or none), with
-``budget_exhausted`` set. The checks run inputs → walls → obstacles on both backends (inputs
+then four times larger each), and between buckets the planner looks at its ``deadline``: past
+it, it returns the best proven-feasible candidate found so far (the committed one, or none),
+with ``budget_exhausted`` set. The checks run inputs → walls → obstacles on both backends (inputs
 reject the most), so their reason counts agree too.
 
 The returned :class:`Plan` carries the chosen primitive, counts of every outcome of the
@@ -92,7 +92,8 @@ def _cost_order(index: NDArray[np.intp], values: FloatArray) -> NDArray[np.int64
     return index[order].astype(np.int64)
 
 
-_FIRST_BUCKET = 256  # candidates of the cheapest cost bucket; later buckets double
+_FIRST_BUCKET = 256  # candidates of the cheapest cost bucket
+_BUCKET_GROWTH = 4  # each later bucket this many times larger (few passes over the rest)
 _UNCHECKED = -1  # code of candidates the search did not need to check
 
 
@@ -488,7 +489,7 @@ class Planner:
                 break
             cand = cand[~take]
             values = values[~take]
-            size *= 2
+            size *= _BUCKET_GROWTH
         chosen = None
         goal = None
         if best >= 0:

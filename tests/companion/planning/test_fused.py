@@ -222,13 +222,19 @@ def test_obstacle_arrays_and_limit_vector_follow_the_declared_order():
     assert center.shape == velocity.shape == (1, 3) and radius[0] == 0.2 and not is_cyl[0]
 
 
-def test_sample_into_equals_the_goal_set_the_generation_and_the_stop_check():
+@pytest.mark.parametrize("free_end_acceleration", [False, True])
+def test_sample_into_equals_the_goal_set_the_generation_and_the_stop_check(free_end_acceleration):
     """The grid kernel gives the numbers of expand → generate → selection → stop check."""
     from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry, goal_grid
     from companion.planning.planner import Planner, PlannerParams, StartState
 
     rng = np.random.default_rng(11)
-    sampling = GoalSamplingParams(horizon_count=4, disc_count=5, direction_count=6)
+    sampling = GoalSamplingParams(
+        horizon_count=4,
+        disc_count=5,
+        direction_count=6,
+        free_end_acceleration=free_end_acceleration,
+    )
     planner = Planner(HIPPO3, LIMITS, sampling=sampling, params=PlannerParams(backend="numpy"))
     start = StartState(np.array([1.0, 0.8, 0.7]), np.array([0.1, 0.2, 0.0]), np.array([0, 1.0, 0]))
     T = sampling.horizons()
