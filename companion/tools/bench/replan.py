@@ -26,15 +26,11 @@ SCENARIOS = ("default", "static", "obstacles")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--scenarios", nargs="+", default=list(SCENARIOS), help="scenarios to run (all three)"
-    )
+    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), help="scenarios to run")
     parser.add_argument(
         "--backend", choices=("fused", "numpy"), default="fused", help="planner backend"
     )
-    parser.add_argument(
-        "--max-time", type=float, default=20.0, help="simulated seconds per run (default 20)"
-    )
+    parser.add_argument("--max-time", type=float, default=20.0, help="simulated seconds per run")
     parser.add_argument("--no-large", action="store_true", help="skip the ~50,000-candidate runs")
 
 
