@@ -17,6 +17,7 @@ from companion.model.vehicle import HIPPO3
 from companion.planning.feasibility import FeasibilityLimits
 from companion.planning.goal_sampler import GoalSamplingParams
 from companion.planning.planner import Planner
+from tests.companion.clocks import TickingClock
 
 DT = 0.02
 
@@ -127,19 +128,9 @@ def test_mission_timeout():
     assert again.phase is MissionPhase.ABORTED and again.command.thrust == 0.0
 
 
-class _SlowClock:
-    """A planner clock that advances 1 s every time it is read: every search runs late."""
-
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        self.t += 1.0
-        return self.t
-
-
 def test_the_planning_budget_ends_a_long_search_and_is_recorded():
-    mission = make_mission(clock=_SlowClock(), planning_budget=0.5)
+    # every clock reading is 1 s later: every search runs late
+    mission = make_mission(clock=TickingClock(1.0), planning_budget=0.5)
     vehicle = PointMass([1.0, 0.7, 0.7])
     plans = []
     for k in range(60):

@@ -11,6 +11,7 @@ from companion.model.environment import Environment
 from sitl.lockstep import companion_config_for, run_closed_loop
 from sitl.scenario import InitialState, load_scenario
 from sitl.world import RingMotion, RingParams
+from tests.companion.clocks import TickingClock
 
 
 @pytest.mark.parametrize("scenario", ["default", "obstacles"])
@@ -62,23 +63,10 @@ def test_level_start_ring_0_6_m_deeper_is_caught():
     # the hull still grazes the rim on this pass (the campaign counts it as a contact)
 
 
-class _PlanningTicks:
-    """A planner clock that advances ``tick`` seconds at every reading: a model of a computer
-    on which each cost bucket takes that long (deterministic, unlike the wall clock)."""
-
-    def __init__(self, tick: float) -> None:
-        self.t = 0.0
-        self.tick = tick
-
-    def __call__(self) -> float:
-        self.t += self.tick
-        return self.t
-
-
 def test_a_much_slower_computer_still_catches_within_the_planning_budget():
     """8 ms a bucket against the 10 ms budget: a step checks the committed goal and the 256
     cheapest candidates, no more — the ring is still caught without contact."""
-    result = run_closed_loop("obstacles", planner_clock=_PlanningTicks(0.008), max_time=25.0)
+    result = run_closed_loop("obstacles", planner_clock=TickingClock(0.008), max_time=25.0)
     assert result.caught and result.phase == "CAUGHT", result.reason
     contacts = result.wall_collisions + result.obstacle_collisions + result.ring_contacts
     assert contacts == 0

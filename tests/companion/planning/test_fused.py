@@ -25,7 +25,7 @@ from companion.planning.feasibility import FeasibilityConfig, FeasibilityLimits,
 from companion.planning.primitive import generate
 from companion.tools.bench.planner import benchmark_obstacles, realistic_candidates
 from tests.companion import reference_checks as ref
-from tests.companion.planning.test_collision import _random_obstacles
+from tests.companion.planning.test_collision import _paths, _random_obstacles
 
 LIMITS = FeasibilityLimits.from_vehicle(HIPPO3)
 
@@ -95,20 +95,6 @@ def test_identical_verdicts_on_large_random_batches(seed):
     ):
         decided = (codes >= low) & (codes <= high) & (check.outcome == codes)
         np.testing.assert_allclose(witness[decided], check.witness_time[decided], atol=1e-12)
-
-
-def _paths(n):
-    vec = lambda lo, hi: hnp.arrays(  # noqa: E731
-        np.float64, (n, 3), elements=st.floats(lo, hi, allow_nan=False, width=64)
-    )
-    return st.tuples(
-        vec(0.0, 2.0),
-        vec(-1.5, 1.5),
-        vec(-2.0, 2.0),
-        vec(0.0, 2.0),
-        vec(-1.5, 1.5),
-        hnp.arrays(np.float64, (n,), elements=st.floats(0.05, 5.0)),
-    )
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -17,6 +17,7 @@ from companion.planning.goal_sampler import GoalSamplingParams, GoalSet, RingGeo
 from companion.planning.planner import Planner, PlannerParams, PlanStatus, StartState
 from companion.planning.primitive import generate
 from companion.tools.bench.planner import benchmark_obstacles
+from tests.companion.clocks import TickingClock
 
 LIMITS = FeasibilityLimits.from_vehicle(HIPPO3)
 SAMPLING = GoalSamplingParams()
@@ -209,18 +210,6 @@ def test_fused_and_numpy_backends_choose_the_same_candidate(seed):
             assert count <= reference.counts[name] or name == "FEASIBLE"
 
 
-class _Clock:
-    """A clock that advances by ``tick`` [s] every time it is read."""
-
-    def __init__(self, tick):
-        self.t = 0.0
-        self.tick = tick
-
-    def __call__(self):
-        self.t += self.tick
-        return self.t
-
-
 def test_deadline_returns_the_best_found_so_far():
     positions, normals, T = ring_prediction(velocity=(0.0, 0.0, 0.0))
     unlimited = Planner(HIPPO3, LIMITS)
@@ -229,7 +218,7 @@ def test_deadline_returns_the_best_found_so_far():
     committed = unlimited.last_goals
     assert isinstance(committed, GoalSet)
     # every clock reading is 1 s later: the deadline has passed once the first bucket is done
-    planner = Planner(HIPPO3, LIMITS, clock=_Clock(1.0))
+    planner = Planner(HIPPO3, LIMITS, clock=TickingClock(1.0))
     hurried = planner.plan(at_rest(), positions, normals, T, deadline=0.5)
     assert hurried.evaluated <= 256 + hurried.counts["INFEASIBLE_STOP"]
     assert hurried.budget_exhausted == (hurried.status is PlanStatus.NO_FEASIBLE)
@@ -240,12 +229,12 @@ def test_deadline_returns_the_best_found_so_far():
     reference = offered.plan(at_rest(), positions, normals, T, extra_goals=later)
     assert rushed.status is PlanStatus.OK
     assert reference.cost <= rushed.cost
-    assert rushed.cost <= offered.selection_cost(np.array([_cost_of(later, offered)]), later)[0] * (
+    assert rushed.cost <= offered.selection_cost(np.array([_cost_of(later)]), later)[0] * (
         1 + 1e-12
     )
 
 
-def _cost_of(goals, planner):
+def _cost_of(goals):
     """Min-jerk cost J of the single goal from the test's start state."""
     s = at_rest()
     prim = generate(s.position, s.velocity, s.acceleration, goals.position, goals.velocity,
