@@ -273,15 +273,10 @@ class GoalGrid:
         n = K * D * R * S * F
         e = 0 if append is None else len(append)
         pool = buffers or GoalBuffers()
-        # every quantity on the axes it depends on, materialised once at the full shape (the
-        # same elementwise operations as on the full grid, without its temporaries)
-        tip = self.tips[:, :, None, None, None, :]  # (K, D, 1, 1, 1, 3)
-        d = self.directions[:, None, :, None, None, :]  # (K, 1, R, 1, 1, 3)
-        s = self.speeds[None, None, None, :, None, None]
-        f = self.thrusts[None, None, None, None, :, None]
-        position = tip - self.tip_length * d  # (K, D, R, 1, 1, 3)
-        velocity = self.ring_velocities[:, None, None, None, None, :] + s * d
-        acceleration = (f * d - self.damping * velocity - self.force_offset) / self.mass
+        # every quantity on the axes it depends on (open-mesh indices), materialised once at
+        # the full shape: the numbers of goals(), without temporaries of the grid's size
+        k, d, r, sp, f = np.ix_(*(np.arange(m) for m in self.shape))
+        position, velocity, acceleration, tip, direction = self._factors(k, d, r, sp, f)
 
         def full(name: str, a: NDArray[Any], dtype: type = np.float64) -> NDArray[Any]:
             columns = 3 if a.shape[-1:] == (3,) and a.ndim == 6 else None
@@ -291,17 +286,16 @@ class GoalGrid:
                 out[n:] = getattr(append, name)
             return out
 
-        index = np.arange(K)[:, None, None, None, None]
         return GoalSet(
             position=full("position", position),
             velocity=full("velocity", velocity),
             acceleration=full("acceleration", acceleration),
-            duration=full("duration", self.horizons[:, None, None, None, None]),
+            duration=full("duration", self.horizons[k]),
             tip=full("tip", tip),
-            direction=full("direction", d),
-            horizon_index=full("horizon_index", index, np.intp),
-            relative_speed=full("relative_speed", s[..., 0]),
-            approach_angle=full("approach_angle", self.angles[None, None, :, None, None]),
+            direction=full("direction", direction),
+            horizon_index=full("horizon_index", k, np.intp),
+            relative_speed=full("relative_speed", self.speeds[sp]),
+            approach_angle=full("approach_angle", self.angles[r]),
         )
 
 

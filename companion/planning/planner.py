@@ -215,8 +215,6 @@ class Planner:
         self.ring = ring or RingGeometry()
         self.params = params or PlannerParams()
         self._clock = clock
-        if self.params.backend not in BACKENDS:
-            raise ValueError(f"unknown planner backend {self.params.backend!r}")
         self._normals, self._offsets = wall_planes(self.environment, limits.wall_distance)
         self._plane_arrays = fused.plane_arrays(self._normals, self._offsets)
         self._limit_vector = fused.limit_vector(limits)
@@ -236,11 +234,16 @@ class Planner:
         """The clock [s] of the plan's measurement and of its ``deadline``."""
         return self._clock
 
+    @property
+    def coast_time_constant(self) -> float:
+        """τ = m̃/d [s] of the coast to rest after the pass, under the planning model."""
+        return self.limits.mass / max(self.limits.damping, 1e-9)
+
     def stop_points(self, goals: GoalSet) -> FloatArray:
         """Where the CoG comes to rest after each goal's pass (N, 3) [m, NED] (see module doc)."""
-        tau = self.limits.mass / max(self.limits.damping, 1e-9)
         speed = np.maximum(goals.relative_speed, 0.05)
-        travel = self.params.pass_length / speed + self.params.coast_factor * tau  # (N,) [s]
+        coast = self.params.coast_factor * self.coast_time_constant
+        travel = self.params.pass_length / speed + coast  # (N,) [s]
         return goals.position + goals.velocity * travel[:, None]
 
     def plan(
@@ -516,7 +519,6 @@ class Planner:
 
     def _grid_constants(self, grid: GoalGrid) -> FloatArray:
         """The scalars :func:`companion.planning.fused.sample_into` takes."""
-        tau = self.limits.mass / max(self.limits.damping, 1e-9)
         return np.array(
             [
                 grid.tip_length,
@@ -527,7 +529,7 @@ class Planner:
                 self.params.angle_weight,
                 self.params.pass_length,
                 self.params.coast_factor,
-                tau,
+                self.coast_time_constant,
             ],
             dtype=np.float64,
         )

@@ -193,7 +193,7 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
     lim = fused.limit_vector(limits)
     compile_s = fused.warm_up()
 
-    def fused_pipeline(obstacles: tuple[np.ndarray, ...]) -> np.ndarray:
+    def fused_generate() -> None:
         fused.generate_into(
             n_rows["p0"],
             n_rows["v0"],
@@ -207,6 +207,9 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
             gamma,
             cost,
         )
+
+    def fused_pipeline(obstacles: tuple[np.ndarray, ...]) -> np.ndarray:
+        fused_generate()
         fused.check_into(
             order,
             0,
@@ -233,13 +236,7 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
     some = fused.obstacle_arrays(env.spheres, env.cylinders)
     scratch = {0: fused.make_scratch(0), len(some[2]): fused.make_scratch(len(some[2]))}
     t_fused = best_time(lambda: fused_pipeline(none), args.repeats)
-    t_fused_generate = best_time(
-        lambda: fused.generate_into(
-            n_rows["p0"], n_rows["v0"], n_rows["a0"], n_rows["pf"], n_rows["vf"],
-            n_rows["af"], n_rows["T"], alpha, beta, gamma, cost,
-        ),
-        args.repeats,
-    )  # fmt: skip
+    t_fused_generate = best_time(fused_generate, args.repeats)
     fused_codes = fused_pipeline(none)
 
     t_generate = best_time(lambda: generate(**batch), args.repeats)

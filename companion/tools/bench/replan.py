@@ -79,7 +79,7 @@ def measure(
             plan = record.get("plan")
             if plan is not None:
                 candidates.append(int(plan["candidates"]))
-                evaluated.append(int(plan.get("evaluated", plan["candidates"])))
+                evaluated.append(int(plan["evaluated"]))
                 calls.append(int(record.get("planner_calls", 1)))
         outcomes[name] = {
             "caught": result.caught,
