@@ -416,6 +416,34 @@ def _row11(M, j, b):
 
 
 @_kernel(inline=True)
+def _input_hull(p_max, p_min, g_min, g_max, lim):
+    """From the hull of a section's coefficients: (proven, thrust proven).
+
+    ``p_max``/``p_min``: extremes of ‖F‖²'s coefficients, ``g_min``/``g_max`` of
+    ω²‖F‖² − ‖Ḟ‖²'s; the slack against rounding scales with their magnitudes.
+    """
+    fmax2 = lim[_FMAX] * lim[_FMAX]
+    fmin2 = lim[_FMIN] * lim[_FMIN]
+    w2 = lim[_WMAX] * lim[_WMAX]
+    p_abs = max(p_max, -p_min)
+    p_tol = _REL * max(fmax2, p_abs)
+    g_tol = _REL * (2.0 * w2 * p_abs + max(g_max, -g_min))
+    thrust_ok = p_max <= fmax2 - p_tol
+    if lim[_FMIN] > 0.0:
+        thrust_ok = thrust_ok and p_min >= fmin2 + p_tol
+    return thrust_ok and g_min >= g_tol, thrust_ok
+
+
+@_kernel(inline=True)
+def _node_slack(pv_abs, gv_abs, lim):
+    """Slack (‖F‖² [N²], ω²‖F‖² − ‖Ḟ‖² [N²/s²]) of a violation from the node values' largest
+    magnitudes: a violation must exceed its limit by this much."""
+    fmax2 = lim[_FMAX] * lim[_FMAX]
+    w2 = lim[_WMAX] * lim[_WMAX]
+    return _REL * max(fmax2, pv_abs), _REL * (2.0 * w2 * pv_abs + gv_abs)
+
+
+@_kernel(inline=True)
 def _input_section(B, par, q, vec, have_values, lim):
     """Classify section q of the input polynomials: (verdict, reason, witness s).
 
@@ -423,10 +451,6 @@ def _input_section(B, par, q, vec, have_values, lim):
     ω²‖F‖² − ‖Ḟ‖²; ``vec[_PV]``/``vec[_GV]``: their values at the nodes (computed here
     unless ``have_values``).
     """
-    fmax2 = lim[_FMAX] * lim[_FMAX]
-    fmin2 = lim[_FMIN] * lim[_FMIN]
-    w2 = lim[_WMAX] * lim[_WMAX]
-    has_lower = lim[_FMIN] > 0.0
     p_max = B[par, q, 0, 0]
     p_min = p_max
     g_min = B[par, q, 1, 0]
@@ -436,13 +460,8 @@ def _input_section(B, par, q, vec, have_values, lim):
         p_min = min(p_min, B[par, q, 0, j])
         g_min = min(g_min, B[par, q, 1, j])
         g_max = max(g_max, B[par, q, 1, j])
-    p_abs = max(p_max, -p_min)
-    p_tol = _REL * max(fmax2, p_abs)
-    g_tol = _REL * (2.0 * w2 * p_abs + max(g_max, -g_min))
-    thrust_ok = p_max <= fmax2 - p_tol
-    if has_lower:
-        thrust_ok = thrust_ok and p_min >= fmin2 + p_tol
-    if thrust_ok and g_min >= g_tol:
+    proven, thrust_ok = _input_hull(p_max, p_min, g_min, g_max, lim)
+    if proven:
         return _OK, _IND_RATES, 0.0
     reason = _IND_RATES if thrust_ok else _IND_THRUST
     if not have_values:
@@ -466,15 +485,13 @@ def _input_nodes(vec, lim):
     """
     fmax2 = lim[_FMAX] * lim[_FMAX]
     fmin2 = lim[_FMIN] * lim[_FMIN]
-    w2 = lim[_WMAX] * lim[_WMAX]
     has_lower = lim[_FMIN] > 0.0
     pv_abs = 0.0
     gv_abs = 0.0
     for j in range(9):
         pv_abs = max(pv_abs, abs(vec[_PV, j]))
         gv_abs = max(gv_abs, abs(vec[_GV, j]))
-    p_tol = _REL * max(fmax2, pv_abs)
-    g_tol = _REL * (2.0 * w2 * pv_abs + gv_abs)
+    p_tol, g_tol = _node_slack(pv_abs, gv_abs, lim)
     verdict = _UNDECIDED
     reason = 0
     wit_out = 0.0
@@ -1022,7 +1039,7 @@ def _inputs_block(m, lim, LC, LT, PV, GV, PB, GB, LS, LI):
             t = LT[l]
             PV[j, l] = p
             GV[j, l] = (g0 * g0 + g1 * g1 + g2 * g2) / -(t * t) + w2 * p
-    # violations at the nodes, as _input_nodes
+    # violations at the nodes, as _input_nodes (the same slack, _node_slack)
     for l in range(m):
         LS[_QA, l] = 0.0
         LS[_QG, l] = 0.0
@@ -1034,8 +1051,7 @@ def _inputs_block(m, lim, LC, LT, PV, GV, PB, GB, LS, LI):
             LS[_QA, l] = max(LS[_QA, l], abs(PV[j, l]))
             LS[_QG, l] = max(LS[_QG, l], abs(GV[j, l]))
     for l in range(m):
-        LS[_QPT, l] = _REL * max(fmax2, LS[_QA, l])
-        LS[_QGT, l] = _REL * (2.0 * w2 * LS[_QA, l] + LS[_QG, l])
+        LS[_QPT, l], LS[_QGT, l] = _node_slack(LS[_QA, l], LS[_QG, l], lim)
     low = fmin2 if has_lower else -np.inf
     for j in range(9):
         node = _N8[j]
@@ -1045,7 +1061,7 @@ def _inputs_block(m, lim, LC, LT, PV, GV, PB, GB, LS, LI):
             LS[_QWR, l] = node if GV[j, l] < -LS[_QGT, l] else LS[_QWR, l]
             LS[_QWL, l] = node if pv < low - pt else LS[_QWL, l]
             LS[_QWH, l] = node if pv > fmax2 + pt else LS[_QWH, l]
-    # Bernstein coefficients and their hull, as _input_section on the first level
+    # Bernstein coefficients and their hull, as _input_section on the first level (_input_hull)
     for j in range(9):
         w0 = _W8[0, j]
         w1 = _W8[1, j]
@@ -1090,16 +1106,8 @@ def _inputs_block(m, lim, LC, LT, PV, GV, PB, GB, LS, LI):
             LI[1, l] = _BAD_RATES
             LS[_QWIT, l] = LS[_QWR, l]
         else:
-            p_max = LS[_QPX, l]
-            p_min = LS[_QPN, l]
-            g_min = LS[_QGN, l]
-            p_abs = max(p_max, -p_min)
-            p_tol = _REL * max(fmax2, p_abs)
-            g_tol = _REL * (2.0 * w2 * p_abs + max(LS[_QGX, l], -g_min))
-            thrust_ok = p_max <= fmax2 - p_tol
-            if has_lower:
-                thrust_ok = thrust_ok and p_min >= fmin2 + p_tol
-            LI[0, l] = _OK if (thrust_ok and g_min >= g_tol) else _UNDECIDED
+            proven, _ = _input_hull(LS[_QPX, l], LS[_QPN, l], LS[_QGN, l], LS[_QGX, l], lim)
+            LI[0, l] = _OK if proven else _UNDECIDED
 
 
 @_kernel()
