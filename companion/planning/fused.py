@@ -410,6 +410,17 @@ def _row11(M, j, b):
     )
 
 
+@_kernel(inline=True)
+def _halve_span(tt, par, q, nxt, r, split):
+    """Section q's span (t0, h) halved into the next level's sections r (left) and split + r
+    (right): the layout of every halving here, lefts first, as the reference orders them."""
+    half = 0.5 * tt[par, 1, q]
+    tt[nxt, 0, r] = tt[par, 0, q]
+    tt[nxt, 0, split + r] = tt[par, 0, q] + half
+    tt[nxt, 1, r] = half
+    tt[nxt, 1, split + r] = half
+
+
 # ---------------------------------------------------------------------------------------------
 # Thrust and body rates
 # ---------------------------------------------------------------------------------------------
@@ -567,16 +578,12 @@ def _bisect_inputs(T, lim, vec, B, tt, ints, wits):
         nxt = 1 - par
         for r in range(split):
             q = ints[2, r]
-            half = 0.5 * tt[par, 1, q]
             for poly in range(2):
                 b = _load9(B, par, q, poly)
                 for j in range(9):
                     B[nxt, r, poly, j] = _row9(_L8, j, b)
                     B[nxt, split + r, poly, j] = _row9(_R8, j, b)
-            tt[nxt, 0, r] = tt[par, 0, q]
-            tt[nxt, 0, split + r] = tt[par, 0, q] + half
-            tt[nxt, 1, r] = half
-            tt[nxt, 1, split + r] = half
+            _halve_span(tt, par, q, nxt, r, split)
         live = 2 * split
         par = nxt
     return code, witness
@@ -756,7 +763,6 @@ def _check_walls_one(
         nxt = 1 - par
         for r in range(split):
             q = ints[2, r]
-            half = 0.5 * tt[par, 1, q]
             mask = ints[3 + par, q]
             for a in range(3):
                 if mask & (1 << a):
@@ -766,10 +772,7 @@ def _check_walls_one(
                         B[nxt, split + r, a, j] = _row6(_R5, j, b)
             ints[3 + nxt, r] = mask
             ints[3 + nxt, split + r] = mask
-            tt[nxt, 0, r] = tt[par, 0, q]
-            tt[nxt, 0, split + r] = tt[par, 0, q] + half
-            tt[nxt, 1, r] = half
-            tt[nxt, 1, split + r] = half
+            _halve_span(tt, par, q, nxt, r, split)
         live = 2 * split
         par = nxt
     return code, witness
@@ -939,7 +942,6 @@ def _check_obstacles_one(
         nxt = 1 - par
         for r in range(split):
             q = ints[2, r]
-            half = 0.5 * tt[par, 1, q]
             for o in range(K):
                 b = _load11(RB, par, q, o)
                 for j in range(11):
@@ -949,10 +951,7 @@ def _check_obstacles_one(
                 for j in range(6):
                     ZB[nxt, r, o, j] = _row6(_L5, j, z)
                     ZB[nxt, split + r, o, j] = _row6(_R5, j, z)
-            tt[nxt, 0, r] = tt[par, 0, q]
-            tt[nxt, 0, split + r] = tt[par, 0, q] + half
-            tt[nxt, 1, r] = half
-            tt[nxt, 1, split + r] = half
+            _halve_span(tt, par, q, nxt, r, split)
         live = 2 * split
         par = nxt
     clearance = min(upper, dropped)
