@@ -26,33 +26,23 @@ from companion.planning.primitive import generate
 from companion.tools.bench.planner import benchmark_obstacles, realistic_candidates
 from tests.companion import reference_checks as ref
 from tests.companion.planning.test_collision import _paths, _random_obstacles
+from tests.companion.planning.test_feasibility import _states
 
 LIMITS = FeasibilityLimits.from_vehicle(HIPPO3)
 
 
-def _states(n):
-    vec = lambda lo, hi: hnp.arrays(  # noqa: E731
-        np.float64, (n, 3), elements=st.floats(lo, hi, allow_nan=False, width=64)
-    )
-    return st.tuples(
-        vec(0.2, 1.8),
-        vec(-1.0, 1.0),
-        vec(-2.0, 2.0),
-        vec(0.2, 1.8),
-        vec(-1.0, 1.0),
-        vec(-2.0, 2.0),
-        hnp.arrays(np.float64, (n,), elements=st.floats(0.05, 5.0)),
-        hnp.arrays(np.bool_, (n, 3, 3)),
-    )
+def _states_all_cases(n):
+    """The feasibility tests' states, with free position and velocity components too."""
+    return st.tuples(_states(n), hnp.arrays(np.bool_, (n, 2, 3)))
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=st.integers(1, 8).flatmap(_states))
+@given(data=st.integers(1, 8).flatmap(_states_all_cases))
 def test_generation_matches_the_reference_in_every_end_constraint_case(data):
-    p0, v0, a0, pf, vf, af, T, free = data
+    (p0, v0, a0, pf, vf, af, T, free_af), free = data
     pf = np.where(free[:, 0], np.nan, pf)
     vf = np.where(free[:, 1], np.nan, vf)
-    af = np.where(free[:, 2], np.nan, af)
+    af = np.where(free_af, np.nan, af)
     prim = generate(p0, v0, a0, pf, vf, af, T)
     alpha, beta, gamma, cost = fused.generate_arrays(p0, v0, a0, pf, vf, af, T)
     for mine, theirs in ((alpha, prim.alpha), (beta, prim.beta), (gamma, prim.gamma)):
