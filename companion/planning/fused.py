@@ -309,12 +309,12 @@ def sample_into(
 # Every buffer is allocated once per kernel call and indexed, never sliced: a view per
 # section or candidate would cost reference counting in the inner loops. Sections of one
 # candidate live in ping-pong buffers ``[parity, section, ...]``.
-#   vec  (11, 18)  rows: 1 C (one axis' coefficients), 4 PV, 5 GV (input node values),
+#   vec  (11, 18)  rows: 4 PV, 5 GV (input node values),
 #                  7 sq (squared distances), 8–10 the wall coefficients of the three axes
 #   tt   (2, 2, CAP)  [parity, 0 = t0 / 1 = h, section]
 #   ints (5, CAP)  rows: 0 verdict, 1 reason, 2 sections to split, 3–4 open axes (walls)
 #   wits (CAP,)    witness s of each section, or its clearance bound (obstacles)
-_C, _PV, _GV, _SQ, _WC = 1, 4, 5, 7, 8
+_PV, _GV, _SQ, _WC = 4, 5, 7, 8
 
 
 # Small matrix-vector products: the inputs are read into scalars first and each output is
@@ -407,6 +407,23 @@ def _row11(M, j, b):
         + M[8, j] * b[8]
         + M[9, j] * b[9]
         + M[10, j] * b[10]
+    )
+
+
+@_kernel(inline=True)
+def _path_coefficients(p0, v0, a0, alpha, beta, gamma, i, s, k, T):
+    """Axis k of candidate i's CoG path in s = t/T: its 6 monomial coefficients [m]
+    (the reference's ``scaled_coefficients(primitive.coefficients(0))``)."""
+    T2 = T * T
+    T3 = T2 * T
+    T4 = T3 * T
+    return (
+        p0[s, k],
+        v0[s, k] * T,
+        a0[s, k] / 2.0 * T2,
+        gamma[i, k] / 6.0 * T3,
+        beta[i, k] / 24.0 * T4,
+        alpha[i, k] / 120.0 * (T4 * T),
     )
 
 
@@ -697,17 +714,8 @@ def _check_walls_one(
 ):
     """Wall and half-space verdict of candidate i: (code, witness time [s])."""
     T = duration[i]
-    T2 = T * T
-    T3 = T2 * T
-    T4 = T3 * T
     for k in range(3):
-        vec[_C, 0] = p0[s, k]
-        vec[_C, 1] = v0[s, k] * T
-        vec[_C, 2] = a0[s, k] / 2.0 * T2
-        vec[_C, 3] = gamma[i, k] / 6.0 * T3
-        vec[_C, 4] = beta[i, k] / 24.0 * T4
-        vec[_C, 5] = alpha[i, k] / 120.0 * (T4 * T)
-        cc = (vec[_C, 0], vec[_C, 1], vec[_C, 2], vec[_C, 3], vec[_C, 4], vec[_C, 5])
+        cc = _path_coefficients(p0, v0, a0, alpha, beta, gamma, i, s, k, T)
         for j in range(6):
             B[0, 0, k, j] = _row6(_M5, j, cc)
             vec[_WC + k, j] = cc[j]  # kept for the node values, needed only if unproven
@@ -846,16 +854,10 @@ def _check_obstacles_one(
     """Obstacle verdict of candidate i: (code, witness time [s], min clearance [m])."""
     T = duration[i]
     K = radius.shape[0]
-    T2 = T * T
-    T3 = T2 * T
-    T4 = T3 * T
     for k in range(3):
-        C[0, k] = p0[s, k]
-        C[1, k] = v0[s, k] * T
-        C[2, k] = a0[s, k] / 2.0 * T2
-        C[3, k] = gamma[i, k] / 6.0 * T3
-        C[4, k] = beta[i, k] / 24.0 * T4
-        C[5, k] = alpha[i, k] / 120.0 * (T4 * T)
+        cc = _path_coefficients(p0, v0, a0, alpha, beta, gamma, i, s, k, T)
+        for c in range(6):
+            C[c, k] = cc[c]
     for j in range(11):
         for k in range(3):
             X[j, k] = 0.0
@@ -1118,16 +1120,10 @@ def _walls_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower
         i = order[base + l]
         s = 0 if shared else i
         T = duration[i]
-        T2 = T * T
-        T3 = T2 * T
-        T4 = T3 * T
         for k in range(3):
-            LP[6 * k, l] = p0[s, k]
-            LP[6 * k + 1, l] = v0[s, k] * T
-            LP[6 * k + 2, l] = a0[s, k] / 2.0 * T2
-            LP[6 * k + 3, l] = gamma[i, k] / 6.0 * T3
-            LP[6 * k + 4, l] = beta[i, k] / 24.0 * T4
-            LP[6 * k + 5, l] = alpha[i, k] / 120.0 * (T4 * T)
+            cc = _path_coefficients(p0, v0, a0, alpha, beta, gamma, i, s, k, T)
+            for c in range(6):
+                LP[6 * k + c, l] = cc[c]
         LW[l] = _OK
     for k in range(3):
         hi = upper[k] - _ABS
