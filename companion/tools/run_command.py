@@ -426,6 +426,7 @@ def demo(args: argparse.Namespace) -> int:
     )
     # the demo is a simulator command: like ``hippo sitl`` it may import ``sitl`` (lazily) to
     # tell the companion what an operator would configure for that tank (obstacles, ring size)
+    from companion.runtime.service import build_mission
     from sitl.lockstep import companion_config_for
     from sitl.scenario import load_scenario
 
@@ -438,6 +439,11 @@ def demo(args: argparse.Namespace) -> int:
     command = stand_in_command(
         args.scenario, mavlink_port, detection_port, duration=config.mission.timeout + 30.0
     )
+    # compile (first run after an install: ~20 s) or load the planner's kernels before the
+    # simulated world starts moving, so that the ring is where the scenario puts it when the
+    # companion is ready, however long compiling took
+    kernel_seconds = build_mission(config).planner.warm_up()
+    log.info("planner kernels ready in %.1f s", kernel_seconds)
     sitl_log = run_dir / "sitl.log"
     sitl_out = sitl_log.open("w", encoding="utf-8")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
