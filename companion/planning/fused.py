@@ -973,15 +973,167 @@ def _check_obstacles_one(
 # first level of _check_walls_one and the numpy reference (feasibility.input_bernstein).
 
 BLOCK = 64
-"""Candidates per block of the first level."""
+"""Candidates per block of the first levels."""
 
-# lane scalars: rows of ``LS``
-_QA, _QG, _QPT, _QGT, _QWR, _QWL, _QWH, _QPX, _QPN, _QGN, _QGX, _QWIT = range(12)
+# Block buffers are flat, (rows × BLOCK), element ``row * BLOCK + lane``: every row offset is
+# a constant of the code, so the compiler sees that the rows a loop reads and the rows it
+# writes do not overlap, and vectorises without runtime overlap checks (row-strided 2-D
+# buffers needed more of those checks than it allows, and stayed scalar).
+_FC_T = 15  # FC (16 rows): F's coefficients in s (3 axes × 5), then the duration T [s]
+_NV_G = 9  # NV, NB (18 rows): ‖F‖² then ω²‖F‖² − ‖Ḟ‖², at the nodes / Bernstein coefficients
+
+
+@_kernel(inline=True)
+def _lane9(A, r, l):
+    """Rows r … r + 8 of lane l of a flat block buffer."""
+    K = BLOCK
+    return (
+        A[r * K + l],
+        A[(r + 1) * K + l],
+        A[(r + 2) * K + l],
+        A[(r + 3) * K + l],
+        A[(r + 4) * K + l],
+        A[(r + 5) * K + l],
+        A[(r + 6) * K + l],
+        A[(r + 7) * K + l],
+        A[(r + 8) * K + l],
+    )
+
+
+@_kernel(inline=True)
+def _lane6(A, r, l):
+    """Rows r … r + 5 of lane l of a flat block buffer."""
+    K = BLOCK
+    return (
+        A[r * K + l],
+        A[(r + 1) * K + l],
+        A[(r + 2) * K + l],
+        A[(r + 3) * K + l],
+        A[(r + 4) * K + l],
+        A[(r + 5) * K + l],
+    )
+
+
+@_kernel(inline=True)
+def _last_above9(v, x):
+    """The last degree-8 node whose value in v exceeds x, or −1."""
+    w = -1.0
+    w = _N8[0] if v[0] > x else w
+    w = _N8[1] if v[1] > x else w
+    w = _N8[2] if v[2] > x else w
+    w = _N8[3] if v[3] > x else w
+    w = _N8[4] if v[4] > x else w
+    w = _N8[5] if v[5] > x else w
+    w = _N8[6] if v[6] > x else w
+    w = _N8[7] if v[7] > x else w
+    w = _N8[8] if v[8] > x else w
+    return w
+
+
+@_kernel(inline=True)
+def _last_below9(v, x):
+    """The last degree-8 node whose value in v is below x, or −1."""
+    w = -1.0
+    w = _N8[0] if v[0] < x else w
+    w = _N8[1] if v[1] < x else w
+    w = _N8[2] if v[2] < x else w
+    w = _N8[3] if v[3] < x else w
+    w = _N8[4] if v[4] < x else w
+    w = _N8[5] if v[5] < x else w
+    w = _N8[6] if v[6] < x else w
+    w = _N8[7] if v[7] < x else w
+    w = _N8[8] if v[8] < x else w
+    return w
+
+
+@_kernel(inline=True)
+def _last_outside6(v, lo, hi):
+    """The last degree-5 node whose value in v is outside [lo, hi], or −1."""
+    w = -1.0
+    w = _N5[0] if (v[0] > hi or v[0] < lo) else w
+    w = _N5[1] if (v[1] > hi or v[1] < lo) else w
+    w = _N5[2] if (v[2] > hi or v[2] < lo) else w
+    w = _N5[3] if (v[3] > hi or v[3] < lo) else w
+    w = _N5[4] if (v[4] > hi or v[4] < lo) else w
+    w = _N5[5] if (v[5] > hi or v[5] < lo) else w
+    return w
+
+
+@_kernel(inline=True)
+def _inside6(b, lo, hi):
+    """Whether the hull of the 6 coefficients b lies in [lo, hi] (branch-free)."""
+    return (max(b[0], b[1], b[2], b[3], b[4], b[5]) <= hi) & (
+        min(b[0], b[1], b[2], b[3], b[4], b[5]) >= lo
+    )
+
+
+@_kernel(inline=True)
+def _product6(M, b):
+    """The 6 outputs of the 6 × 6 matrix M (stored [input, output]) applied to b."""
+    return (
+        _row6(M, 0, b),
+        _row6(M, 1, b),
+        _row6(M, 2, b),
+        _row6(M, 3, b),
+        _row6(M, 4, b),
+        _row6(M, 5, b),
+    )
+
+
+@_kernel(inline=True)
+def _split6(b):
+    """De Casteljau's halving of degree-5 Bernstein coefficients b at s = 1/2: (left, right).
+
+    The same halves as the halving matrices up to rounding (averages instead of weighted
+    sums); used for proofs only, whose ABS_TOL margin covers that rounding.
+    """
+    d10 = 0.5 * (b[0] + b[1])
+    d11 = 0.5 * (b[1] + b[2])
+    d12 = 0.5 * (b[2] + b[3])
+    d13 = 0.5 * (b[3] + b[4])
+    d14 = 0.5 * (b[4] + b[5])
+    d20 = 0.5 * (d10 + d11)
+    d21 = 0.5 * (d11 + d12)
+    d22 = 0.5 * (d12 + d13)
+    d23 = 0.5 * (d13 + d14)
+    d30 = 0.5 * (d20 + d21)
+    d31 = 0.5 * (d21 + d22)
+    d32 = 0.5 * (d22 + d23)
+    d40 = 0.5 * (d30 + d31)
+    d41 = 0.5 * (d31 + d32)
+    d50 = 0.5 * (d40 + d41)
+    return (b[0], d10, d20, d30, d40, d50), (d50, d41, d32, d23, d14, b[5])
+
+
+@_kernel(inline=True)
+def _wall_levels(cc, lower, upper):
+    """The first three levels of one axis of a path, from its monomial coefficients cc in s:
+    (unproven by the whole path, unproven by one of its halves, proven by the halves or their
+    halves, the last node s outside the bounds or −1). Branch-free, for the block."""
+    hi = upper - _ABS
+    lo = lower + _ABS
+    b0 = _product6(_M5, cc)
+    whole = _inside6(b0, lo, hi)
+    w = _last_outside6(_product6(_P_AT_NODES5, cc), lower - _ABS, upper + _ABS)
+    left, right = _split6(b0)
+    ll, lr = _split6(left)
+    rl, rr = _split6(right)
+    pl = _inside6(left, lo, hi)
+    pr = _inside6(right, lo, hi)
+    pl2 = pl | (_inside6(ll, lo, hi) & _inside6(lr, lo, hi))
+    pr2 = pr | (_inside6(rl, lo, hi) & _inside6(rr, lo, hi))
+    return (
+        not whole,
+        (not whole) & ((not pl) | (not pr)),
+        whole | (pl2 & pr2),
+        -1.0 if whole else w,
+    )
 
 
 @_kernel()
-def _gather_force(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, LC, LT):
-    """F's coefficients in s = t/T of candidates ``order[base:base + m]``: LC (15, m)."""
+def _gather_force(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, FC):
+    """F's coefficients in s = t/T and the duration of candidates ``order[base:base + m]``."""
+    K = BLOCK
     shared = p0.shape[0] == 1
     mass = lim[_MASS]
     d = lim[_DAMP]
@@ -992,26 +1144,29 @@ def _gather_force(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim,
         T2 = T * T
         T3 = T2 * T
         T4 = T3 * T
-        LT[l] = T
+        FC[_FC_T * K + l] = T
         for k in range(3):
-            LC[5 * k, l] = mass * a0[s, k] + d * v0[s, k] + lim[_FBX + k]
-            LC[5 * k + 1, l] = (mass * gamma[i, k] + d * a0[s, k]) * T
-            LC[5 * k + 2, l] = (0.5 * mass * beta[i, k] + 0.5 * d * gamma[i, k]) * T2
-            LC[5 * k + 3, l] = (mass / 6.0 * alpha[i, k] + d / 6.0 * beta[i, k]) * T3
-            LC[5 * k + 4, l] = (d / 24.0 * alpha[i, k]) * T4
+            r = 5 * k * K + l
+            FC[r] = mass * a0[s, k] + d * v0[s, k] + lim[_FBX + k]
+            FC[r + K] = (mass * gamma[i, k] + d * a0[s, k]) * T
+            FC[r + 2 * K] = (0.5 * mass * beta[i, k] + 0.5 * d * gamma[i, k]) * T2
+            FC[r + 3 * K] = (mass / 6.0 * alpha[i, k] + d / 6.0 * beta[i, k]) * T3
+            FC[r + 4 * K] = (d / 24.0 * alpha[i, k]) * T4
 
 
 @_kernel()
-def _inputs_block(m, lim, LC, LT, PV, GV, PB, GB, LS, LI):
+def _inputs_block(m, lim, FC, NV, NB, LI, LQ):
     """First level of the input check of a block (after :func:`_gather_force`).
 
-    ``LI[0, l]``: OK, VIOLATED or UNDECIDED; ``LI[1, l]``: the violation's reason, its node
-    in ``LS[_QWIT, l]``; node values PV/GV and coefficients PB/GB (9, m) stay for the halving.
+    ``LI[l]``: OK, VIOLATED or UNDECIDED; ``LI[BLOCK + l]``: the violation's reason, its node
+    s in ``LQ[l]``; node values NV and Bernstein coefficients NB stay for the halving.
     """
+    K = BLOCK
     w2 = lim[_WMAX] * lim[_WMAX]
     fmax2 = lim[_FMAX] * lim[_FMAX]
     fmin2 = lim[_FMIN] * lim[_FMIN]
-    has_lower = lim[_FMIN] > 0.0
+    low = fmin2 if lim[_FMIN] > 0.0 else -np.inf
+    # ‖F‖² and ω²‖F‖² − ‖Ḟ‖² at the nodes (Ḟ = dF/ds / T)
     for j in range(9):
         a0 = _F_AT_NODES[0, j]
         a1 = _F_AT_NODES[1, j]
@@ -1024,97 +1179,100 @@ def _inputs_block(m, lim, LC, LT, PV, GV, PB, GB, LS, LI):
         b3 = _DF_AT_NODES[3, j]
         b4 = _DF_AT_NODES[4, j]
         for l in range(m):
-            f0 = a0 * LC[0, l] + a1 * LC[1, l] + a2 * LC[2, l] + a3 * LC[3, l] + a4 * LC[4, l]
-            f1 = a0 * LC[5, l] + a1 * LC[6, l] + a2 * LC[7, l] + a3 * LC[8, l] + a4 * LC[9, l]
-            f2 = (
-                a0 * LC[10, l] + a1 * LC[11, l] + a2 * LC[12, l] + a3 * LC[13, l]
-                + a4 * LC[14, l]
+            c = FC
+            f0 = (
+                a0 * c[l]
+                + a1 * c[K + l]
+                + a2 * c[2 * K + l]
+                + a3 * c[3 * K + l]
+                + a4 * c[4 * K + l]
+            )
+            f1 = (
+                a0 * c[5 * K + l] + a1 * c[6 * K + l] + a2 * c[7 * K + l] + a3 * c[8 * K + l]
+                + a4 * c[9 * K + l]
             )  # fmt: skip
-            g0 = b0 * LC[0, l] + b1 * LC[1, l] + b2 * LC[2, l] + b3 * LC[3, l] + b4 * LC[4, l]
-            g1 = b0 * LC[5, l] + b1 * LC[6, l] + b2 * LC[7, l] + b3 * LC[8, l] + b4 * LC[9, l]
+            f2 = (
+                a0 * c[10 * K + l] + a1 * c[11 * K + l] + a2 * c[12 * K + l]
+                + a3 * c[13 * K + l] + a4 * c[14 * K + l]
+            )  # fmt: skip
+            g0 = (
+                b0 * c[l]
+                + b1 * c[K + l]
+                + b2 * c[2 * K + l]
+                + b3 * c[3 * K + l]
+                + b4 * c[4 * K + l]
+            )
+            g1 = (
+                b0 * c[5 * K + l] + b1 * c[6 * K + l] + b2 * c[7 * K + l] + b3 * c[8 * K + l]
+                + b4 * c[9 * K + l]
+            )  # fmt: skip
             g2 = (
-                b0 * LC[10, l] + b1 * LC[11, l] + b2 * LC[12, l] + b3 * LC[13, l]
-                + b4 * LC[14, l]
+                b0 * c[10 * K + l] + b1 * c[11 * K + l] + b2 * c[12 * K + l]
+                + b3 * c[13 * K + l] + b4 * c[14 * K + l]
             )  # fmt: skip
             p = f0 * f0 + f1 * f1 + f2 * f2
-            t = LT[l]
-            PV[j, l] = p
-            GV[j, l] = (g0 * g0 + g1 * g1 + g2 * g2) / -(t * t) + w2 * p
-    # violations at the nodes, as _input_nodes (the same slack, _node_slack)
+            t = c[_FC_T * K + l]
+            NV[j * K + l] = p
+            NV[(_NV_G + j) * K + l] = (g0 * g0 + g1 * g1 + g2 * g2) / -(t * t) + w2 * p
+    # their Bernstein coefficients, as _input_section on the first level
     for l in range(m):
-        LS[_QA, l] = 0.0
-        LS[_QG, l] = 0.0
-        LS[_QWR, l] = -1.0
-        LS[_QWL, l] = -1.0
-        LS[_QWH, l] = -1.0
-    for j in range(9):
-        for l in range(m):
-            LS[_QA, l] = max(LS[_QA, l], abs(PV[j, l]))
-            LS[_QG, l] = max(LS[_QG, l], abs(GV[j, l]))
+        pv = _lane9(NV, 0, l)
+        gv = _lane9(NV, _NV_G, l)
+        for j in range(9):
+            NB[j * K + l] = _row9(_W8, j, pv)
+            NB[(_NV_G + j) * K + l] = _row9(_W8, j, gv)
+    # violations at the nodes (_input_nodes), else the hull (_input_section, _input_hull)
     for l in range(m):
-        LS[_QPT, l], LS[_QGT, l] = _node_slack(LS[_QA, l], LS[_QG, l], lim)
-    low = fmin2 if has_lower else -np.inf
-    for j in range(9):
-        node = _N8[j]
-        for l in range(m):
-            pv = PV[j, l]
-            pt = LS[_QPT, l]
-            LS[_QWR, l] = node if GV[j, l] < -LS[_QGT, l] else LS[_QWR, l]
-            LS[_QWL, l] = node if pv < low - pt else LS[_QWL, l]
-            LS[_QWH, l] = node if pv > fmax2 + pt else LS[_QWH, l]
-    # Bernstein coefficients and their hull, as _input_section on the first level (_input_hull)
-    for j in range(9):
-        w0 = _W8[0, j]
-        w1 = _W8[1, j]
-        w2_ = _W8[2, j]
-        w3 = _W8[3, j]
-        w4 = _W8[4, j]
-        w5 = _W8[5, j]
-        w6 = _W8[6, j]
-        w7 = _W8[7, j]
-        w8 = _W8[8, j]
-        for l in range(m):
-            PB[j, l] = (
-                w0 * PV[0, l] + w1 * PV[1, l] + w2_ * PV[2, l] + w3 * PV[3, l] + w4 * PV[4, l]
-                + w5 * PV[5, l] + w6 * PV[6, l] + w7 * PV[7, l] + w8 * PV[8, l]
-            )  # fmt: skip
-            GB[j, l] = (
-                w0 * GV[0, l] + w1 * GV[1, l] + w2_ * GV[2, l] + w3 * GV[3, l] + w4 * GV[4, l]
-                + w5 * GV[5, l] + w6 * GV[6, l] + w7 * GV[7, l] + w8 * GV[8, l]
-            )  # fmt: skip
-    for l in range(m):
-        LS[_QPX, l] = PB[0, l]
-        LS[_QPN, l] = PB[0, l]
-        LS[_QGN, l] = GB[0, l]
-        LS[_QGX, l] = GB[0, l]
-    for j in range(1, 9):
-        for l in range(m):
-            LS[_QPX, l] = max(LS[_QPX, l], PB[j, l])
-            LS[_QPN, l] = min(LS[_QPN, l], PB[j, l])
-            LS[_QGN, l] = min(LS[_QGN, l], GB[j, l])
-            LS[_QGX, l] = max(LS[_QGX, l], GB[j, l])
-    for l in range(m):
-        if LS[_QWH, l] >= 0.0:
-            LI[0, l] = _VIOLATED
-            LI[1, l] = _BAD_HIGH
-            LS[_QWIT, l] = LS[_QWH, l]
-        elif LS[_QWL, l] >= 0.0:
-            LI[0, l] = _VIOLATED
-            LI[1, l] = _BAD_LOW
-            LS[_QWIT, l] = LS[_QWL, l]
-        elif LS[_QWR, l] >= 0.0:
-            LI[0, l] = _VIOLATED
-            LI[1, l] = _BAD_RATES
-            LS[_QWIT, l] = LS[_QWR, l]
-        else:
-            proven, _ = _input_hull(LS[_QPX, l], LS[_QPN, l], LS[_QGN, l], LS[_QGX, l], lim)
-            LI[0, l] = _OK if proven else _UNDECIDED
+        pv = _lane9(NV, 0, l)
+        gv = _lane9(NV, _NV_G, l)
+        pv_abs = max(abs(pv[0]), abs(pv[1]), abs(pv[2]), abs(pv[3]), abs(pv[4]), abs(pv[5]),
+                     abs(pv[6]), abs(pv[7]), abs(pv[8]))  # fmt: skip
+        gv_abs = max(abs(gv[0]), abs(gv[1]), abs(gv[2]), abs(gv[3]), abs(gv[4]), abs(gv[5]),
+                     abs(gv[6]), abs(gv[7]), abs(gv[8]))  # fmt: skip
+        p_tol, g_tol = _node_slack(pv_abs, gv_abs, lim)
+        w_high = _last_above9(pv, fmax2 + p_tol)
+        w_low = _last_below9(pv, low - p_tol)
+        w_rates = _last_below9(gv, -g_tol)
+        pb = _lane9(NB, 0, l)
+        gb = _lane9(NB, _NV_G, l)
+        proven, _ = _input_hull(
+            max(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
+            min(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
+            min(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
+            max(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
+            lim,
+        )
+        state = _OK if proven else _UNDECIDED
+        reason = 0
+        wit = 0.0
+        if w_rates >= 0.0:
+            state, reason, wit = _VIOLATED, _BAD_RATES, w_rates
+        if w_low >= 0.0:
+            state, reason, wit = _VIOLATED, _BAD_LOW, w_low
+        if w_high >= 0.0:
+            state, reason, wit = _VIOLATED, _BAD_HIGH, w_high
+        LI[l] = state
+        LI[K + l] = reason
+        LQ[l] = wit
 
 
 @_kernel()
-def _walls_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower, upper, LW, LP):
-    """Whether the first-level coefficients prove every axis bound of candidates
-    ``order[base:base + m]``: ``LW[l]`` OK or UNDECIDED (axis-aligned planes only)."""
+def _walls_block(
+    order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower, upper, min_sec, LP, LW, LQ
+):
+    """The first three levels of the wall check of candidates ``order[base:base + m]``, for
+    per-axis bounds only (no general planes): ``LW[l]`` OK, VIOLATED (its witness time [s] in
+    ``LQ[l]``) or UNDECIDED, which leaves the candidate to :func:`_check_walls_one`.
+
+    The levels are those of :func:`_check_walls_one`: the whole path (its coefficient hull,
+    else a node outside a bound of an unproven axis is the violation), then its halves, then
+    their halves, each from its parent's coefficients by the halving matrices. A candidate is
+    decided here when the first level decides it or when, on every unproven axis, both halves
+    or all their unproven halves are proven — there a node cannot be outside a bound, so the
+    halving would end OK as well; sections shorter than the minimum section time, and
+    violations found deeper, are left to the halving.
+    """
+    K = BLOCK
     shared = p0.shape[0] == 1
     for l in range(m):
         i = order[base + l]
@@ -1123,25 +1281,24 @@ def _walls_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower
         for k in range(3):
             cc = _path_coefficients(p0, v0, a0, alpha, beta, gamma, i, s, k, T)
             for c in range(6):
-                LP[6 * k + c, l] = cc[c]
-        LW[l] = _OK
-    for k in range(3):
-        hi = upper[k] - _ABS
-        lo = lower[k] + _ABS
-        r = 6 * k
-        for j in range(6):
-            m0 = _M5[0, j]
-            m1 = _M5[1, j]
-            m2 = _M5[2, j]
-            m3 = _M5[3, j]
-            m4 = _M5[4, j]
-            m5 = _M5[5, j]
-            for l in range(m):
-                b = (
-                    m0 * LP[r, l] + m1 * LP[r + 1, l] + m2 * LP[r + 2, l]
-                    + m3 * LP[r + 3, l] + m4 * LP[r + 4, l] + m5 * LP[r + 5, l]
-                )  # fmt: skip
-                LW[l] = LW[l] if (b <= hi and b >= lo) else _UNDECIDED
+                LP[(6 * k + c) * K + l] = cc[c]
+        LP[18 * K + l] = T
+    for l in range(m):
+        o0, o1, q2, w0 = _wall_levels(_lane6(LP, 0, l), lower[0], upper[0])
+        u0, u1, r2, v0_ = _wall_levels(_lane6(LP, 6, l), lower[1], upper[1])
+        x0, x1, y2, z0 = _wall_levels(_lane6(LP, 12, l), lower[2], upper[2])
+        open0 = o0 | u0 | x0
+        open1 = o1 | u1 | x1
+        proven2 = q2 & r2 & y2
+        last = max(w0, v0_, z0)
+        T = LP[18 * K + l]
+        state = _UNDECIDED
+        deeper = (0.5 * T >= min_sec) & ((not open1) | ((0.25 * T >= min_sec) & proven2))
+        state = _OK if deeper else state
+        state = _OK if not open0 else state
+        state = _VIOLATED if last >= 0.0 else state
+        LW[l] = state
+        LQ[l] = last * T
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1189,38 +1346,44 @@ def check_into(
     shared = p0.shape[0] == 1
     K = radius.shape[0]
     vec, tt, ints, wits, B8, B5, X36, C63, X113, RB, ZB = scratch[:11]
-    LC, LT, PV, GV, PB, GB, LS, LI, LW, LP = scratch[11:]
+    FC, NV, NB, LI, LQ, LP, LW, LWQ = scratch[11:]
     axis_only = g_norm.shape[0] == 0
+    min_sec = lim[_MINSEC]
+    KB = BLOCK
     for base in range(lo, hi, BLOCK):
         m = min(BLOCK, hi - base)
-        _gather_force(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, LC, LT)
-        _inputs_block(m, lim, LC, LT, PV, GV, PB, GB, LS, LI)
+        _gather_force(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, FC)
+        _inputs_block(m, lim, FC, NV, NB, LI, LQ)
         if exhaustive and axis_only:
             _walls_block(
-                order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower, upper, LW, LP
-            )
+                order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower, upper,
+                min_sec, LP, LW, LWQ,
+            )  # fmt: skip
         for l in range(m):
             pos = base + l
             i = order[pos]
             s = 0 if shared else i
-            state = LI[0, l]
+            state = LI[l]
             if state == _VIOLATED:
-                code = LI[1, l]
-                wit = LS[_QWIT, l] * duration[i]
+                code = LI[KB + l]
+                wit = LQ[l] * duration[i]
             elif state == _OK:
                 code = 0
                 wit = np.nan
             else:
                 for j in range(9):
-                    B8[0, 0, 0, j] = PB[j, l]
-                    B8[0, 0, 1, j] = GB[j, l]
-                    vec[_PV, j] = PV[j, l]
-                    vec[_GV, j] = GV[j, l]
+                    B8[0, 0, 0, j] = NB[j * KB + l]
+                    B8[0, 0, 1, j] = NB[(_NV_G + j) * KB + l]
+                    vec[_PV, j] = NV[j * KB + l]
+                    vec[_GV, j] = NV[(_NV_G + j) * KB + l]
                 code, wit = _bisect_inputs(duration[i], lim, vec, B8, tt, ints, wits)
             if exhaustive or code == 0:
                 if exhaustive and axis_only and LW[l] == _OK:
                     c2 = 0
                     w2 = np.nan
+                elif exhaustive and axis_only and LW[l] == _VIOLATED:
+                    c2 = _BAD_WALLS
+                    w2 = LWQ[l]
                 else:
                     c2, w2 = _check_walls_one(
                         i, s, p0, v0, a0, alpha, beta, gamma, duration, lim, lower, upper,
@@ -1291,16 +1454,14 @@ def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
         np.zeros((11, 3)),  # X113: path at the degree-10 nodes
         np.zeros((2, _CAP, k, 11)),  # RB: squared distances, per obstacle
         np.zeros((2, _CAP, k, 6)),  # ZB: z − z_top, per obstacle
-        np.zeros((15, BLOCK)),  # LC: force coefficients of the block
-        np.zeros(BLOCK),  # LT: durations
-        np.zeros((9, BLOCK)),  # PV: ‖F‖² at the nodes
-        np.zeros((9, BLOCK)),  # GV: ω²‖F‖² − ‖Ḟ‖² at the nodes
-        np.zeros((9, BLOCK)),  # PB: their Bernstein coefficients
-        np.zeros((9, BLOCK)),  # GB
-        np.zeros((12, BLOCK)),  # LS: lane scalars
-        np.zeros((2, BLOCK), dtype=np.int64),  # LI: first-level verdict, reason
-        np.zeros(BLOCK, dtype=np.int64),  # LW: first-level wall proof (exhaustive mode)
-        np.zeros((18, BLOCK)),  # LP: path coefficients of the block
+        np.zeros(16 * BLOCK),  # FC: force coefficients and durations of the block (flat)
+        np.zeros(18 * BLOCK),  # NV: ‖F‖², ω²‖F‖² − ‖Ḟ‖² at the nodes
+        np.zeros(18 * BLOCK),  # NB: their Bernstein coefficients
+        np.zeros(2 * BLOCK, dtype=np.int64),  # LI: first-level input verdict, reason
+        np.zeros(BLOCK),  # LQ: the input violation's node s
+        np.zeros(19 * BLOCK),  # LP: path coefficients and durations of the block
+        np.zeros(BLOCK, dtype=np.int64),  # LW: the block's wall verdict (exhaustive mode)
+        np.zeros(BLOCK),  # LWQ: its violation's witness time [s]
     )
 
 

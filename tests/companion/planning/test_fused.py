@@ -61,16 +61,22 @@ def test_shared_start_state_equals_a_repeated_one():
         np.testing.assert_array_equal(x, y)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_identical_verdicts_on_large_random_batches(seed):
+@pytest.mark.parametrize(
+    ("seed", "general_plane", "min_section_time"),
+    [(0, True, 0.02), (1, True, 0.02), (2, True, 0.02), (3, False, 0.02), (4, False, 0.3)],
+)
+def test_identical_verdicts_on_large_random_batches(seed, general_plane, min_section_time):
+    """With a general half-space the walls are checked per candidate; with the tank's walls
+    only (exhaustive mode), the first levels run for blocks of candidates (``_walls_block``),
+    and a long minimum section time makes the block leave short horizons to the halving."""
     rng = np.random.default_rng(seed)
-    prim = generate(**realistic_candidates(rng, 20_000, LIMITS))
-    env = dataclasses.replace(
-        benchmark_obstacles(rng, 3),
-        half_spaces=(HalfSpace(normal=(0.3, 0.9, 0.1), offset=3.0),),
-    )
-    reference = check_candidates(prim, env, LIMITS)
-    codes, witness, clearance = fused.check_primitive(prim, env, LIMITS)
+    lim = dataclasses.replace(LIMITS, min_section_time=min_section_time)
+    prim = generate(**realistic_candidates(rng, 20_000, lim))
+    env = benchmark_obstacles(rng, 3)
+    if general_plane:
+        env = dataclasses.replace(env, half_spaces=(HalfSpace(normal=(0.3, 0.9, 0.1), offset=3.0),))
+    reference = check_candidates(prim, env, lim)
+    codes, witness, clearance = fused.check_primitive(prim, env, lim)
     np.testing.assert_array_equal(codes, reference.outcome)
     # every outcome a realistic batch produces is represented
     assert {Outcome.FEASIBLE, Outcome.INFEASIBLE_RATES, Outcome.INFEASIBLE_WALLS} <= set(
@@ -99,18 +105,22 @@ def test_identical_verdicts_on_large_random_batches(seed):
         lambda v: math.hypot(*v) > 0.1
     ),
     offset=st.floats(0.5, 4.0),
+    general_plane=st.booleans(),
+    min_section=st.sampled_from([0.02, 0.2]),
 )
 def test_fast_path_verdicts_agree_with_dense_sampling(
-    data, seed, k, omega, f_max, f_min, normal, offset
+    data, seed, k, omega, f_max, f_min, normal, offset, general_plane, min_section
 ):
-    """Every check, combined: FEASIBLE holds everywhere, each rejection has a real witness."""
+    """Every check, combined: FEASIBLE holds everywhere, each rejection has a real witness
+    (with the tank's walls only, the block's first levels decide most wall verdicts)."""
     p0, v0, a0, pf, vf, T = data
     prim = generate(p0, v0, a0, pf, vf, np.full_like(pf, np.nan), T)
-    lim = FeasibilityConfig(f_min=f_min, f_max=f_max, omega_max=omega).resolve(HIPPO3)
+    lim = FeasibilityConfig(
+        f_min=f_min, f_max=f_max, omega_max=omega, min_section_time=min_section
+    ).resolve(HIPPO3)
     spheres, cylinders = _random_obstacles(np.random.default_rng(seed), k)
-    env = Environment(
-        spheres=spheres, cylinders=cylinders, half_spaces=(HalfSpace(normal, offset),)
-    )
+    planes = (HalfSpace(normal, offset),) if general_plane else ()
+    env = Environment(spheres=spheres, cylinders=cylinders, half_spaces=planes)
     codes, witness, clearance = fused.check_primitive(prim, env, lim)
     np.testing.assert_array_equal(codes, check_candidates(prim, env, lim).outcome)
     normals, offsets = wall_planes(env, lim.wall_distance)
