@@ -411,20 +411,20 @@ def _row11(M, j, b):
 
 
 @_kernel(inline=True)
-def _path_coefficients(p0, v0, a0, alpha, beta, gamma, i, s, k, T):
-    """Axis k of candidate i's CoG path in s = t/T: its 6 monomial coefficients [m]
-    (the reference's ``scaled_coefficients(primitive.coefficients(0))``)."""
+def _path_monomials(p, v, a, g, b, al, T):
+    """One axis of a CoG path in s = t/T from its start state (p, v, a) and Mueller's
+    (γ, β, α): its 6 monomial coefficients [m]."""
     T2 = T * T
     T3 = T2 * T
     T4 = T3 * T
-    return (
-        p0[s, k],
-        v0[s, k] * T,
-        a0[s, k] / 2.0 * T2,
-        gamma[i, k] / 6.0 * T3,
-        beta[i, k] / 24.0 * T4,
-        alpha[i, k] / 120.0 * (T4 * T),
-    )
+    return (p, v * T, a / 2.0 * T2, g / 6.0 * T3, b / 24.0 * T4, al / 120.0 * (T4 * T))
+
+
+@_kernel(inline=True)
+def _path_coefficients(p0, v0, a0, alpha, beta, gamma, i, s, k, T):
+    """Axis k of candidate i's CoG path in s = t/T: its 6 monomial coefficients [m]
+    (the reference's ``scaled_coefficients(primitive.coefficients(0))``)."""
+    return _path_monomials(p0[s, k], v0[s, k], a0[s, k], gamma[i, k], beta[i, k], alpha[i, k], T)
 
 
 @_kernel(inline=True)
@@ -456,10 +456,9 @@ def _input_hull(p_max, p_min, g_min, g_max, lim):
     p_abs = max(p_max, -p_min)
     p_tol = _REL * max(fmax2, p_abs)
     g_tol = _REL * (2.0 * w2 * p_abs + max(g_max, -g_min))
-    thrust_ok = p_max <= fmax2 - p_tol
-    if lim[_FMIN] > 0.0:
-        thrust_ok = thrust_ok and p_min >= fmin2 + p_tol
-    return thrust_ok and g_min >= g_tol, thrust_ok
+    # branch-free (``&``, ``|``), so that the block's loops over candidates vectorise
+    thrust_ok = (p_max <= fmax2 - p_tol) & ((lim[_FMIN] <= 0.0) | (p_min >= fmin2 + p_tol))
+    return thrust_ok & (g_min >= g_tol), thrust_ok
 
 
 @_kernel(inline=True)
@@ -980,6 +979,7 @@ BLOCK = 64
 # writes do not overlap, and vectorises without runtime overlap checks (row-strided 2-D
 # buffers needed more of those checks than it allows, and stayed scalar).
 _FC_T = 15  # FC (16 rows): F's coefficients in s (3 axes × 5), then the duration T [s]
+_RAW_P, _RAW_V, _RAW_A, _RAW_G, _RAW_B, _RAW_AL, _RAW_T = 0, 3, 6, 9, 12, 15, 18  # RAW (19 rows)
 _NV_G = 9  # NV, NB (18 rows): ‖F‖² then ω²‖F‖² − ‖Ḟ‖², at the nodes / Bernstein coefficients
 
 
@@ -1130,33 +1130,113 @@ def _wall_levels(cc, lower, upper):
     )
 
 
+@_kernel(inline=True)
+def _split9(b):
+    """De Casteljau's halving of degree-8 Bernstein coefficients b at s = 1/2: (left, right).
+
+    The halves of the halving matrices up to rounding (averages instead of weighted sums);
+    used for proofs only, whose tolerances (REL_TOL, ABS_TOL) are far above that rounding.
+    """
+    d10 = 0.5 * (b[0] + b[1])
+    d11 = 0.5 * (b[1] + b[2])
+    d12 = 0.5 * (b[2] + b[3])
+    d13 = 0.5 * (b[3] + b[4])
+    d14 = 0.5 * (b[4] + b[5])
+    d15 = 0.5 * (b[5] + b[6])
+    d16 = 0.5 * (b[6] + b[7])
+    d17 = 0.5 * (b[7] + b[8])
+    d20 = 0.5 * (d10 + d11)
+    d21 = 0.5 * (d11 + d12)
+    d22 = 0.5 * (d12 + d13)
+    d23 = 0.5 * (d13 + d14)
+    d24 = 0.5 * (d14 + d15)
+    d25 = 0.5 * (d15 + d16)
+    d26 = 0.5 * (d16 + d17)
+    d30 = 0.5 * (d20 + d21)
+    d31 = 0.5 * (d21 + d22)
+    d32 = 0.5 * (d22 + d23)
+    d33 = 0.5 * (d23 + d24)
+    d34 = 0.5 * (d24 + d25)
+    d35 = 0.5 * (d25 + d26)
+    d40 = 0.5 * (d30 + d31)
+    d41 = 0.5 * (d31 + d32)
+    d42 = 0.5 * (d32 + d33)
+    d43 = 0.5 * (d33 + d34)
+    d44 = 0.5 * (d34 + d35)
+    d50 = 0.5 * (d40 + d41)
+    d51 = 0.5 * (d41 + d42)
+    d52 = 0.5 * (d42 + d43)
+    d53 = 0.5 * (d43 + d44)
+    d60 = 0.5 * (d50 + d51)
+    d61 = 0.5 * (d51 + d52)
+    d62 = 0.5 * (d52 + d53)
+    d70 = 0.5 * (d60 + d61)
+    d71 = 0.5 * (d61 + d62)
+    d80 = 0.5 * (d70 + d71)
+    return (
+        (b[0], d10, d20, d30, d40, d50, d60, d70, d80),
+        (d80, d71, d62, d53, d44, d35, d26, d17, b[8]),
+    )
+
+
+@_kernel(inline=True)
+def _inputs_proven(pb, gb, lim):
+    """Whether the hull of a section's coefficients (9 of ‖F‖², 9 of ω²‖F‖² − ‖Ḟ‖²) proves
+    the thrust and rate limits (:func:`_input_hull`)."""
+    proven, _ = _input_hull(
+        max(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
+        min(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
+        min(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
+        max(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
+        lim,
+    )
+    return proven
+
+
 @_kernel()
-def _gather_force(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, FC):
-    """F's coefficients in s = t/T and the duration of candidates ``order[base:base + m]``."""
+def _gather_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, RAW, FC):
+    """Candidates ``order[base:base + m]`` into consecutive lanes: their start states,
+    Mueller's coefficients and durations in RAW (rows _RAW_*), F's coefficients in s in FC."""
     K = BLOCK
     shared = p0.shape[0] == 1
-    mass = lim[_MASS]
-    d = lim[_DAMP]
     for l in range(m):
         i = order[base + l]
         s = 0 if shared else i
-        T = duration[i]
-        T2 = T * T
-        T3 = T2 * T
-        T4 = T3 * T
-        FC[_FC_T * K + l] = T
         for k in range(3):
-            r = 5 * k * K + l
-            FC[r] = mass * a0[s, k] + d * v0[s, k] + lim[_FBX + k]
-            FC[r + K] = (mass * gamma[i, k] + d * a0[s, k]) * T
-            FC[r + 2 * K] = (0.5 * mass * beta[i, k] + 0.5 * d * gamma[i, k]) * T2
-            FC[r + 3 * K] = (mass / 6.0 * alpha[i, k] + d / 6.0 * beta[i, k]) * T3
-            FC[r + 4 * K] = (d / 24.0 * alpha[i, k]) * T4
+            RAW[(_RAW_P + k) * K + l] = p0[s, k]
+            RAW[(_RAW_V + k) * K + l] = v0[s, k]
+            RAW[(_RAW_A + k) * K + l] = a0[s, k]
+            RAW[(_RAW_G + k) * K + l] = gamma[i, k]
+            RAW[(_RAW_B + k) * K + l] = beta[i, k]
+            RAW[(_RAW_AL + k) * K + l] = alpha[i, k]
+        RAW[_RAW_T * K + l] = duration[i]
+    mass = lim[_MASS]
+    d = lim[_DAMP]
+    for k in range(3):
+        fb = lim[_FBX + k]
+        r = 5 * k * K
+        for l in range(m):
+            T = RAW[_RAW_T * K + l]
+            T2 = T * T
+            T3 = T2 * T
+            T4 = T3 * T
+            v = RAW[(_RAW_V + k) * K + l]
+            a = RAW[(_RAW_A + k) * K + l]
+            g = RAW[(_RAW_G + k) * K + l]
+            b = RAW[(_RAW_B + k) * K + l]
+            al = RAW[(_RAW_AL + k) * K + l]
+            FC[r + l] = mass * a + d * v + fb
+            FC[r + K + l] = (mass * g + d * a) * T
+            FC[r + 2 * K + l] = (0.5 * mass * b + 0.5 * d * g) * T2
+            FC[r + 3 * K + l] = (mass / 6.0 * al + d / 6.0 * b) * T3
+            FC[r + 4 * K + l] = (d / 24.0 * al) * T4
+    for l in range(m):
+        FC[_FC_T * K + l] = RAW[_RAW_T * K + l]
 
 
 @_kernel()
-def _inputs_block(m, lim, FC, NV, NB, LI, LQ):
-    """First level of the input check of a block (after :func:`_gather_force`).
+def _inputs_block(m, lim, FC, NV, NB, LI, LQ, LU, CB):
+    """First level of the input check of a block (after :func:`_gather_block`).
 
     ``LI[l]``: OK, VIOLATED or UNDECIDED; ``LI[BLOCK + l]``: the violation's reason, its node
     s in ``LQ[l]``; node values NV and Bernstein coefficients NB stay for the halving.
@@ -1166,6 +1246,7 @@ def _inputs_block(m, lim, FC, NV, NB, LI, LQ):
     fmax2 = lim[_FMAX] * lim[_FMAX]
     fmin2 = lim[_FMIN] * lim[_FMIN]
     low = fmin2 if lim[_FMIN] > 0.0 else -np.inf
+    min_sec = lim[_MINSEC]
     # ‖F‖² and ω²‖F‖² − ‖Ḟ‖² at the nodes (Ḟ = dF/ds / T)
     for j in range(9):
         a0 = _F_AT_NODES[0, j]
@@ -1233,15 +1314,7 @@ def _inputs_block(m, lim, FC, NV, NB, LI, LQ):
         w_high = _last_above9(pv, fmax2 + p_tol)
         w_low = _last_below9(pv, low - p_tol)
         w_rates = _last_below9(gv, -g_tol)
-        pb = _lane9(NB, 0, l)
-        gb = _lane9(NB, _NV_G, l)
-        proven, _ = _input_hull(
-            max(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
-            min(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
-            min(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
-            max(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
-            lim,
-        )
+        proven = _inputs_proven(_lane9(NB, 0, l), _lane9(NB, _NV_G, l), lim)
         state = _OK if proven else _UNDECIDED
         reason = 0
         wit = 0.0
@@ -1254,13 +1327,39 @@ def _inputs_block(m, lim, FC, NV, NB, LI, LQ):
         LI[l] = state
         LI[K + l] = reason
         LQ[l] = wit
+    # the halves and quarters of the undecided candidates, gathered into consecutive lanes of
+    # CB first (rows as in NB, then T), so that this loop vectorises as well
+    nu = 0
+    for l in range(m):
+        if LI[l] == _UNDECIDED and 0.5 * FC[_FC_T * K + l] >= min_sec:
+            LU[nu] = l
+            nu += 1
+    for u in range(nu):
+        l = LU[u]
+        for j in range(18):
+            CB[j * K + u] = NB[j * K + l]
+        CB[18 * K + u] = FC[_FC_T * K + l]
+    for u in range(nu):
+        pl, pr = _split9(_lane9(CB, 0, u))
+        gl, gr = _split9(_lane9(CB, _NV_G, u))
+        pll, plr = _split9(pl)
+        prl, prr = _split9(pr)
+        gll, glr = _split9(gl)
+        grl, grr = _split9(gr)
+        left = _inputs_proven(pl, gl, lim)
+        right = _inputs_proven(pr, gr, lim)
+        left2 = left | (_inputs_proven(pll, gll, lim) & _inputs_proven(plr, glr, lim))
+        right2 = right | (_inputs_proven(prl, grl, lim) & _inputs_proven(prr, grr, lim))
+        quarters = 0.25 * CB[18 * K + u] >= min_sec
+        LU[K + u] = (left & right) | (quarters & left2 & right2)
+    for u in range(nu):
+        if LU[K + u]:
+            LI[LU[u]] = _OK
 
 
 @_kernel()
-def _walls_block(
-    order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower, upper, min_sec, LP, LW, LQ
-):
-    """The first three levels of the wall check of candidates ``order[base:base + m]``, for
+def _walls_block(m, RAW, lower, upper, min_sec, LP, LW, LQ):
+    """The first three levels of the wall check of a block (after :func:`_gather_block`), for
     per-axis bounds only (no general planes): ``LW[l]`` OK, VIOLATED (its witness time [s] in
     ``LQ[l]``) or UNDECIDED, which leaves the candidate to :func:`_check_walls_one`.
 
@@ -1273,16 +1372,17 @@ def _walls_block(
     violations found deeper, are left to the halving.
     """
     K = BLOCK
-    shared = p0.shape[0] == 1
-    for l in range(m):
-        i = order[base + l]
-        s = 0 if shared else i
-        T = duration[i]
-        for k in range(3):
-            cc = _path_coefficients(p0, v0, a0, alpha, beta, gamma, i, s, k, T)
+    for k in range(3):
+        for l in range(m):
+            cc = _path_monomials(
+                RAW[(_RAW_P + k) * K + l], RAW[(_RAW_V + k) * K + l],
+                RAW[(_RAW_A + k) * K + l], RAW[(_RAW_G + k) * K + l],
+                RAW[(_RAW_B + k) * K + l], RAW[(_RAW_AL + k) * K + l], RAW[_RAW_T * K + l],
+            )  # fmt: skip
             for c in range(6):
                 LP[(6 * k + c) * K + l] = cc[c]
-        LP[18 * K + l] = T
+    for l in range(m):
+        LP[18 * K + l] = RAW[_RAW_T * K + l]
     for l in range(m):
         o0, o1, q2, w0 = _wall_levels(_lane6(LP, 0, l), lower[0], upper[0])
         u0, u1, r2, v0_ = _wall_levels(_lane6(LP, 6, l), lower[1], upper[1])
@@ -1346,19 +1446,16 @@ def check_into(
     shared = p0.shape[0] == 1
     K = radius.shape[0]
     vec, tt, ints, wits, B8, B5, X36, C63, X113, RB, ZB = scratch[:11]
-    FC, NV, NB, LI, LQ, LP, LW, LWQ = scratch[11:]
+    RAW, FC, NV, NB, LI, LQ, LP, LW, LWQ, LU, CB = scratch[11:]
     axis_only = g_norm.shape[0] == 0
     min_sec = lim[_MINSEC]
     KB = BLOCK
     for base in range(lo, hi, BLOCK):
         m = min(BLOCK, hi - base)
-        _gather_force(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, FC)
-        _inputs_block(m, lim, FC, NV, NB, LI, LQ)
+        _gather_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, RAW, FC)
+        _inputs_block(m, lim, FC, NV, NB, LI, LQ, LU, CB)
         if exhaustive and axis_only:
-            _walls_block(
-                order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lower, upper,
-                min_sec, LP, LW, LWQ,
-            )  # fmt: skip
+            _walls_block(m, RAW, lower, upper, min_sec, LP, LW, LWQ)
         for l in range(m):
             pos = base + l
             i = order[pos]
@@ -1454,6 +1551,7 @@ def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
         np.zeros((11, 3)),  # X113: path at the degree-10 nodes
         np.zeros((2, _CAP, k, 11)),  # RB: squared distances, per obstacle
         np.zeros((2, _CAP, k, 6)),  # ZB: z − z_top, per obstacle
+        np.zeros(19 * BLOCK),  # RAW: start states, coefficients, durations of the block (flat)
         np.zeros(16 * BLOCK),  # FC: force coefficients and durations of the block (flat)
         np.zeros(18 * BLOCK),  # NV: ‖F‖², ω²‖F‖² − ‖Ḟ‖² at the nodes
         np.zeros(18 * BLOCK),  # NB: their Bernstein coefficients
@@ -1462,6 +1560,8 @@ def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
         np.zeros(19 * BLOCK),  # LP: path coefficients and durations of the block
         np.zeros(BLOCK, dtype=np.int64),  # LW: the block's wall verdict (exhaustive mode)
         np.zeros(BLOCK),  # LWQ: its violation's witness time [s]
+        np.zeros(2 * BLOCK, dtype=np.int64),  # LU: lanes gathered for the deeper levels, verdicts
+        np.zeros(19 * BLOCK),  # CB: their coefficients and durations, in consecutive lanes
     )
 
 
