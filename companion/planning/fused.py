@@ -13,8 +13,9 @@ does not hold the GIL), without temporaries of the batch's size:
   rates (degree-8 Bernstein bounds), walls and half-spaces (degree 5), obstacles (degree 10
   and 5, branch and bound on the clearance), each by the same recursive halving, the same
   tolerances and the same per-candidate section budget as the reference, so that verdicts
-  (reason codes included), witness times and clearances agree. The first level runs for
-  blocks of candidates at once (vectorised over candidates); the reference decides sections
+  (reason codes included), witness times and clearances agree. The first levels run for
+  blocks of candidates at once (vectorised over candidates; the input levels always, the wall
+  levels in exhaustive mode without general half-spaces); the reference decides sections
   level by level for the whole batch, a kernel does the same levels for one candidate at a
   time, which gives the same sections in the same order.
 
@@ -962,14 +963,18 @@ def _check_obstacles_one(
 
 
 # ---------------------------------------------------------------------------------------------
-# The first level across candidates
+# The first levels across candidates
 # ---------------------------------------------------------------------------------------------
-# The first level of the input and wall checks is the same arithmetic for every candidate, so
-# it runs for a block of up to ``BLOCK`` candidates at once, the candidate innermost: each loop
-# below is one simple expression per candidate over (row, candidate) arrays, with the row's
-# constants hoisted, which the compiler vectorises. Only what it leaves undecided goes on to
-# the halving, one candidate at a time. Same formulas, in the same order, as the scalar
-# first level of _check_walls_one and the numpy reference (feasibility.input_bernstein).
+# The first levels of the input and wall checks are the same arithmetic for every candidate,
+# so they run for a block of up to ``BLOCK`` candidates at once, the candidate innermost: each
+# loop below runs over the block's lanes with a body free of branches (selects, ``&``/``|``),
+# which the compiler vectorises. The first level is the scalar halving's first level, the same
+# formulas in the same order (and the numpy reference's, feasibility.input_bernstein), so its
+# violations and witnesses are the halving's. Deeper levels are used here for proofs only: a
+# candidate whose sections are all proven two or three levels down is feasible for the halving
+# too (a node there cannot violate a limit its section's hull proves, far inside the
+# tolerances), whatever the rounding of the halves. What the block leaves undecided goes on to
+# the halving, one candidate at a time, from its first level.
 
 BLOCK = 64
 """Candidates per block of the first levels."""
@@ -1050,12 +1055,12 @@ def _last_below9(v, x):
 def _last_outside6(v, lo, hi):
     """The last degree-5 node whose value in v is outside [lo, hi], or −1."""
     w = -1.0
-    w = _N5[0] if (v[0] > hi or v[0] < lo) else w
-    w = _N5[1] if (v[1] > hi or v[1] < lo) else w
-    w = _N5[2] if (v[2] > hi or v[2] < lo) else w
-    w = _N5[3] if (v[3] > hi or v[3] < lo) else w
-    w = _N5[4] if (v[4] > hi or v[4] < lo) else w
-    w = _N5[5] if (v[5] > hi or v[5] < lo) else w
+    w = _N5[0] if (v[0] > hi) | (v[0] < lo) else w
+    w = _N5[1] if (v[1] > hi) | (v[1] < lo) else w
+    w = _N5[2] if (v[2] > hi) | (v[2] < lo) else w
+    w = _N5[3] if (v[3] > hi) | (v[3] < lo) else w
+    w = _N5[4] if (v[4] > hi) | (v[4] < lo) else w
+    w = _N5[5] if (v[5] > hi) | (v[5] < lo) else w
     return w
 
 
@@ -1236,10 +1241,13 @@ def _gather_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim,
 
 @_kernel()
 def _inputs_block(m, lim, FC, NV, NB, LI, LQ, LU, CB):
-    """First level of the input check of a block (after :func:`_gather_block`).
+    """The first levels of the input check of a block (after :func:`_gather_block`).
 
     ``LI[l]``: OK, VIOLATED or UNDECIDED; ``LI[BLOCK + l]``: the violation's reason, its node
-    s in ``LQ[l]``; node values NV and Bernstein coefficients NB stay for the halving.
+    s in ``LQ[l]``; node values NV and Bernstein coefficients NB stay for the halving. The
+    first level is the halving's (node violations, then the hull); a candidate it leaves
+    undecided is OK when its halves, or the halves of its unproven halves, are proven
+    (sections no shorter than the minimum section time, as the halving would cut them).
     """
     K = BLOCK
     w2 = lim[_WMAX] * lim[_WMAX]
@@ -1365,7 +1373,7 @@ def _walls_block(m, RAW, lower, upper, min_sec, LP, LW, LQ):
 
     The levels are those of :func:`_check_walls_one`: the whole path (its coefficient hull,
     else a node outside a bound of an unproven axis is the violation), then its halves, then
-    their halves, each from its parent's coefficients by the halving matrices. A candidate is
+    their halves (de Casteljau's halving of the parent's coefficients). A candidate is
     decided here when the first level decides it or when, on every unproven axis, both halves
     or all their unproven halves are proven — there a node cannot be outside a bound, so the
     halving would end OK as well; sections shorter than the minimum section time, and
@@ -1599,8 +1607,18 @@ def obstacle_arrays(
     )
 
 
+def _flat(a: FloatArray) -> FloatArray:
+    """``a`` as a contiguous, writable float64 array (a copy only if it is not one already).
+
+    Writable because numba types read-only arrays apart: a read-only argument (the reference
+    primitive's arrays are read-only) would compile a second specialisation of every kernel
+    (~20 s) that the warm-up never made.
+    """
+    return np.require(a, dtype=np.float64, requirements=("C", "W"))
+
+
 def _rows(a: FloatArray) -> FloatArray:
-    return np.ascontiguousarray(np.asarray(a, dtype=np.float64).reshape(-1, 3))
+    return _flat(np.asarray(a).reshape(-1, 3))
 
 
 def check_primitive(
@@ -1635,7 +1653,7 @@ def check_primitive(
         _rows(primitive.alpha),
         _rows(primitive.beta),
         _rows(primitive.gamma),
-        np.ascontiguousarray(primitive.duration, dtype=np.float64),
+        _flat(primitive.duration),
         limit_vector(limits),
         lower,
         upper,
@@ -1673,7 +1691,7 @@ def generate_arrays(
         _rows(pf),
         _rows(vf),
         _rows(af),
-        np.ascontiguousarray(duration, dtype=np.float64),
+        _flat(duration),
         alpha,
         beta,
         gamma,

@@ -197,6 +197,22 @@ def test_warm_up_compiles_every_kernel():
         assert kernel.signatures, kernel
 
 
+def test_read_only_inputs_use_the_warmed_up_specialisation():
+    """The reference primitive's arrays are read-only, which numba types apart: they must not
+    compile (~20 s, unwarmed) a second specialisation of the kernels."""
+    fused.warm_up()
+    before = {k: len(k.signatures) for k in (fused.generate_into, fused.check_into)}
+    batch = realistic_candidates(np.random.default_rng(8), 40, LIMITS)
+    prim = generate(**batch)
+    assert not prim.alpha.flags.writeable
+    frozen = {k: v.copy() for k, v in batch.items()}
+    for v in frozen.values():
+        v.setflags(write=False)
+    fused.generate_arrays(*(frozen[k] for k in ("p0", "v0", "a0", "pf", "vf", "af", "T")))
+    fused.check_primitive(prim, benchmark_obstacles(np.random.default_rng(8), 2), LIMITS)
+    assert {k: len(k.signatures) for k in before} == before
+
+
 def test_obstacle_arrays_and_limit_vector_follow_the_declared_order():
     lim = fused.limit_vector(LIMITS)
     assert lim.shape == (len(fused.LIMIT_FIELDS),)
