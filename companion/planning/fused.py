@@ -29,6 +29,12 @@ The kernels are compiled on first use and cached on disk (``cache=True``); :func
 compiles and runs them on a small batch, :meth:`companion.planning.planner.Planner.warm_up`
 plans on a synthetic ring; the service does both before it arms the vehicle.
 
+Why one module of ~1,700 lines rather than a package (generation, inputs, walls, obstacles,
+block, driver): numba's on-disk cache notices changes only to the file that defines a kernel,
+not to the files of the kernels it inlines or calls, so a helper edited in another file would
+leave its callers' cached machine code stale. With every kernel here, any edit recompiles all
+of them. The sections below follow the data flow of a check.
+
 Units and frames: SI, world NED, as in the reference modules.
 """
 
