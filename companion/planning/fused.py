@@ -418,6 +418,88 @@ def _row11(M, j, b):
 
 
 @_kernel(inline=True)
+def _last_above9(v, x):
+    """The last degree-8 node whose value in v exceeds x, or −1."""
+    w = -1.0
+    w = _N8[0] if v[0] > x else w
+    w = _N8[1] if v[1] > x else w
+    w = _N8[2] if v[2] > x else w
+    w = _N8[3] if v[3] > x else w
+    w = _N8[4] if v[4] > x else w
+    w = _N8[5] if v[5] > x else w
+    w = _N8[6] if v[6] > x else w
+    w = _N8[7] if v[7] > x else w
+    w = _N8[8] if v[8] > x else w
+    return w
+
+
+@_kernel(inline=True)
+def _last_below9(v, x):
+    """The last degree-8 node whose value in v is below x, or −1."""
+    w = -1.0
+    w = _N8[0] if v[0] < x else w
+    w = _N8[1] if v[1] < x else w
+    w = _N8[2] if v[2] < x else w
+    w = _N8[3] if v[3] < x else w
+    w = _N8[4] if v[4] < x else w
+    w = _N8[5] if v[5] < x else w
+    w = _N8[6] if v[6] < x else w
+    w = _N8[7] if v[7] < x else w
+    w = _N8[8] if v[8] < x else w
+    return w
+
+
+@_kernel(inline=True)
+def _last_outside6(v, lo, hi):
+    """The last degree-5 node whose value in v is outside [lo, hi], or −1."""
+    w = -1.0
+    w = _N5[0] if (v[0] > hi) | (v[0] < lo) else w
+    w = _N5[1] if (v[1] > hi) | (v[1] < lo) else w
+    w = _N5[2] if (v[2] > hi) | (v[2] < lo) else w
+    w = _N5[3] if (v[3] > hi) | (v[3] < lo) else w
+    w = _N5[4] if (v[4] > hi) | (v[4] < lo) else w
+    w = _N5[5] if (v[5] > hi) | (v[5] < lo) else w
+    return w
+
+
+@_kernel(inline=True)
+def _inside6(b, lo, hi):
+    """Whether the hull of the 6 coefficients b lies in [lo, hi] (branch-free)."""
+    return (max(b[0], b[1], b[2], b[3], b[4], b[5]) <= hi) & (
+        min(b[0], b[1], b[2], b[3], b[4], b[5]) >= lo
+    )
+
+
+@_kernel(inline=True)
+def _product6(M, b):
+    """The 6 outputs of the 6 × 6 matrix M (stored [input, output]) applied to b."""
+    return (
+        _row6(M, 0, b),
+        _row6(M, 1, b),
+        _row6(M, 2, b),
+        _row6(M, 3, b),
+        _row6(M, 4, b),
+        _row6(M, 5, b),
+    )
+
+
+@_kernel(inline=True)
+def _product9(M, b):
+    """The 9 outputs of the 9 × 9 matrix M (stored [input, output]) applied to b."""
+    return (
+        _row9(M, 0, b),
+        _row9(M, 1, b),
+        _row9(M, 2, b),
+        _row9(M, 3, b),
+        _row9(M, 4, b),
+        _row9(M, 5, b),
+        _row9(M, 6, b),
+        _row9(M, 7, b),
+        _row9(M, 8, b),
+    )
+
+
+@_kernel(inline=True)
 def _path_monomials(p, v, a, g, b, al, T):
     """One axis of a CoG path in s = t/T from its start state (p, v, a) and Mueller's
     (γ, β, α): its 6 monomial coefficients [m]."""
@@ -478,79 +560,72 @@ def _node_slack(pv_abs, gv_abs, lim):
 
 
 @_kernel(inline=True)
+def _hull_verdict(pb, gb, lim):
+    """(proven, thrust proven) from the hull of a section's coefficients: 9 of ‖F‖² (pb),
+    9 of ω²‖F‖² − ‖Ḟ‖² (gb) (:func:`_input_hull`)."""
+    return _input_hull(
+        max(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
+        min(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
+        min(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
+        max(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
+        lim,
+    )
+
+
+@_kernel(inline=True)
+def _node_violation(pv, gv, lim):
+    """The violation among a section's node values, 9 of ‖F‖² (pv) and 9 of
+    ω²‖F‖² − ‖Ḟ‖² (gv): (reason, node s), reason 0 if none.
+
+    The highest-precedence reason (thrust high > thrust low > rates) at its last violating
+    node; the slack comes from the values' own magnitudes (:func:`_node_slack`).
+    Branch-free but for the precedence, for the block as for the halving.
+    """
+    fmax2 = lim[_FMAX] * lim[_FMAX]
+    low = lim[_FMIN] * lim[_FMIN] if lim[_FMIN] > 0.0 else -np.inf
+    pv_abs = max(abs(pv[0]), abs(pv[1]), abs(pv[2]), abs(pv[3]), abs(pv[4]), abs(pv[5]),
+                 abs(pv[6]), abs(pv[7]), abs(pv[8]))  # fmt: skip
+    gv_abs = max(abs(gv[0]), abs(gv[1]), abs(gv[2]), abs(gv[3]), abs(gv[4]), abs(gv[5]),
+                 abs(gv[6]), abs(gv[7]), abs(gv[8]))  # fmt: skip
+    p_tol, g_tol = _node_slack(pv_abs, gv_abs, lim)
+    w_high = _last_above9(pv, fmax2 + p_tol)
+    w_low = _last_below9(pv, low - p_tol)
+    w_rates = _last_below9(gv, -g_tol)
+    reason = 0
+    wit = 0.0
+    if w_rates >= 0.0:
+        reason, wit = _BAD_RATES, w_rates
+    if w_low >= 0.0:
+        reason, wit = _BAD_LOW, w_low
+    if w_high >= 0.0:
+        reason, wit = _BAD_HIGH, w_high
+    return reason, wit
+
+
+@_kernel(inline=True)
 def _input_section(B, par, q, vec, have_values, lim):
     """Classify section q of the input polynomials: (verdict, reason, witness s).
 
     ``B[par, q, 0]``/``B[par, q, 1]``: Bernstein coefficients (9,) of ‖F‖² and
-    ω²‖F‖² − ‖Ḟ‖²; ``vec[_PV]``/``vec[_GV]``: their values at the nodes (computed here
-    unless ``have_values``).
+    ω²‖F‖² − ‖Ḟ‖²; their values at the nodes are ``vec[_PV]``/``vec[_GV]`` if
+    ``have_values``, else computed here.
     """
-    p_max = B[par, q, 0, 0]
-    p_min = p_max
-    g_min = B[par, q, 1, 0]
-    g_max = g_min
-    for j in range(1, 9):
-        p_max = max(p_max, B[par, q, 0, j])
-        p_min = min(p_min, B[par, q, 0, j])
-        g_min = min(g_min, B[par, q, 1, j])
-        g_max = max(g_max, B[par, q, 1, j])
-    proven, thrust_ok = _input_hull(p_max, p_min, g_min, g_max, lim)
+    pb = _load9(B, par, q, 0)
+    gb = _load9(B, par, q, 1)
+    proven, thrust_ok = _hull_verdict(pb, gb, lim)
     if proven:
         return _OK, _IND_RATES, 0.0
-    reason = _IND_RATES if thrust_ok else _IND_THRUST
-    if not have_values:
-        pb = _load9(B, par, q, 0)
-        gb = _load9(B, par, q, 1)
-        for j in range(9):
-            vec[_PV, j] = _row9(_E8, j, pb)
-            vec[_GV, j] = _row9(_E8, j, gb)
-    verdict, bad_reason, wit = _input_nodes(vec, lim)
-    if verdict == _VIOLATED:
-        return verdict, bad_reason, wit
-    return _UNDECIDED, reason, 0.0
-
-
-@_kernel(inline=True)
-def _input_nodes(vec, lim):
-    """Violations among the node values ``vec[_PV]``/``vec[_GV]``: (verdict, reason, s).
-
-    VIOLATED with the highest-precedence reason (thrust high > thrust low > rates) and the
-    last violating node, else UNDECIDED; the slack comes from the values' own magnitudes.
-    """
-    fmax2 = lim[_FMAX] * lim[_FMAX]
-    fmin2 = lim[_FMIN] * lim[_FMIN]
-    has_lower = lim[_FMIN] > 0.0
-    pv_abs = 0.0
-    gv_abs = 0.0
-    for j in range(9):
-        pv_abs = max(pv_abs, abs(vec[_PV, j]))
-        gv_abs = max(gv_abs, abs(vec[_GV, j]))
-    p_tol, g_tol = _node_slack(pv_abs, gv_abs, lim)
-    verdict = _UNDECIDED
-    reason = 0
-    wit_out = 0.0
-    hi_bad = fmax2 + p_tol
-    lo_bad = fmin2 - p_tol if has_lower else -np.inf
-    # lowest precedence first: rates, thrust low, thrust high; witness = last violating node
-    wit = -1.0
-    for j in range(9):
-        if vec[_GV, j] < -g_tol:
-            wit = _N8[j]
-    if wit >= 0.0:
-        verdict, reason, wit_out = _VIOLATED, _BAD_RATES, wit
-    wit = -1.0
-    for j in range(9):
-        if vec[_PV, j] < lo_bad:
-            wit = _N8[j]
-    if wit >= 0.0:
-        verdict, reason, wit_out = _VIOLATED, _BAD_LOW, wit
-    wit = -1.0
-    for j in range(9):
-        if vec[_PV, j] > hi_bad:
-            wit = _N8[j]
-    if wit >= 0.0:
-        verdict, reason, wit_out = _VIOLATED, _BAD_HIGH, wit
-    return verdict, reason, wit_out
+    if have_values:
+        pv = (vec[_PV, 0], vec[_PV, 1], vec[_PV, 2], vec[_PV, 3], vec[_PV, 4],
+              vec[_PV, 5], vec[_PV, 6], vec[_PV, 7], vec[_PV, 8])  # fmt: skip
+        gv = (vec[_GV, 0], vec[_GV, 1], vec[_GV, 2], vec[_GV, 3], vec[_GV, 4],
+              vec[_GV, 5], vec[_GV, 6], vec[_GV, 7], vec[_GV, 8])  # fmt: skip
+        bad, wit = _node_violation(pv, gv, lim)
+    else:
+        bad, wit = _node_violation(_product9(_E8, pb), _product9(_E8, gb), lim)
+    if bad:
+        return _VIOLATED, bad, wit
+    return _UNDECIDED, _IND_RATES if thrust_ok else _IND_THRUST, 0.0
 
 
 @_kernel(inline=True)
@@ -628,12 +703,7 @@ def _open_axes(B, par, q, mask, lower, upper):
     out = 0
     for a in range(3):
         if mask & (1 << a):
-            b_max = B[par, q, a, 0]
-            b_min = b_max
-            for j in range(1, 6):
-                b_max = max(b_max, B[par, q, a, j])
-                b_min = min(b_min, B[par, q, a, j])
-            if not (b_max <= upper[a] - _ABS and b_min >= lower[a] + _ABS):
+            if not _inside6(_load6(B, par, q, a), lower[a] + _ABS, upper[a] - _ABS):
                 out |= 1 << a
     return out
 
@@ -643,12 +713,7 @@ def _wall_proven(B, par, q, lower, upper, g_norm, g_off):
     """Whether the hull of section q's coefficients keeps the CoG inside every plane."""
     ok = True
     for a in range(3):
-        b_max = B[par, q, a, 0]
-        b_min = b_max
-        for j in range(1, 6):
-            b_max = max(b_max, B[par, q, a, j])
-            b_min = min(b_min, B[par, q, a, j])
-        if not (b_max <= upper[a] - _ABS and b_min >= lower[a] + _ABS):
+        if not _inside6(_load6(B, par, q, a), lower[a] + _ABS, upper[a] - _ABS):
             ok = False
     hg = g_norm.shape[0]
     for p in range(hg):
@@ -1026,72 +1091,6 @@ def _lane6(A, r, l):
 
 
 @_kernel(inline=True)
-def _last_above9(v, x):
-    """The last degree-8 node whose value in v exceeds x, or −1."""
-    w = -1.0
-    w = _N8[0] if v[0] > x else w
-    w = _N8[1] if v[1] > x else w
-    w = _N8[2] if v[2] > x else w
-    w = _N8[3] if v[3] > x else w
-    w = _N8[4] if v[4] > x else w
-    w = _N8[5] if v[5] > x else w
-    w = _N8[6] if v[6] > x else w
-    w = _N8[7] if v[7] > x else w
-    w = _N8[8] if v[8] > x else w
-    return w
-
-
-@_kernel(inline=True)
-def _last_below9(v, x):
-    """The last degree-8 node whose value in v is below x, or −1."""
-    w = -1.0
-    w = _N8[0] if v[0] < x else w
-    w = _N8[1] if v[1] < x else w
-    w = _N8[2] if v[2] < x else w
-    w = _N8[3] if v[3] < x else w
-    w = _N8[4] if v[4] < x else w
-    w = _N8[5] if v[5] < x else w
-    w = _N8[6] if v[6] < x else w
-    w = _N8[7] if v[7] < x else w
-    w = _N8[8] if v[8] < x else w
-    return w
-
-
-@_kernel(inline=True)
-def _last_outside6(v, lo, hi):
-    """The last degree-5 node whose value in v is outside [lo, hi], or −1."""
-    w = -1.0
-    w = _N5[0] if (v[0] > hi) | (v[0] < lo) else w
-    w = _N5[1] if (v[1] > hi) | (v[1] < lo) else w
-    w = _N5[2] if (v[2] > hi) | (v[2] < lo) else w
-    w = _N5[3] if (v[3] > hi) | (v[3] < lo) else w
-    w = _N5[4] if (v[4] > hi) | (v[4] < lo) else w
-    w = _N5[5] if (v[5] > hi) | (v[5] < lo) else w
-    return w
-
-
-@_kernel(inline=True)
-def _inside6(b, lo, hi):
-    """Whether the hull of the 6 coefficients b lies in [lo, hi] (branch-free)."""
-    return (max(b[0], b[1], b[2], b[3], b[4], b[5]) <= hi) & (
-        min(b[0], b[1], b[2], b[3], b[4], b[5]) >= lo
-    )
-
-
-@_kernel(inline=True)
-def _product6(M, b):
-    """The 6 outputs of the 6 × 6 matrix M (stored [input, output]) applied to b."""
-    return (
-        _row6(M, 0, b),
-        _row6(M, 1, b),
-        _row6(M, 2, b),
-        _row6(M, 3, b),
-        _row6(M, 4, b),
-        _row6(M, 5, b),
-    )
-
-
-@_kernel(inline=True)
 def _split6(b):
     """De Casteljau's halving of degree-5 Bernstein coefficients b at s = 1/2: (left, right).
 
@@ -1190,20 +1189,6 @@ def _split9(b):
     )
 
 
-@_kernel(inline=True)
-def _inputs_proven(pb, gb, lim):
-    """Whether the hull of a section's coefficients (9 of ‖F‖², 9 of ω²‖F‖² − ‖Ḟ‖²) proves
-    the thrust and rate limits (:func:`_input_hull`)."""
-    proven, _ = _input_hull(
-        max(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
-        min(pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]),
-        min(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
-        max(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
-        lim,
-    )
-    return proven
-
-
 @_kernel()
 def _gather_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, RAW, FC):
     """Candidates ``order[base:base + m]`` into consecutive lanes: their start states,
@@ -1257,9 +1242,6 @@ def _inputs_block(m, lim, FC, NV, NB, LI, LQ, LU, CB):
     """
     K = BLOCK
     w2 = lim[_WMAX] * lim[_WMAX]
-    fmax2 = lim[_FMAX] * lim[_FMAX]
-    fmin2 = lim[_FMIN] * lim[_FMIN]
-    low = fmin2 if lim[_FMIN] > 0.0 else -np.inf
     min_sec = lim[_MINSEC]
     # ‖F‖² and ω²‖F‖² − ‖Ḟ‖² at the nodes (Ḟ = dF/ds / T)
     for j in range(9):
@@ -1316,30 +1298,14 @@ def _inputs_block(m, lim, FC, NV, NB, LI, LQ, LU, CB):
         for j in range(9):
             NB[j * K + l] = _row9(_W8, j, pv)
             NB[(_NV_G + j) * K + l] = _row9(_W8, j, gv)
-    # violations at the nodes (_input_nodes), else the hull (_input_section, _input_hull)
+    # violations at the nodes, else the hull (as _input_section on the first level)
     for l in range(m):
-        pv = _lane9(NV, 0, l)
-        gv = _lane9(NV, _NV_G, l)
-        pv_abs = max(abs(pv[0]), abs(pv[1]), abs(pv[2]), abs(pv[3]), abs(pv[4]), abs(pv[5]),
-                     abs(pv[6]), abs(pv[7]), abs(pv[8]))  # fmt: skip
-        gv_abs = max(abs(gv[0]), abs(gv[1]), abs(gv[2]), abs(gv[3]), abs(gv[4]), abs(gv[5]),
-                     abs(gv[6]), abs(gv[7]), abs(gv[8]))  # fmt: skip
-        p_tol, g_tol = _node_slack(pv_abs, gv_abs, lim)
-        w_high = _last_above9(pv, fmax2 + p_tol)
-        w_low = _last_below9(pv, low - p_tol)
-        w_rates = _last_below9(gv, -g_tol)
-        proven = _inputs_proven(_lane9(NB, 0, l), _lane9(NB, _NV_G, l), lim)
+        bad, wit = _node_violation(_lane9(NV, 0, l), _lane9(NV, _NV_G, l), lim)
+        proven, _ = _hull_verdict(_lane9(NB, 0, l), _lane9(NB, _NV_G, l), lim)
         state = _OK if proven else _UNDECIDED
-        reason = 0
-        wit = 0.0
-        if w_rates >= 0.0:
-            state, reason, wit = _VIOLATED, _BAD_RATES, w_rates
-        if w_low >= 0.0:
-            state, reason, wit = _VIOLATED, _BAD_LOW, w_low
-        if w_high >= 0.0:
-            state, reason, wit = _VIOLATED, _BAD_HIGH, w_high
+        state = _VIOLATED if bad else state
         LI[l] = state
-        LI[K + l] = reason
+        LI[K + l] = bad
         LQ[l] = wit
     # the halves and quarters of the undecided candidates, gathered into consecutive lanes of
     # CB first (rows as in NB, then T), so that this loop vectorises as well
@@ -1360,10 +1326,10 @@ def _inputs_block(m, lim, FC, NV, NB, LI, LQ, LU, CB):
         prl, prr = _split9(pr)
         gll, glr = _split9(gl)
         grl, grr = _split9(gr)
-        left = _inputs_proven(pl, gl, lim)
-        right = _inputs_proven(pr, gr, lim)
-        left2 = left | (_inputs_proven(pll, gll, lim) & _inputs_proven(plr, glr, lim))
-        right2 = right | (_inputs_proven(prl, grl, lim) & _inputs_proven(prr, grr, lim))
+        left = _hull_verdict(pl, gl, lim)[0]
+        right = _hull_verdict(pr, gr, lim)[0]
+        left2 = left | (_hull_verdict(pll, gll, lim)[0] & _hull_verdict(plr, glr, lim)[0])
+        right2 = right | (_hull_verdict(prl, grl, lim)[0] & _hull_verdict(prr, grr, lim)[0])
         quarters = 0.25 * CB[18 * K + u] >= min_sec
         LU[K + u] = (left & right) | (quarters & left2 & right2)
     for u in range(nu):
