@@ -20,6 +20,7 @@ outputs; any other armed mode holds the attitude it had on entry with zero thrus
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass
@@ -167,8 +168,10 @@ class OffboardSetpoint:
     """A decoded SET_ATTITUDE_TARGET, in body FRD / world NED.
 
     ``quaternion`` is None when the attitude is ignored (rates only: the attitude controller
-    then tracks the current attitude with the rate feed-forward). ``body_rates`` is None when
-    all three rates are ignored.
+    then damps towards the rate setpoint, ``τ = −D (ω − ω_sp)``). ``body_rates`` is None
+    unless the message is a rates-only setpoint: with an attitude, PX4's receiver drops the
+    roll and pitch rates (it keeps only the yaw rate, as a ``yaw_sp_move_rate`` that
+    ``uuv_att_control`` never reads) and publishes no rates setpoint [PX4 ``mavlink_receiver``].
     """
 
     quaternion: NDArray[np.float64] | None
@@ -195,9 +198,11 @@ def decode_attitude_target(
 ) -> OffboardSetpoint:
     """Interpret SET_ATTITUDE_TARGET fields the way PX4 does for a submarine.
 
-    The scalar ``thrust`` becomes forward thrust (body x); with ``THRUST_BODY_SET`` the
-    ``thrust_body`` extension is used instead. Thrust is clipped to [-1, 1]. Raises
-    :class:`SetpointError` on non-finite numbers or a zero quaternion.
+    The scalar ``thrust`` becomes forward thrust (body x) with its sign (negative: reverse, for
+    reversible rotors); with ``THRUST_BODY_SET`` the ``thrust_body`` extension is used instead.
+    Thrust is clipped to [-1, 1]. Body rates count only when the attitude is ignored (see
+    :class:`OffboardSetpoint`). Raises :class:`SetpointError` on non-finite numbers, a zero
+    quaternion, or a message that ignores both the attitude and the roll/pitch rates.
     """
     values = [*q, *body_rates, thrust, *(thrust_body or (0.0, 0.0, 0.0))]
     if not all(math.isfinite(v) for v in values):
@@ -211,7 +216,10 @@ def decode_attitude_target(
         quaternion = quat / norm
     rate_bits = (TYPEMASK_ROLL_RATE_IGNORE, TYPEMASK_PITCH_RATE_IGNORE, TYPEMASK_YAW_RATE_IGNORE)
     rates: NDArray[np.float64] | None = None
-    if any(not type_mask & bit for bit in rate_bits):
+    if quaternion is None:
+        # PX4 takes a rates setpoint only with both roll and pitch rates given
+        if type_mask & (TYPEMASK_ROLL_RATE_IGNORE | TYPEMASK_PITCH_RATE_IGNORE):
+            raise SetpointError("SET_ATTITUDE_TARGET ignores the attitude and the body rates")
         rates = np.array(
             [0.0 if type_mask & bit else float(r) for bit, r in zip(rate_bits, body_rates)]
         )
@@ -261,6 +269,7 @@ class Commander:
         self.offboard_loss_timeout = offboard_loss_timeout
         self.offboard_loss_action = offboard_loss_action
         self.setpoint: OffboardSetpoint | None = None
+        self._latched_rates: NDArray[np.float64] | None = None
         self.hold_quaternion: NDArray[np.float64] | None = None
         self.events: list[str] = []
         """Human-readable log of state changes since the caller last cleared it."""
@@ -345,7 +354,16 @@ class Commander:
         self._set_armed(False)
 
     def receive_setpoint(self, setpoint: OffboardSetpoint) -> None:
-        """Store the latest offboard setpoint (resets the loss watchdog)."""
+        """Store the latest offboard setpoint (resets the loss watchdog).
+
+        Like ``uuv_att_control``, which keeps the last ``vehicle_rates_setpoint`` it received:
+        an attitude setpoint is controlled with the rates of the last *rates-only* setpoint as
+        ω_sp (zero if there never was one), never with rates sent beside the attitude.
+        """
+        if setpoint.quaternion is None:
+            self._latched_rates = setpoint.body_rates
+        else:
+            setpoint = dataclasses.replace(setpoint, body_rates=self._latched_rates)
         self.setpoint = setpoint
 
     # ------------------------------------------------------------------ ticking

@@ -43,8 +43,14 @@ HIPPO3_THRUST_COEFFICIENTS: tuple[float, float, float] = (3.313e-3, 0.1086, -0.8
 """hippo3's thrust curve (c2, c1, c0): F = c2 n² + c1 n + c0 [N], n [rev/s] (docs/design.md §3)."""
 HIPPO3_MAX_MOTOR_SPEED = 50.0
 """hippo3's saturation motor speed [rev/s] (≈ 12.9 N per thruster)."""
-HIPPO3_REVERSE_THRUST_RATIO = 1.0
-"""hippo3's reverse thrust as a fraction of forward thrust at the same |n| (symmetric)."""
+HIPPO3_REVERSE_THRUST_RATIO = 0.8
+"""hippo3's reverse thrust as a fraction of forward thrust at the same |n|.
+
+No reverse curve is published for the HippoCampus thrusters (its simulator mirrors the forward
+curve). Propellers shaped for forward thrust push less backwards; for the T200, the one small
+thruster with published data both ways, reverse/forward is 0.77–0.80 (Blue Robotics' 16 V
+figures; the T200 fits of HippoCampusRobotics' own mixer give 0.80). 0.8 is taken here, so that
+the braking the companion plans with is not stronger than a real propeller gives."""
 
 
 class ThrusterSpec(Protocol):

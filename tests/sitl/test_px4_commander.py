@@ -134,9 +134,17 @@ def test_decode_attitude_target_like_px4_for_a_submarine():
     np.testing.assert_allclose(sp.quaternion, [1, 0, 0, 0])
     np.testing.assert_allclose(sp.thrust_body, [0.4, 0.0, 0.0])  # scalar thrust = forward
     assert sp.body_rates is None and sp.received_at == 1.0
-    rates = decode_attitude_target(0x04, (1.0, 0, 0, 0), (0.1, 0.2, 0.3), 2.0, None, 0.0)
+    # rates beside an attitude are dropped, as PX4's receiver does
+    beside = decode_attitude_target(0x04, (1.0, 0, 0, 0), (0.1, 0.2, 0.3), 2.0, None, 0.0)
+    assert beside.body_rates is None
+    np.testing.assert_allclose(beside.thrust_body, [1.0, 0.0, 0.0])  # clipped
+    reverse = decode_attitude_target(0x07, (1.0, 0, 0, 0), (0, 0, 0), -0.6, None, 0.0)
+    np.testing.assert_allclose(reverse.thrust_body, [-0.6, 0.0, 0.0])  # reverse passes
+    rates = decode_attitude_target(128 | 0x04, (0.0, 0, 0, 0), (0.1, 0.2, 0.3), 0.2, None, 0.0)
+    assert rates.quaternion is None
     np.testing.assert_allclose(rates.body_rates, [0.1, 0.2, 0.0])
-    np.testing.assert_allclose(rates.thrust_body, [1.0, 0.0, 0.0])  # clipped
+    with pytest.raises(SetpointError, match="ignores the attitude and the body rates"):
+        decode_attitude_target(128 | 0x02, (0.0, 0, 0, 0), (0.1, 0.2, 0.3), 0.2, None, 0.0)
     body = decode_attitude_target(0x07 | 32, (1.0, 0, 0, 0), (0, 0, 0), 0.9, (0.1, 0.2, -3), 0)
     np.testing.assert_allclose(body.thrust_body, [0.1, 0.2, -1.0])
     rate_only = decode_attitude_target(128, (0.0, 0, 0, 0), (0.5, 0, 0), 0.1, None, 0.0)
@@ -180,3 +188,15 @@ def test_custom_modes_decode_with_pymavlinks_px4_table():
     for mode in SUPPORTED_MODES:
         decoded = mavutil.interpret_px4_mode(1, mode.custom_mode)
         assert decoded == mode.name.removeprefix("AUTO."), mode
+
+
+def test_attitude_setpoints_use_only_latched_rates_like_uuv_att_control():
+    """ω_sp of an attitude setpoint is the last rates-only setpoint's (stale), never its own."""
+    c = Commander()
+    att = decode_attitude_target(0x00, (1.0, 0, 0, 0), (0.5, 0.5, 0.5), 0.3, None, 0.0)
+    c.receive_setpoint(att)
+    assert c.setpoint is not None and c.setpoint.body_rates is None
+    c.receive_setpoint(decode_attitude_target(128, (0.0, 0, 0, 0), (0.1, -0.2, 0.3), 0, None, 1))
+    c.receive_setpoint(att)
+    assert c.setpoint.quaternion is not None
+    np.testing.assert_allclose(c.setpoint.body_rates, [0.1, -0.2, 0.3])

@@ -81,7 +81,10 @@ def test_saturation() -> None:
     np.testing.assert_array_equal(CURVE.speed_from_command([-3.0, 0.5, 2.0]), [-50.0, 25.0, 50.0])
     np.testing.assert_array_equal(CURVE.command_from_speed([-70.0, 25.0, 70.0]), [-1.0, 0.5, 1.0])
     np.testing.assert_array_equal(
-        CURVE.saturated([12.0, 13.0, -12.0, -13.0]), [False, True, False, True]
+        CURVE.saturated(
+            [12.0, 13.0, 0.5 - CURVE.max_reverse_thrust, -0.5 - CURVE.max_reverse_thrust]
+        ),
+        [False, True, False, True],
     )
 
 
