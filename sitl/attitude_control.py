@@ -19,25 +19,35 @@ it converges). The stand-in reproduces PX4 faithfully and does not special-case 
 set exactly 180° from its setpoint with zero rates stays there. 170° converges, slowly at first
 (sin 170° ≈ 0.17).
 
-Gains come from a QGroundControl parameter file (``px4_params/hippocampus.params``) so the same
-file configures the vehicle and the simulator; names missing from the file keep PX4's defaults.
+The gains and the error metric are the companion's (:mod:`companion.model.px4_attitude`, which
+inverts this law); they come from a QGroundControl parameter file
+(``px4_params/hippocampus.params``) so the same file configures the vehicle and the simulator;
+names missing from the file keep PX4's defaults.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
 from importlib.resources.abc import Traversable
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.model import rotations
-from companion.params import require_nonnegative, require_range
+from companion.model.px4_attitude import PX4_NAMES, AttitudeGains, attitude_error
 from companion.runtime.px4_param_file import ParamFile
 from px4_params import param_file
+
+__all__ = [
+    "DEFAULT_PARAM_FILE",
+    "PX4_NAMES",
+    "AttitudeGains",
+    "attitude_control",
+    "attitude_control_scalar",
+    "attitude_error",
+    "load_gains",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -45,86 +55,10 @@ DEFAULT_PARAM_FILE = param_file()
 """The HippoCampus parameter file (``px4_params/``, shipped as package data)."""
 
 
-@dataclass(frozen=True)
-class AttitudeGains:
-    """Gains and limits of ``uuv_att_control``; defaults are PX4's firmware defaults."""
-
-    roll_p: float = 4.0
-    """UUV_ROLL_P: roll proportional gain [1/rad, normalised torque]."""
-    roll_d: float = 1.5
-    """UUV_ROLL_D: roll derivative gain [s/rad]."""
-    pitch_p: float = 4.0
-    """UUV_PITCH_P."""
-    pitch_d: float = 2.0
-    """UUV_PITCH_D."""
-    yaw_p: float = 4.0
-    """UUV_YAW_P."""
-    yaw_d: float = 2.0
-    """UUV_YAW_D."""
-    torque_sat: float = 0.3
-    """UUV_TORQUE_SAT: clamp of each normalised torque command, in [0, 1]."""
-    thrust_sat: float = 0.1
-    """UUV_THRUST_SAT: clamp of the normalised thrust command, in [0, 1]."""
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            name = f"attitude_gains.{f.name}"
-            value = getattr(self, f.name)
-            if f.name.endswith("_sat"):
-                require_range(name, value, 0.0, 1.0)
-            else:
-                require_nonnegative(name, value)
-
-    @property
-    def p(self) -> FloatArray:
-        """(roll, pitch, yaw) proportional gains. (3,)."""
-        return np.array((self.roll_p, self.pitch_p, self.yaw_p))
-
-    @property
-    def d(self) -> FloatArray:
-        """(roll, pitch, yaw) derivative gains. (3,)."""
-        return np.array((self.roll_d, self.pitch_d, self.yaw_d))
-
-    @classmethod
-    def from_param_file(cls, params: ParamFile) -> AttitudeGains:
-        """Gains from a parsed parameter file; absent names keep PX4's defaults."""
-        values = {
-            f.name: float(params.value(PX4_NAMES[f.name], getattr(cls, f.name)))
-            for f in fields(cls)
-        }
-        try:
-            return cls(**values)
-        except ValueError as exc:
-            raise ValueError(f"{params.source}: {exc}") from None
-
-    @classmethod
-    def load(cls, path: str | Path | Traversable = DEFAULT_PARAM_FILE) -> AttitudeGains:
-        """Gains from a QGroundControl ``.params`` file (default: the HippoCampus file)."""
-        return cls.from_param_file(ParamFile.load(path))
-
-
-PX4_NAMES = {
-    "roll_p": "UUV_ROLL_P",
-    "roll_d": "UUV_ROLL_D",
-    "pitch_p": "UUV_PITCH_P",
-    "pitch_d": "UUV_PITCH_D",
-    "yaw_p": "UUV_YAW_P",
-    "yaw_d": "UUV_YAW_D",
-    "torque_sat": "UUV_TORQUE_SAT",
-    "thrust_sat": "UUV_THRUST_SAT",
-}
-"""AttitudeGains field → PX4 parameter name."""
-
-
-def attitude_error(quaternion: ArrayLike, setpoint: ArrayLike) -> FloatArray:
-    """e_R = ½ vee(R_dᵀR − RᵀR_d) of current and desired attitude (w, x, y, z). (..., 3).
-
-    For a rotation by θ about unit axis k from desired to current: ``e_R = sin θ · k`` (body).
-    Computed from the error quaternion ``q_e = q_d⁻¹ ⊗ q = (w, v)``: R_dᵀR = R(q_e) and
-    ½ vee(R(q_e) − R(q_e)ᵀ) = 2 w v exactly (and independent of the sign of q_e).
-    """
-    qe = rotations.multiply(rotations.conjugate(setpoint), quaternion)
-    return 2.0 * qe[..., :1] * qe[..., 1:]
+def load_gains(path: str | Path | Traversable = DEFAULT_PARAM_FILE) -> AttitudeGains:
+    """Gains from a QGroundControl ``.params`` file (default: the HippoCampus file); names
+    missing from the file keep PX4's defaults."""
+    return AttitudeGains.from_param_file(ParamFile.load(path))
 
 
 def attitude_control(

@@ -9,8 +9,8 @@ the simulated camera:
   ring clear of the tank walls) or ``circular`` (a circle about a random axis); speed uniform up
   to ``max_ring_speed`` (0.3 m/s);
 * **ring pose** — centre anywhere in the far part of the tank where the whole motion keeps
-  ``ring_margin`` from the walls and ``behind_margin`` of water behind the ring (room to stop
-  after the pass); normal = the tank's long axis (+y) tilted by up to ``max_tilt`` (30°) in a
+  ``ring_margin`` from every wall, the one behind the ring too (no extra water behind it, as in
+  a real tank); normal = the tank's long axis (+y) tilted by up to ``max_tilt`` (30°) in a
   random direction; the normal is the direction of a correct passage (docs/design.md §13);
 * **vehicle start** — at rest, level, in the near part of the tank, heading within
   ``max_heading_offset`` (±30°) of the ring; the depth difference to the ring follows from
@@ -58,8 +58,10 @@ class CampaignParams:
     """Largest tilt of the ring normal from the tank's long axis [rad]."""
     ring_margin: float = 0.35
     """Distance kept between the ring centre and every wall, over the whole motion [m]."""
-    behind_margin: float = 1.0
-    """Water kept behind the ring (along +y) over the whole motion [m]."""
+    behind_margin: float = 0.0
+    """Extra water kept behind the ring (along +y) over the whole motion [m], beyond
+    ``ring_margin``: none, as in a real tank (the companion stops with its nose in a ring
+    near a wall)."""
     ring_y_min: float = 2.0
     """The ring centre stays at y ≥ this [m] (the far part of the tank)."""
     start_y: tuple[float, float] = (0.4, 1.0)
@@ -90,8 +92,10 @@ class CampaignCase:
     sim_vehicle: VehicleParams
     camera: CameraParams
     factors: dict[str, Any]
-    """The drawn conditions, for the breakdowns: motion, ring_speed, tilt_deg, obstacles,
-    mass_factor, damping_factor, depth_difference, heading_offset_deg."""
+    """The drawn conditions, for the breakdowns: motion, line_blocked (the straight line from the
+    start to 0.5 m in front of the ring at t = 0 passes an obstacle inflated by the planner's
+    CoG clearance), ring_speed, tilt_deg, obstacles, mass_factor, damping_factor,
+    depth_difference, heading_offset_deg."""
 
 
 def generate_cases(
@@ -123,7 +127,7 @@ def generate_case(
     box_lo = lo + p.ring_margin
     box_hi = hi - p.ring_margin
     box_lo[1] = max(box_lo[1], p.ring_y_min)
-    box_hi[1] = hi[1] - p.behind_margin
+    box_hi[1] = hi[1] - max(p.ring_margin, p.behind_margin)
     kind = MOTION_KINDS[int(rng.integers(len(MOTION_KINDS)))]
     speed = 0.0 if kind == "static" else float(rng.uniform(0.05, p.max_ring_speed))
     if kind == "circular":
@@ -231,6 +235,9 @@ def generate_case(
     camera = dataclasses.replace(p.camera, seed=int(rng.integers(2**31)))
     factors = {
         "motion": kind,
+        "line_blocked": line_blocked(
+            start, ring0 - APPROACH_OFFSET * normal_vec, environment, BLOCKING_CLEARANCE
+        ),
         "ring_speed": speed,
         "tilt_deg": math.degrees(tilt),
         "obstacles": count,
@@ -240,6 +247,33 @@ def generate_case(
         "heading_offset_deg": math.degrees(heading_offset),
     }
     return CampaignCase(index, seed, scenario, sim_vehicle, camera, factors)
+
+
+APPROACH_OFFSET = 0.5
+"""The straight line to the ring ends this far [m] in front of it (against its normal)."""
+BLOCKING_CLEARANCE = VehicleParams().bounding_radius + 0.05
+"""The planner's CoG clearance of an obstacle (bounding radius + obstacle margin) [m]."""
+
+
+def line_blocked(
+    start: np.ndarray, end: np.ndarray, environment: Environment, clearance: float
+) -> bool:
+    """Whether the segment ``start`` → ``end`` (3,) passes an obstacle (at t = 0) inflated by
+    ``clearance`` [m]: the breakdown's "straight line blocked" (cylinders over their height)."""
+    a, b = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+    s = np.linspace(0.0, 1.0, 201)[:, None]
+    points = a + s * (b - a)  # (201, 3): 1 cm apart or less over the tank
+    for sphere in environment.spheres:
+        gap = np.linalg.norm(points - np.asarray(sphere.center), axis=1) - sphere.radius
+        if gap.min() < clearance:
+            return True
+    for post in environment.cylinders:
+        rho = np.linalg.norm(points[:, :2] - np.asarray(post.center), axis=1) - post.radius
+        z_lo, z_hi = post.z_range
+        below = np.maximum(np.maximum(z_lo - points[:, 2], points[:, 2] - z_hi), 0.0)
+        if np.min(np.maximum(rho, 0.0) ** 2 + below**2) < clearance**2:
+            return True
+    return False
 
 
 def _unit(v: Any) -> np.ndarray:

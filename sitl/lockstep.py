@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.mission import VehicleSnapshot
+from companion.mission import MissionPhase, VehicleSnapshot
 from companion.model.vehicle import VehicleParams
 from companion.planning.goal_sampler import RingGeometry
 from companion.runtime.config import CompanionConfig
@@ -71,6 +71,15 @@ class LockstepResult:
     """Steps at which the hull began touching the ring's rim (ground truth)."""
     contact_times: list[float] = field(default_factory=list)
     """Simulated time of every contact of any kind (wall, obstacle, rim) [s]."""
+    contacts: list[tuple[str, str]] = field(default_factory=list)
+    """(kind, phase) of every contact: kind ``wall``, ``obstacle`` or ``rim``; phase where the
+    mission was: ``approach`` (waiting, tracking), ``pass`` (carrying the hull through),
+    ``stop`` (braking after a catch), ``abort`` (braking after an abort) or ``after`` (the
+    mission over, the vehicle watched on)."""
+    carried_through: bool | None = None
+    """After the companion's catch: whether it carried the hull through (room behind)."""
+    rest_speed: float | None = None
+    """The vehicle's true speed [m/s] at the end of the watch after the mission."""
     passes: list[str] = field(default_factory=list)
     """Outcome name of every crossing of the ring plane by the nose (CAUGHT, RIM, ...)."""
     plan_times: list[float] = field(default_factory=list)
@@ -88,6 +97,26 @@ class LockstepResult:
     def caught(self) -> bool:
         """Whether the nose truly passed through the ring."""
         return self.true_catches > 0
+
+    @property
+    def verdict(self) -> str:
+        """The run's one class, as every report counts it: ``contact`` (the hull touched a
+        wall or an obstacle, at any time), ``caught`` (the nose truly passed through the
+        opening; rim contacts are counted apart), ``false catch``, ``missed pass``, ``no
+        feasible plan``, ``lost track`` or ``timeout``."""
+        if self.wall_collisions + self.obstacle_collisions:
+            return "contact"
+        if self.caught:
+            return "caught"
+        if self.phase == "CAUGHT":
+            return "false catch"
+        if self.passes:
+            return "missed pass"
+        if "no feasible plan" in self.reason:
+            return "no feasible plan"
+        if "track" in self.reason or self.phase == "WAITING":
+            return "lost track"
+        return "timeout"
 
     def summary(self) -> dict[str, Any]:
         """The scalar figures of the run."""
@@ -117,7 +146,7 @@ def run_closed_loop(
     camera: CameraParams | None = None,
     seed: int = 0,
     max_time: float = 30.0,
-    coast_time: float = 1.0,
+    coast_time: float = 3.0,
     keep_records: bool = True,
     planner_clock: Callable[[], float] | None = None,
 ) -> LockstepResult:
@@ -125,9 +154,10 @@ def run_closed_loop(
 
     ``config`` is the companion's (default: :func:`companion_config_for` the scenario);
     ``sim_vehicle`` is the *simulated* vehicle (default: the companion's — set it to another
-    vehicle for model mismatch). After the mission ends the vehicle coasts ``coast_time``
-    seconds with the neutral setpoint so that a pass the companion declared is seen (or not)
-    by the simulator too. ``planner_clock``: the planner measures its time on this clock and
+    vehicle for model mismatch). After the mission ends (the vehicle at rest) it is watched on
+    for ``coast_time`` seconds with the mission's neutral setpoints, so that a drift into a
+    wall or the ring, and a pass the companion declared, are seen (or not) by the simulator.
+    ``planner_clock``: the planner measures its time on this clock and
     the mission's planning budget stays on (default: no budget, the run is deterministic).
     """
     scen = load_scenario(scenario) if isinstance(scenario, str) else scenario
@@ -177,17 +207,24 @@ def run_closed_loop(
                 thrust_body=np.array([command.thrust_command, 0.0, 0.0]),
             )
             report = sim.step(setpoint, period)
+            phase = _contact_phase(mission)
             for event in report.events:
                 if isinstance(event, WallCollision):
                     result.wall_collisions += 1
+                    kind = "wall"
                 elif isinstance(event, ObstacleCollision):
                     result.obstacle_collisions += 1
+                    kind = "obstacle"
                 elif isinstance(event, RingContact):
                     result.ring_contacts += 1
+                    kind = "rim"
                 elif isinstance(event, RingPass):
                     result.passes.append(event.outcome.name)
                     continue
+                else:
+                    continue
                 result.contact_times.append(event.time)
+                result.contacts.append((kind, phase))
             if report.caught and result.true_catch_time is None:
                 result.true_catch_time = sim.time
             if coast_until is not None and sim.time >= coast_until:
@@ -195,12 +232,26 @@ def run_closed_loop(
     finally:
         cam.close()
     result.true_catches = sim.catches
+    result.carried_through = mission.carried_through
+    result.rest_speed = float(np.linalg.norm(sim.state.velocity))
     result.steps = mission.steps
     result.phase = mission.phase.name if mission.phase.terminal else "TIMEOUT"
     result.reason = mission.reason or f"no result within {max_time} s"
     if mission.catch_time is not None and mission.start_time is not None:
         result.catch_time = mission.catch_time
     return result
+
+
+def _contact_phase(mission: Any) -> str:
+    """Where the mission is, as the contact breakdown names it (LockstepResult.contacts)."""
+    phase = mission.phase
+    if phase.terminal:
+        return "after"
+    if phase is MissionPhase.PASSING:
+        return "pass"
+    if phase is MissionPhase.STOPPING:
+        return "stop" if mission.catch_time is not None else "abort"
+    return "approach"
 
 
 def _record_truth(result: LockstepResult, sim: Simulation, position: FloatArray) -> None:

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.model import rotations
 from companion.model.vehicle import HIPPO3, VehicleParams
-from sitl.attitude_control import AttitudeGains, attitude_control_scalar
+from sitl.attitude_control import AttitudeGains, attitude_control_scalar, load_gains
 from sitl.dynamics import (
     BODY_STATE_SIZE,
     HydroModel,
@@ -157,7 +157,7 @@ class Simulation:
             raise ValueError(f"control_rate must be finite and > 0, got {control_rate!r}")
         self.scenario = scenario if scenario is not None else load_scenario("default")
         self.vehicle = vehicle
-        self.gains = gains if gains is not None else AttitudeGains.load()
+        self.gains = gains if gains is not None else load_gains()
         """PX4 attitude gains (default: ``px4_params/hippocampus.params``); may be replaced at
         any time (e.g. after a PARAM_SET), effective at the next controller update."""
         self.physics_dt = float(physics_dt)

@@ -13,27 +13,44 @@ and under model mismatch (mass, damping), which feed-forward alone cannot see.
 
 The roll about x is free (the hull is rotationally symmetric); it is chosen closest to the
 current roll so that the setpoint never spins the vehicle about its axis.
-Optional body-rate feed-forward comes from
-``Ḟ = m̃ j + d a``: the x axis turns with ``ẋ = (Ḟ − (Ḟ·x) x) / ‖F‖``.
 
-The thrust magnitude is split evenly over the thrusters and inverted through the thrust curve
-(:mod:`companion.model.thruster_model`) to the normalised command PX4 expects.
+**Planned rotation (differential flatness).** With x = F/‖F‖, ``Ḟ = m̃ j + d a`` and
+``F̈ = m̃ s + d j`` (s the snap): ``ẋ = (Ḟ − ḟ x)/‖F‖`` with ``ḟ = Ḟ·x``,
+``ẍ = (F̈ − f̈ x − 2 ḟ ẋ)/‖F‖``; the roll-free body rate and angular acceleration are
+``ω = x × ẋ`` and ``α = x × ẍ`` (world), turned into the planned body frame.
+
+**Attitude compensation** (``attitude_compensation``, on): PX4's attitude law lags a plain
+attitude stream by D/P ≈ 0.5 s; the controller commands instead the attitude that makes PX4's law
+fly the planned attitude, rate and angular acceleration
+(:mod:`companion.control.attitude_inversion`). **Thrust** is the desired force projected on the
+*measured* body x axis, ``F·x_B`` (negative: reverse thrust), so a lagging hull never pushes the
+full force sideways. Off, the controller sends the planned attitude and ‖F‖ (the planning model's
+assumption x_B = F/‖F‖ at once), kept for comparison (``hippo analyse open-loop``).
+
+The thrust is split evenly over the thrusters and inverted through the thrust curve
+(:mod:`companion.model.thruster_model`, reverse branch for negative thrust) to the normalised
+command PX4 expects.
 
 Frames: world NED, body FRD, quaternions (w, x, y, z) body → world; SI units.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.control.attitude_inversion import AttitudeLawInversion, AttitudeReference
+from companion.model.px4_attitude import AttitudeGains
 from companion.model.rotations import from_rotation_matrix, to_rotation_matrix
 from companion.model.thruster_model import ThrustCurve
 from companion.model.vehicle import VehicleParams
 from companion.params import require_nonnegative, require_positive
+from companion.planning.braking import BrakingParams, brake_force
 from companion.planning.feasibility import force as required_force
+from companion.planning.feasibility import force_acceleration as required_force_acceleration
 from companion.planning.feasibility import force_rate as required_force_rate
 from companion.planning.primitive import Primitive
 
@@ -46,8 +63,9 @@ class ControllerParams:
 
     lookahead: float = 0.02
     """Time along the chosen trajectory whose force is commanded [s] (≈ one control step)."""
-    rate_feedforward: bool = True
-    """Send the trajectory's body rates as feed-forward with the attitude."""
+    attitude_compensation: bool = True
+    """Command the attitude that makes PX4's attitude law follow the planned rotation, and the
+    thrust projected on the measured body axis (module doc); off: the planned attitude and ‖F‖."""
     min_force: float = 0.05
     """Below this force [N] the thrust direction is undefined: the attitude is held."""
     position_gain: float = 4.0
@@ -72,15 +90,21 @@ class AttitudeThrustCommand:
     quaternion: FloatArray
     """(4,) desired attitude, body FRD → world NED."""
     body_rates: FloatArray
-    """(3,) feed-forward body rates [rad/s], FRD (zeros without feed-forward)."""
+    """(3,) planned body rates [rad/s], FRD (logged; PX4 takes none with an attitude)."""
     thrust: float
-    """Total forward thrust the command gives [N] (after saturation)."""
+    """Total forward thrust the command gives [N] (after saturation; < 0: reverse)."""
     thrust_command: float
-    """Normalised thrust in [0, 1] for PX4 (thrust_body[0]); every thruster gets this."""
+    """Normalised thrust in [-1, 1] for PX4 (thrust_body[0]); every thruster gets this."""
     force: FloatArray
     """(3,) desired world force F = m̃ a + d v of the trajectory [N], NED."""
     saturated: bool
     """Whether the desired thrust exceeded what the thrusters can give."""
+    reference_quaternion: FloatArray | None = None
+    """(4,) the planned attitude (the setpoint differs from it under attitude compensation)."""
+    torque_saturated: bool = False
+    """The planned rotation needed more torque than UUV_TORQUE_SAT allows."""
+    error_clipped: bool = False
+    """The planned rotation needed a larger attitude error than PX4's law can signal."""
 
 
 def attitude_for_thrust_direction(direction: FloatArray, current: FloatArray) -> FloatArray:
@@ -117,14 +141,44 @@ def start_acceleration(
     return (applied_thrust * x_body - vehicle.planning_damping * v - offset) / vehicle.planning_mass
 
 
+def flat_reference(
+    force: FloatArray, force_rate: FloatArray, force_acceleration: FloatArray, current: FloatArray
+) -> AttitudeReference:
+    """The planned rotation of a thrust-along-x vehicle from the world force F (3,) [N] and its
+    derivatives Ḟ [N/s], F̈ [N/s²] (module doc): attitude with x_B = F/‖F‖ (roll nearest
+    ``current`` (4,)), roll-free body rate [rad/s] and angular acceleration [rad/s²], FRD."""
+    f = float(np.linalg.norm(force))
+    x = force / f
+    f_dot = float(force_rate @ x)
+    x_dot = (force_rate - f_dot * x) / f
+    x_ddot = (force_acceleration - 2.0 * f_dot * x_dot) / f  # the part along x drops out of x ×
+    quaternion = attitude_for_thrust_direction(x, current)
+    r_t = to_rotation_matrix(quaternion).T
+    return AttitudeReference(
+        quaternion=quaternion,
+        rates=r_t @ np.cross(x, x_dot),
+        acceleration=r_t @ np.cross(x, x_ddot),
+    )
+
+
 class TrajectoryController:
     """Turns the chosen primitive into an :class:`AttitudeThrustCommand` each control step."""
 
-    def __init__(self, vehicle: VehicleParams, params: ControllerParams | None = None) -> None:
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        params: ControllerParams | None = None,
+        gains: AttitudeGains | None = None,
+    ) -> None:
+        """``gains``: PX4's attitude gains on the vehicle (the parameter file the preflight
+        checks; default PX4's own defaults), which the attitude compensation inverts."""
         self.vehicle = vehicle
         self.params = params or ControllerParams()
         self.curve = ThrustCurve.from_vehicle(vehicle)
         self.max_thrust = vehicle.thruster_count * self.curve.max_forward_thrust
+        self.max_reverse_thrust = vehicle.thruster_count * self.curve.max_reverse_thrust
+        self.gains = gains or AttitudeGains()
+        self.inversion = AttitudeLawInversion(vehicle, self.gains)
 
     def command(
         self,
@@ -151,19 +205,43 @@ class TrajectoryController:
             force = force + self.correction(
                 prim.position(now)[0] - position, prim.velocity(now)[0] - velocity
             )
-        magnitude = float(np.linalg.norm(force))
-        rates = np.zeros(3)
-        if magnitude < self.params.min_force:
-            quaternion = q_now.copy()
-        else:
-            quaternion = attitude_for_thrust_direction(force / magnitude, q_now)
-            if self.params.rate_feedforward:
-                x = force / magnitude
-                force_dot = required_force_rate(prim, t, m, d)[0]
-                x_dot = (force_dot - np.dot(force_dot, x) * x) / magnitude
-                omega_world = np.cross(x, x_dot)
-                rates = to_rotation_matrix(quaternion).T @ omega_world
-        return self.thrust_setpoint(magnitude, quaternion, rates, force)
+        if float(np.linalg.norm(force)) < self.params.min_force:
+            return self.thrust_setpoint(0.0, q_now, None, force)
+        reference = flat_reference(
+            force,
+            required_force_rate(prim, t, m, d)[0],
+            required_force_acceleration(prim, t, m, d)[0],
+            q_now,
+        )
+        return self.fly(force, reference, q_now, velocity)
+
+    def fly(
+        self,
+        force: FloatArray,
+        reference: AttitudeReference,
+        current_quaternion: FloatArray,
+        velocity: FloatArray | None = None,
+    ) -> AttitudeThrustCommand:
+        """Command for the world ``force`` (3,) [N] with the planned rotation ``reference``
+        (module doc); ``velocity`` (3,) [m/s] world, measured (for the Munk moment)."""
+        q_now = np.asarray(current_quaternion, dtype=np.float64)
+        force = np.asarray(force, dtype=np.float64)
+        if not self.params.attitude_compensation:  # thrust along the planned body axis
+            x_ref = to_rotation_matrix(reference.quaternion)[:, 0]
+            return self.thrust_setpoint(
+                float(force @ x_ref), reference.quaternion, reference.rates, force
+            )
+        r_now = to_rotation_matrix(q_now)
+        plain = self.thrust_setpoint(float(force @ r_now[:, 0]), q_now, reference.rates, force)
+        v_body = r_now.T @ (np.zeros(3) if velocity is None else np.asarray(velocity))
+        inverted = self.inversion.setpoint(q_now, reference, v_body, plain.thrust_command)
+        return dataclasses.replace(
+            plain,
+            quaternion=inverted.quaternion,
+            reference_quaternion=reference.quaternion,
+            torque_saturated=inverted.torque_saturated,
+            error_clipped=inverted.error_clipped,
+        )
 
     def correction(self, position_error: FloatArray, velocity_error: FloatArray) -> FloatArray:
         """Feedback force (3,) [N] for the reference-minus-measured errors [m], [m/s]."""
@@ -178,16 +256,56 @@ class TrajectoryController:
         return f
 
     def force_setpoint(
-        self, force: FloatArray, current_quaternion: FloatArray
+        self,
+        force: FloatArray,
+        current_quaternion: FloatArray,
+        velocity: FloatArray | None = None,
     ) -> AttitudeThrustCommand:
-        """Command for a desired world force (3,) [N]: body x along it, thrust ‖F‖."""
+        """Command for a desired world force (3,) [N] with no planned rotation rate: body x
+        along it (held below ``min_force``)."""
         q_now = np.asarray(current_quaternion, dtype=np.float64)
         force = np.asarray(force, dtype=np.float64)
         magnitude = float(np.linalg.norm(force))
         if magnitude < self.params.min_force:
-            return self.thrust_setpoint(magnitude, q_now, None, force)
-        q = attitude_for_thrust_direction(force / magnitude, q_now)
-        return self.thrust_setpoint(magnitude, q, None, force)
+            return self.thrust_setpoint(0.0, q_now, None, force)
+        return self.fly(force, self.still(force / magnitude, q_now), q_now, velocity)
+
+    def brake(
+        self, velocity: FloatArray, current_quaternion: FloatArray, braking: BrakingParams
+    ) -> AttitudeThrustCommand:
+        """Brake towards rest (:mod:`companion.planning.braking`): the brake force against the
+        world ``velocity`` (3,) [m/s], projected on the measured body axis (reverse thrust when
+        the nose leads, forward thrust when the tail does; a hull across its velocity brakes
+        less). Faster than ``braking.align_speed`` the hull is turned along its velocity, nose
+        or tail, whichever is nearer; slower, the attitude is held (a slow drift's direction,
+        e.g. the buoyancy's, is no reason to turn the hull)."""
+        q_now = np.asarray(current_quaternion, dtype=np.float64)
+        v = np.asarray(velocity, dtype=np.float64)
+        speed = float(np.linalg.norm(v))
+        if speed < 1e-9:
+            return self.neutral(q_now)
+        force = brake_force(v, self.vehicle, braking)
+        x_now = to_rotation_matrix(q_now)[:, 0]
+        if speed > braking.align_speed:
+            along = v / speed if float(v @ x_now) >= 0.0 else -v / speed
+            reference = self.still(along, q_now)
+        else:
+            reference = self.still(x_now, q_now)
+        return self.fly(force, reference, q_now, v)
+
+    def turn_to(
+        self, direction: FloatArray, current_quaternion: FloatArray, velocity: FloatArray
+    ) -> AttitudeThrustCommand:
+        """Turn in place: body x towards ``direction`` (3,), zero collective thrust (PX4's
+        attitude law turns the hull by differential thrust alone)."""
+        q_now = np.asarray(current_quaternion, dtype=np.float64)
+        d = np.asarray(direction, dtype=np.float64)
+        return self.fly(np.zeros(3), self.still(d / np.linalg.norm(d), q_now), q_now, velocity)
+
+    def still(self, direction: FloatArray, current_quaternion: FloatArray) -> AttitudeReference:
+        """A reference attitude with body x along ``direction`` (3,), not rotating."""
+        q = attitude_for_thrust_direction(direction, current_quaternion)
+        return AttitudeReference(quaternion=q, rates=np.zeros(3), acceleration=np.zeros(3))
 
     def thrust_setpoint(
         self,
@@ -196,9 +314,10 @@ class TrajectoryController:
         body_rates: FloatArray | None = None,
         force: FloatArray | None = None,
     ) -> AttitudeThrustCommand:
-        """Command for a total forward ``thrust`` [N] at ``quaternion``, saturated and inverted."""
-        saturated = thrust > self.max_thrust
-        thrust = min(max(thrust, 0.0), self.max_thrust)
+        """Command for a total ``thrust`` [N] along body x (< 0: reverse) at ``quaternion``,
+        saturated and inverted through the thrust curve."""
+        saturated = thrust > self.max_thrust or thrust < -self.max_reverse_thrust
+        thrust = min(max(thrust, -self.max_reverse_thrust), self.max_thrust)
         per_thruster = thrust / self.vehicle.thruster_count
         command = float(self.curve.command_from_thrust(per_thruster))
         return AttitudeThrustCommand(

@@ -162,7 +162,9 @@ class FeasibilityConfig:
     """Largest allowed thrust ‖F‖ [N]. Default: 80 % of the max total thrust (≈ 41 N for
     hippo3), leaving thrust differential for the attitude torques."""
     omega_max: float = 3.0
-    """Largest allowed body rate (bound ‖Ḟ‖/‖F‖) [rad/s], ≈ 170 °/s."""
+    """Largest allowed body rate (bound ‖Ḟ‖/‖F‖) [rad/s], ≈ 170 °/s. PX4's attitude law can
+    be made to fly at most P/D: 4 rad/s with the shipped UUV_PITCH_P/YAW_P = 8 (2 rad/s at PX4's
+    defaults; docs/design.md §7.1); the service refuses a limit beyond 85 % of it."""
     min_section_time: float = 0.02
     """Shortest section the recursive tests split down to [s] (one 50 Hz control step)."""
     vehicle_radius: float | None = None
@@ -364,6 +366,14 @@ def force(
 def force_rate(primitive: Primitive, t: ArrayLike, mass: float, damping: float) -> FloatArray:
     """Its derivative Ḟ = m̃ j + d a [N/s] at times t: (N, 3) or (N, K, 3)."""
     return mass * primitive.jerk(t) + damping * primitive.acceleration(t)
+
+
+def force_acceleration(
+    primitive: Primitive, t: ArrayLike, mass: float, damping: float
+) -> FloatArray:
+    """Its second derivative F̈ = m̃ s + d j [N/s²] at times t (s the snap): (N, 3) or
+    (N, K, 3)."""
+    return mass * primitive.snap(t) + damping * primitive.jerk(t)
 
 
 def tip_position(

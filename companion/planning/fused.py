@@ -227,6 +227,17 @@ def generate_into(p0, v0, a0, pf, vf, af, duration, alpha, beta, gamma, cost):
         cost[i] = total * (inv3 * inv3)
 
 
+@_kernel(inline=True, contract=False)
+def _stop_travel(u0, t_r, m, d, k, f):
+    """D(u0)/u0 [s] of :func:`companion.planning.braking.stopping_travel` (same formula)."""
+    if u0 <= 1e-9:
+        return t_r + m / (k + d)
+    v_c = f / k if k > 0.0 else math.inf
+    u1 = min(u0, v_c)
+    capped = (m / d) * ((u0 - u1) - (f / d) * math.log((f + d * u0) / (f + d * u1)))
+    return (u0 * t_r + capped + m * u1 / (k + d)) / u0
+
+
 @_kernel(contract=False)
 def sample_into(
     horizons, tips, directions, speeds, thrusts, ring_v, angles, consts, p0, v0, a0,
@@ -236,9 +247,10 @@ def sample_into(
 
     Factors as :class:`companion.planning.goal_sampler.GoalGrid` (candidate
     ((((k·D + d)·R + r)·S + s)·F + f)); ``consts`` = (tip length, m̃, d, f_b x, y, z,
-    duration weight, angle weight, pass length, coast factor, τ); start (1, 3). Writes per
-    candidate its horizon, jerk coefficients, cost, selection cost and whether its stop point
-    after the pass is inside the planes ``normals · p ≤ offsets`` — the numbers
+    duration weight, angle weight, then the stop model's t_r, m_w, d_w, k, F_max of
+    :class:`companion.planning.braking.StopModel`); start (1, 3). Writes per candidate its
+    horizon, jerk coefficients, cost, selection cost and whether its stop point (braking to
+    rest from the end state) is inside the planes ``normals · p ≤ offsets`` — the numbers
     :meth:`GoalGrid.expand`, :func:`generate_into` and the planner's stop check give.
     """
     K = horizons.shape[0]
@@ -251,8 +263,11 @@ def sample_into(
     damp = consts[2]
     w_t = consts[6]
     w_a = consts[7]
-    pass_length = consts[8]
-    coast = consts[9] * consts[10]
+    t_r = consts[8]
+    m_w = consts[9]
+    d_w = consts[10]
+    k_b = consts[11]
+    f_b = consts[12]
     H = normals.shape[0]
     free_acc = math.isnan(thrusts[0])  # all end thrusts are given, or none (free end acceleration)
     i = 0
@@ -265,7 +280,11 @@ def sample_into(
                 theta = angles[r]
                 for sp in range(S):
                     speed = speeds[sp]
-                    travel = pass_length / max(speed, 0.05) + coast
+                    w0 = ring_v[k, 0] + speed * directions[k, r, 0]
+                    w1 = ring_v[k, 1] + speed * directions[k, r, 1]
+                    w2 = ring_v[k, 2] + speed * directions[k, r, 2]
+                    u0 = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+                    travel = _stop_travel(u0, t_r, m_w, d_w, k_b, f_b)
                     for f in range(F):
                         total = 0.0
                         ok = True

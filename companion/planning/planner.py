@@ -12,14 +12,16 @@ feasible are eligible; indeterminable ones are never flown. The cheapest by
 duration weight keeps the selection from always taking the longest horizon; θ is the end
 direction's angle to the ring normal (aligned passes leave the hull the most room).
 
-**Stop check.** A candidate ends with the nose in the ring; the vehicle then carries the hull
-through (``pass_length`` [m] relative to the ring at the end speed) and coasts to rest with
-zero thrust (attitude held; the planning model's damping stops it with time constant
-τ = m̃/d, taken ``coast_factor`` times longer to cover a heavier or less damped vehicle). Its
-end point ``p(T) + v(T) (pass_length / s + coast_factor τ)`` must lie inside the same wall
-planes as the trajectory (the path is a straight segment under the planning model, and the
-planes are convex, so the end point decides). Candidates failing it get ``INFEASIBLE_STOP``.
-It runs first: it is one dot product per plane and candidate.
+**Stop check.** A candidate ends with the nose in the ring; from there the vehicle must be able
+to brake to rest with reverse thrust (:mod:`companion.planning.braking`: a reaction time at its
+speed, then the brake law acting on the least favourable vehicle of the mismatch range). Under the
+planning model that stop is a straight segment along v(T), of the length
+:func:`~companion.planning.braking.stopping_distance` gives; its end point
+``p(T) + v(T) · D(‖v(T)‖)/‖v(T)‖`` must lie inside the same wall planes as the trajectory (the
+planes are convex, so the end point decides). Candidates failing it get ``INFEASIBLE_STOP``. It
+runs first: it is one dot product per plane and candidate. Whether the hull is then carried
+through the ring (where the water behind it allows) or stops with the nose in it is the mission's
+choice at the catch (:meth:`Planner.through_point`).
 
 **Search order and time budget.** A candidate's selection cost is known as soon as it is
 generated, before any check, so the compiled backend (``backend = "fused"``,
@@ -56,6 +58,7 @@ from companion.model.environment import Environment
 from companion.model.vehicle import VehicleParams
 from companion.params import ConfigError, require_nonnegative, section_from_mapping
 from companion.planning import fused
+from companion.planning.braking import BrakingParams, StopModel, stopping_travel
 from companion.planning.collision import check_obstacles, check_walls, wall_planes
 from companion.planning.feasibility import (
     FeasibilityLimits,
@@ -111,11 +114,8 @@ class PlannerParams:
     in the selection cost: aligned passes leave the hull the most room in the opening, the
     wider cap stays on offer for going around obstacles."""
     pass_length: float = 0.45
-    """Distance [m] the nose travels past the ring plane, relative to the ring, before the
-    thrust is cut after a catch (hull length plus margin: the tail must clear the rim)."""
-    coast_factor: float = 1.6
-    """Coast distance after the pass as a multiple of the planning model's v τ (τ = m̃/d):
-    1.6 covers a vehicle 20 % heavier with 30 % less damping than planned."""
+    """Distance [m] the nose travels past the ring plane, relative to the ring, when the hull is
+    carried through after a catch (hull length plus margin: the tail must clear the rim)."""
     backend: str = "fused"
     """``"fused"``: compiled kernels, cheapest candidates first, stop at the first feasible
     (:mod:`companion.planning.fused`); ``"numpy"``: the reference, every check on every
@@ -129,7 +129,6 @@ class PlannerParams:
         require_nonnegative("planner.duration_weight", self.duration_weight)
         require_nonnegative("planner.angle_weight", self.angle_weight)
         require_nonnegative("planner.pass_length", self.pass_length)
-        require_nonnegative("planner.coast_factor", self.coast_factor)
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], where: str = "planner") -> PlannerParams:
@@ -207,7 +206,10 @@ class Planner:
         ring: RingGeometry | None = None,
         params: PlannerParams | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        braking: BrakingParams | None = None,
     ) -> None:
+        """``braking``: the brake the vehicle stops with after a catch (the stop check's
+        model; default :class:`~companion.planning.braking.BrakingParams`)."""
         self.vehicle = vehicle
         self.limits = limits
         self.environment = environment or Environment()
@@ -215,6 +217,8 @@ class Planner:
         self.ring = ring or RingGeometry()
         self.params = params or PlannerParams()
         self._clock = clock
+        self.braking = braking or BrakingParams()
+        self.stop_model = StopModel.of(vehicle, self.braking)
         self._normals, self._offsets = wall_planes(self.environment, limits.wall_distance)
         self._plane_arrays = fused.plane_arrays(self._normals, self._offsets)
         self._limit_vector = fused.limit_vector(limits)
@@ -234,17 +238,39 @@ class Planner:
         """The clock [s] of the plan's measurement and of its ``deadline``."""
         return self._clock
 
-    @property
-    def coast_time_constant(self) -> float:
-        """τ = m̃/d [s] of the coast to rest after the pass, under the planning model."""
-        return self.limits.mass / max(self.limits.damping, 1e-9)
-
     def stop_points(self, goals: GoalSet) -> FloatArray:
-        """Where the CoG comes to rest after each goal's pass (N, 3) [m, NED] (see module doc)."""
-        speed = np.maximum(goals.relative_speed, 0.05)
-        coast = self.params.coast_factor * self.coast_time_constant
-        travel = self.params.pass_length / speed + coast  # (N,) [s]
-        return goals.position + goals.velocity * travel[:, None]
+        """Where the CoG comes to rest braking from each goal's end state (N, 3) [m, NED]
+        (see module doc)."""
+        return self.stop_point(goals.position, goals.velocity)
+
+    def stop_point(self, position: FloatArray, velocity: FloatArray) -> FloatArray:
+        """Where the CoG comes to rest braking from ``position``/``velocity`` (..., 3)."""
+        v = np.asarray(velocity, dtype=np.float64)
+        speed = np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2)
+        travel = stopping_travel(speed, self.stop_model)
+        return np.asarray(position) + v * travel[..., None]
+
+    def through_point(
+        self, position: FloatArray, velocity: FloatArray, relative_speed: float
+    ) -> FloatArray:
+        """Where the CoG comes to rest (3,) when the hull is first carried ``pass_length``
+        through the ring at ``relative_speed`` [m/s], then brakes (the pass at the world
+        ``velocity`` (3,) [m/s] from ``position`` (3,) [m])."""
+        v = np.asarray(velocity, dtype=np.float64)
+        carry = self.params.pass_length / max(relative_speed, 1e-3)
+        return self.stop_point(np.asarray(position) + v * carry, v)
+
+    def inside_walls(self, points: FloatArray) -> NDArray[np.bool_]:
+        """Whether each CoG position (..., 3) satisfies every wall plane (inflated walls).
+
+        Written out per component, without a matrix product, so that the verdict cannot
+        depend on the CPU's BLAS kernels (the compiled stop check sums in the same order)."""
+        p = np.asarray(points, dtype=np.float64)
+        n, o = self._normals, self._offsets
+        ok = np.ones(p.shape[:-1], dtype=bool)
+        for h in range(n.shape[0]):
+            ok &= n[h, 0] * p[..., 0] + n[h, 1] * p[..., 1] + n[h, 2] * p[..., 2] <= o[h]
+        return ok
 
     def plan(
         self,
@@ -288,9 +314,8 @@ class Planner:
         return self._plan_fused(start, grid, extras, env, with_obstacles, t0, deadline)
 
     def stop_safe(self, goals: GoalSet) -> NDArray[np.bool_]:
-        """Whether each goal's stop point after the pass is inside the walls (N,)."""
-        stops = self.stop_points(goals)
-        return np.asarray(np.all(stops @ self._normals.T <= self._offsets, axis=1))
+        """Whether each goal's stop point is inside the walls (N,)."""
+        return self.inside_walls(self.stop_points(goals))
 
     def warm_up(self) -> float:
         """Compile (or load) the fused kernels and plan twice on a synthetic ring; seconds.
@@ -527,9 +552,7 @@ class Planner:
                 *grid.force_offset,
                 self.params.duration_weight,
                 self.params.angle_weight,
-                self.params.pass_length,
-                self.params.coast_factor,
-                self.coast_time_constant,
+                *self.stop_model.as_array(),
             ],
             dtype=np.float64,
         )

@@ -25,6 +25,7 @@ from companion.params import (
     section_from_mapping,
     section_to_mapping,
 )
+from companion.planning.braking import BrakingParams
 from companion.planning.feasibility import FeasibilityConfig
 from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry
 from companion.planning.planner import PlannerParams
@@ -60,7 +61,9 @@ class CompanionConfig:
     link: LinkParams = field(default_factory=LinkParams)
     """``[link]``: the MAVSDK connection to PX4."""
     mission: MissionParams = field(default_factory=MissionParams)
-    """``[mission]``: control rate, idle thrust, abort conditions."""
+    """``[mission]``: control rate, start thrust, abort conditions."""
+    braking: BrakingParams = field(default_factory=BrakingParams)
+    """``[braking]``: the stop with reverse thrust, and the stop model the planner checks."""
     service: ServiceParams = field(default_factory=ServiceParams)
     """``[service]``: arming policy, run log and lock directories."""
     preflight: PreflightParams = field(default_factory=PreflightParams)
@@ -70,13 +73,17 @@ class CompanionConfig:
 
     def __post_init__(self) -> None:
         limits = self.feasibility.resolve(self.vehicle)  # validates the derived limits too
-        for key in ("idle_thrust", "creep_thrust"):
-            thrust = getattr(self.mission, key)
-            if thrust <= limits.f_min:
-                raise ConfigError(
-                    f"mission.{key} ({thrust} N) must exceed the thrust "
-                    f"limit f_min ({limits.f_min:.3g} N): otherwise no plan can start from it"
-                )
+        if self.mission.start_thrust <= limits.f_min:
+            raise ConfigError(
+                f"mission.start_thrust ({self.mission.start_thrust} N) must exceed the thrust "
+                f"limit f_min ({limits.f_min:.3g} N): otherwise no plan can start from rest"
+            )
+        reverse = self.vehicle.thruster_count * self.vehicle.thrust_curve.max_reverse_thrust
+        if self.braking.max_thrust > reverse:
+            raise ConfigError(
+                f"braking.max_thrust ({self.braking.max_thrust} N) exceeds the reverse thrust "
+                f"the thrusters give ({reverse:.3g} N)"
+            )
         if self.watchdog.timeout < 2.0 / self.mission.rate:
             raise ConfigError(
                 f"watchdog.timeout ({self.watchdog.timeout} s) must be at least two control "

@@ -35,6 +35,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -44,15 +45,19 @@ from companion.control.controller import TrajectoryController
 from companion.estimation.detection_format import RingDetection
 from companion.estimation.ring_estimator import RingEstimator, TrackState
 from companion.mission import MissionPhase, RingCatchingMission, VehicleSnapshot
+from companion.model.px4_attitude import AttitudeGains
+from companion.params import ConfigError
 from companion.planning.planner import Planner
 from companion.runtime.config import CompanionConfig
 from companion.runtime.detections import DetectionListener, estimator_sink
 from companion.runtime.instance_lock import InstanceLock, InstanceLocked
 from companion.runtime.link import LinkError, LinkLost, MavsdkLink
 from companion.runtime.preflight import run_preflight
+from companion.runtime.px4_param_file import ParamFile
 from companion.runtime.sd_notify import SystemdNotifier
 from companion.runtime.step_log import RunLog
 from companion.runtime.watchdog import ControlWatchdog
+from px4_params import param_file as shipped_param_file
 
 log = logging.getLogger(__name__)
 
@@ -149,21 +154,55 @@ def build_mission(
     ``planner_clock`` [s] measures the planning and ends it at the budget (a simulation can
     pass a clock of its own to model a slower computer).
     """
+    gains = px4_attitude_gains(config)
+    limits = config.feasibility.resolve(config.vehicle)
+    check_rate_limit(limits.omega_max, gains)
     planner = Planner(
         config.vehicle,
-        config.feasibility.resolve(config.vehicle),
+        limits,
         environment=config.environment,
         sampling=config.sampling,
         ring=config.ring,
         params=config.planner,
         clock=planner_clock,
+        braking=config.braking,
     )
     return RingCatchingMission(
         planner,
-        TrajectoryController(config.vehicle, config.controller),
+        TrajectoryController(config.vehicle, config.controller, gains),
         RingEstimator(config.ring_estimator),
         config.mission,
     )
+
+
+RATE_HEADROOM = 0.85
+"""Share of PX4's largest steady rate P/D the planner may plan with: the rest of the attitude
+error signal (sin θ ≤ 1) stays for tracking feedback."""
+
+
+def px4_attitude_gains(config: CompanionConfig) -> AttitudeGains:
+    """PX4's attitude gains on the vehicle: those of the parameter file the preflight checks
+    the vehicle against (``[preflight] param_file``), or of the shipped HippoCampus file where
+    that file is not on this machine (a laptop with the vehicle's configuration)."""
+    try:
+        source: Path | Traversable = config.preflight.resolve_param_file()
+    except ConfigError:
+        source = shipped_param_file()
+    return AttitudeGains.from_param_file(ParamFile.load(source))
+
+
+def check_rate_limit(omega_max: float, gains: AttitudeGains) -> None:
+    """ConfigError unless the planner's body-rate limit ``omega_max`` [rad/s] is one PX4's
+    attitude law can command: at most RATE_HEADROOM · P/D on pitch and yaw (docs/design.md
+    §7.1; the roll axis is not turned by the planned rotation)."""
+    steady = float(min(gains.max_steady_rate[1:]))
+    if omega_max > RATE_HEADROOM * steady:
+        raise ConfigError(
+            f"feasibility.omega_max = {omega_max:g} rad/s cannot be flown: with "
+            f"UUV_PITCH_P/D = {gains.pitch_p:g}/{gains.pitch_d:g} and UUV_YAW_P/D = "
+            f"{gains.yaw_p:g}/{gains.yaw_d:g} PX4's attitude law commands at most P/D = "
+            f"{steady:g} rad/s; plan with at most {RATE_HEADROOM * steady:.3g} rad/s or raise P"
+        )
 
 
 def warm_up(config: CompanionConfig, steps: int = 5) -> dict[str, float]:

@@ -17,10 +17,18 @@ writes the usual table/summary/figure:
   by outcome, with time to catch and planning time against the control period
   (:func:`sitl.analysis.figures.draw_closed_loop`).
 
-Every run is classified as exactly one of ``caught`` (true catch, no contact), ``contact`` (any
-wall, obstacle or rim contact — also after a catch), ``false catch`` (the companion declared a
-catch the simulator did not see), ``missed pass`` (the nose crossed the ring plane outside the
+Every run is classified as exactly one of ``caught`` (the nose truly passed through the opening
+within the approach angle — the simulator's CAUGHT — and the hull touched no wall or obstacle at
+any time, stops and aborts included), ``contact`` (a wall or obstacle contact at any time, until
+the vehicle is at rest and watched 3 s more), ``false catch`` (the companion declared a catch
+the simulator did not see), ``missed pass`` (the nose crossed the ring plane outside the
 opening, backwards or at a wrong angle), ``no feasible plan``, ``lost track`` or ``timeout``.
+Table, summary and figure count ``caught`` by this one definition
+(:func:`sitl.lockstep.LockstepResult.verdict`). Contacts of the hull with the ring's rim are
+no failure: they are counted apart, and the **clean-pass rate** is the share of the catches the
+companion carried through (where there was water behind the ring) without touching the rim.
+Wall and obstacle contacts are broken down by the mission's phase (approach, pass, stop, abort,
+after), and the runs by whether the straight line to the ring was blocked by an obstacle.
 """
 
 from __future__ import annotations
@@ -79,8 +87,7 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
 
 def classify(result: dict[str, Any]) -> str:
     """The failure class of one run summary (see the module docstring)."""
-    contacts = result["wall_contacts"] + result["obstacle_contacts"] + result["ring_contacts"]
-    if contacts:
+    if result["wall_contacts"] + result["obstacle_contacts"]:
         return "contact"
     if result["caught"]:
         return "caught"
@@ -94,6 +101,10 @@ def classify(result: dict[str, Any]) -> str:
     if "track" in reason or result["companion_phase"] == "WAITING":
         return "lost track"
     return "timeout"
+
+
+CONTACT_PHASES = ("approach", "pass", "stop", "abort", "after")
+"""The mission's phases in the contact breakdown (:attr:`sitl.lockstep.LockstepResult.contacts`)."""
 
 
 def run_case(index: int, seed: int, max_time: float, params: CampaignParams | None = None) -> dict:
@@ -116,6 +127,7 @@ def run_case(index: int, seed: int, max_time: float, params: CampaignParams | No
     wall = time.perf_counter() - t0
     catch_time = result.true_catch_time
     after = sum(1 for t in result.contact_times if catch_time is not None and t >= catch_time)
+    hard = [phase for kind, phase in result.contacts if kind != "rim"]
     row: dict[str, Any] = {
         "index": index,
         "seed": seed,
@@ -128,11 +140,15 @@ def run_case(index: int, seed: int, max_time: float, params: CampaignParams | No
         "obstacle_contacts": result.obstacle_collisions,
         "ring_contacts": result.ring_contacts,
         "contacts_after_catch": after,
+        **{f"contacts_{phase}": hard.count(phase) for phase in CONTACT_PHASES},
+        "carried_through": result.carried_through,
+        "rest_speed": round(result.rest_speed, 4) if result.rest_speed is not None else None,
         "passes": "+".join(result.passes),
         "steps": result.steps,
         "wall_time_s": round(wall, 3),
     }
     row["class"] = classify(row)
+    assert row["class"] == result.verdict, (row["class"], result.verdict)
     return {"row": row, "result": result}
 
 
@@ -191,6 +207,9 @@ def _progress_line(done: int, n: int, row: dict[str, Any], caught: list[int]) ->
 
 def _bins(rows: list[dict[str, Any]]) -> Iterable[tuple[str, str, list[dict[str, Any]]]]:
     yield "all", "all", rows
+    for blocked in (False, True):
+        label = "blocked" if blocked else "free"
+        yield "straight line", label, [r for r in rows if bool(r["line_blocked"]) is blocked]
     for kind in ("static", "bouncing", "circular"):
         yield "motion", kind, [r for r in rows if r["motion"] == kind]
     for lo, hi in ((0.0, 0.1), (0.1, 0.2), (0.2, 0.31)):
@@ -244,11 +263,22 @@ def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
     true_catches = sum(bool(r["caught"]) for r in rows)
     lo, hi = wilson_interval(ok, n)
     classes = Counter(r["class"] for r in rows)
+    carried = [r for r in rows if r["caught"] and r["carried_through"]]
+    clean = [r for r in carried if not r["ring_contacts"]]
     summary = {
         "runs": n,
         "seed": seed,
         "caught_without_contact": ok,
         "success_rate": ok / n,
+        "caught_line_free": _rate([r for r in rows if not r["line_blocked"]]),
+        "caught_line_blocked": _rate([r for r in rows if r["line_blocked"]]),
+        "carried_through": len(carried),
+        "clean_passes": len(clean),
+        "clean_pass_rate": len(clean) / len(carried) if carried else None,
+        "stopped_in_ring": sum(bool(r["caught"]) and r["carried_through"] is False for r in rows),
+        "contacts_by_phase": {
+            phase: sum(r[f"contacts_{phase}"] for r in rows) for phase in CONTACT_PHASES
+        },
         "wilson_low": lo,
         "wilson_high": hi,
         "true_catches": true_catches,
@@ -280,6 +310,12 @@ def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
         tables={"runs": rows},
         figsize=(11.0, 5.8),  # one pair of tank views (all runs share them) + the panels
     )
+
+
+def _rate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """{"runs", "caught", "rate"} of a subset of the runs."""
+    ok = sum(r["class"] == "caught" for r in rows)
+    return {"runs": len(rows), "caught": ok, "rate": ok / len(rows) if rows else None}
 
 
 def _median(values: list[float | None]) -> float | None:

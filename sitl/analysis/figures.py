@@ -34,10 +34,11 @@ OUTCOME_COLOURS = {
 
 
 def outcome(run: LockstepResult) -> str:
-    """``caught``, ``caught, with contact`` or ``missed`` (the simulator's ground truth)."""
+    """``caught``, ``caught, with contact`` or ``missed`` (the simulator's ground truth; a
+    ``caught`` here is a ``caught`` of :attr:`~sitl.lockstep.LockstepResult.verdict`)."""
     if not run.caught:
         return "missed"
-    return "caught, with contact" if run.wall_collisions + run.obstacle_collisions else "caught"
+    return "caught" if run.verdict == "caught" else "caught, with contact"
 
 
 @dataclass(frozen=True)
@@ -240,7 +241,7 @@ def draw_closed_loop(
         _draw_environment(top, side, group.scenarios, duration)
         _draw_ring_paths(top, side, group.runs)
         _draw_runs(top, side, group.runs)
-        caught = sum(r.caught for r in group.runs)
+        caught = sum(r.verdict == "caught" for r in group.runs)
         label = f"{group.name}: {caught} of {len(group.runs)} caught"
         _tank_view(top, group.scenarios[0], "top", f"top view — {label}")
         _tank_view(side, group.scenarios[0], "side", f"side view — {label}")

@@ -1,17 +1,22 @@
 """Thesis 4.3 — single-trajectory tracking without re-planning, and model mismatch.
 
 The companion plans *once* — from the measured state after a short spin-up (the vehicle holds
-its attitude with the idle thrust so that the thrust direction at t = 0 is defined) towards a
-static ring whose pose it is given exactly — and then only tracks that one primitive with the
-trajectory controller (attitude + thrust, PX4 attitude control, no feedback on position). The
+its attitude with the mission's start thrust so that the thrust direction at t = 0 is defined)
+towards a static ring whose pose it is given exactly — and then only tracks that one primitive
+with the trajectory controller (attitude + thrust, PX4 attitude control, no feedback on
+position). Each flight runs twice: with the attitude compensation (the controller inverts PX4's
+attitude law and projects the thrust on the measured body axis, docs/design.md §7.1) and without
+it (the planned attitude and ‖F‖ sent as such: the planning model's x_B = F/‖F‖ at once). The
 simulated vehicle is the nominal hippo3 and variants of it whose damping or added mass differ
-from what the planner assumes, and the older Duecker vehicle. The tracking error shows how
-sensitive open-loop tracking is to model errors — the motivation for re-planning every step.
+from what the planner assumes, and the older Duecker vehicle. The tracking error, and the
+arrival error (CoG against the plan at its end), show what the attitude lag and the model errors
+cost open loop — the motivation for the compensation and for re-planning every step.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.control.controller import start_acceleration
+from companion.model.rotations import to_rotation_matrix
 from companion.model.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3, VehicleParams
 from companion.planning.planner import PlanStatus, StartState
 from companion.planning.primitive import Primitive
@@ -57,6 +63,7 @@ class Tracking:
     planned: FloatArray  # (K, 3) [m]
     actual: FloatArray  # (K, 3) [m]
     caught: bool
+    attitude_error: FloatArray  # (K,) [rad] body x against the planned thrust direction
 
     @property
     def error(self) -> FloatArray:
@@ -65,18 +72,26 @@ class Tracking:
 
 
 def fly_open_loop(
-    scenario_name: str, sim_vehicle: VehicleParams, spin_up: float = 0.5
+    scenario_name: str,
+    sim_vehicle: VehicleParams,
+    spin_up: float = 0.5,
+    compensation: bool = True,
 ) -> tuple[Primitive, Tracking]:
-    """Plan once with the nominal model, then track the plan on ``sim_vehicle``."""
+    """Plan once with the nominal model, then track the plan on ``sim_vehicle`` (with or
+    without the attitude compensation)."""
     scenario = load_scenario(scenario_name)
     if scenario.ring is None:
         raise ValueError(f"scenario {scenario_name!r} has no ring")
     config = companion_config_for(scenario)
+    config = dataclasses.replace(
+        config,
+        controller=dataclasses.replace(config.controller, attitude_compensation=compensation),
+    )
     mission = build_mission(config)  # its planner and controller (no estimator needed)
     controller, planner = mission.controller, mission.planner
     sim = Simulation(scenario, vehicle=sim_vehicle)
     period = 1.0 / config.mission.rate
-    idle = controller.thrust_setpoint(config.mission.idle_thrust, sim.state.quaternion)
+    idle = controller.thrust_setpoint(config.mission.start_thrust, sim.state.quaternion)
     hold = AttitudeSetpoint(idle.quaternion, np.array([idle.thrust_command, 0.0, 0.0]))
     while sim.time < spin_up - 1e-9:
         sim.step(hold, period)
@@ -94,13 +109,16 @@ def fly_open_loop(
         raise RuntimeError(f"no feasible plan from the start of {scenario_name!r}: {plan.counts}")
     prim = plan.primitive
     t0, catches0 = sim.time, sim.catches
-    times, planned, actual = [], [], []
+    times, planned, actual, attitude = [], [], [], []
     while sim.time - t0 <= float(prim.duration[0]) + 1e-9:
         t = sim.time - t0
         times.append(t)
         planned.append(prim.position(np.array([t]))[0])
         actual.append(sim.state.position)
-        command = controller.command(prim, sim.state.quaternion, at=t)
+        command = controller.command(prim, sim.state.quaternion, at=t, velocity=sim.state.velocity)
+        x_body = to_rotation_matrix(sim.state.quaternion)[:, 0]
+        direction = command.force / max(float(np.linalg.norm(command.force)), 1e-12)
+        attitude.append(float(np.arccos(np.clip(x_body @ direction, -1.0, 1.0))))
         sim.step(
             AttitudeSetpoint(command.quaternion, np.array([command.thrust_command, 0.0, 0.0])),
             period,
@@ -109,7 +127,11 @@ def fly_open_loop(
     for _ in range(round(0.5 / period)):  # let the nose reach (or miss) the ring
         sim.step(AttitudeSetpoint(coast.quaternion, np.zeros(3)), period)
     tracking = Tracking(
-        np.array(times), np.array(planned), np.array(actual), caught=sim.catches > catches0
+        np.array(times),
+        np.array(planned),
+        np.array(actual),
+        caught=sim.catches > catches0,
+        attitude_error=np.array(attitude),
     )
     return prim, tracking
 
@@ -125,20 +147,29 @@ def run(args: argparse.Namespace) -> Report:
     variants = vehicle_variants(args.quick)
     progress = progress_for("open-loop", len(variants), args)
     for name, vehicle in variants.items():
-        prim, tracking = fly_open_loop(args.scenario, vehicle)
-        err = tracking.error
-        rows.append(
-            {
-                "simulated vehicle": name,
-                "horizon_s": float(prim.duration[0]),
-                "rms_error_m": float(np.sqrt(np.mean(err**2))),
-                "max_error_m": float(err.max()),
-                "final_error_m": float(err[-1]),
-                "caught": tracking.caught,
-            }
+        for compensation in (True, False):
+            prim, tracking = fly_open_loop(args.scenario, vehicle, compensation=compensation)
+            err = tracking.error
+            label = f"{name}, {'compensated' if compensation else 'uncompensated'}"
+            rows.append(
+                {
+                    "simulated vehicle": name,
+                    "compensation": compensation,
+                    "horizon_s": float(prim.duration[0]),
+                    "rms_error_m": float(np.sqrt(np.mean(err**2))),
+                    "max_error_m": float(err.max()),
+                    "arrival_error_m": float(err[-1]),
+                    "attitude_error_mean_deg": float(np.degrees(tracking.attitude_error.mean())),
+                    "attitude_error_max_deg": float(np.degrees(tracking.attitude_error.max())),
+                    "caught": tracking.caught,
+                }
+            )
+            flights.append((label, tracking))
+        progress.case(
+            name,
+            f"arrival error {rows[-2]['arrival_error_m'] * 100:.1f} cm compensated, "
+            f"{rows[-1]['arrival_error_m'] * 100:.1f} cm without",
         )
-        flights.append((name, tracking))
-        progress.case(name, f"RMS error {rows[-1]['rms_error_m'] * 100:.1f} cm")
 
     def draw(fig: Any) -> None:
         ax1 = fig.add_subplot(1, 2, 1)
@@ -154,13 +185,17 @@ def run(args: argparse.Namespace) -> Report:
             ax.grid(True)
             ax.legend(fontsize=7)
 
-    nominal = rows[0]
+    nominal, plain = rows[0], rows[1]
+    compensated = [r for r in rows if r["compensation"]]
     return Report(
         title=f"Open-loop tracking of one plan (scenario {args.scenario})",
         rows=rows,
         summary={
             "nominal_rms_error_m": nominal["rms_error_m"],
-            "worst_rms_error_m": max(r["rms_error_m"] for r in rows),
+            "nominal_arrival_error_m": nominal["arrival_error_m"],
+            "nominal_uncompensated_rms_error_m": plain["rms_error_m"],
+            "nominal_uncompensated_arrival_error_m": plain["arrival_error_m"],
+            "worst_rms_error_m": max(r["rms_error_m"] for r in compensated),
             "nominal_caught": nominal["caught"],
         },
         figure=draw,

@@ -51,7 +51,10 @@ class PointMass:
         return VehicleSnapshot(self.p.copy(), self.v.copy(), self.q.copy(), np.zeros(3))
 
     def apply(self, command, dt):
-        self.q = command.quaternion
+        # the planned attitude (the setpoint differs under attitude compensation, which
+        # anticipates PX4's lag; this model has none)
+        ref = command.reference_quaternion
+        self.q = command.quaternion if ref is None else ref
         x_b = to_rotation_matrix(self.q)[:, 0]
         for _ in range(10):
             f_b = np.asarray(HIPPO3.planning_force_offset)
@@ -91,12 +94,21 @@ def test_catches_a_moving_ring_in_closed_loop_with_the_planning_model():
     # the first plan commits to an arrival within the longest horizon (4 s) after confirmation
     assert mission.catch_time is not None and mission.catch_time < 5.0
     assert "plan" in sources
-    # the step records carry the plan summaries
-    assert result.command.thrust == 0.0  # neutral once caught
+    # carried through (2.7 m leaves room before the far wall), then braked to rest
+    assert mission.carried_through is True
+    assert "passing" in sources and "brake" in sources
+    assert sources.index("passing") < sources.index("brake")
+    x_body = to_rotation_matrix(vehicle.q)[:, 0]
+    assert abs(vehicle.v @ x_body) < mission.planner.braking.rest_speed  # at rest along x_B
+    assert np.linalg.norm(vehicle.v) < 0.05  # the buoyancy's drift: ‖f_b‖/d = 4 cm/s here
+    braking = len(sources) - sources.index("brake")
+    assert braking * DT < 1.5  # a brake (τ_b = 0.3 s), not a coast (m̃/d = 0.63 s an e-fold)
+    assert result.command.thrust == 0.0  # neutral once at rest
 
 
 def test_aborts_when_no_plan_is_feasible_for_too_long():
-    """Never a plan: the vehicle creeps, then aborts after first_plan_timeout (not sooner)."""
+    """Never a plan: no thrust at all (turning towards the ring in place), then an abort after
+    first_plan_timeout (not sooner)."""
     mission = make_mission(max_no_plan_time=0.5, first_plan_timeout=1.2)
     vehicle = PointMass([1.0, 0.8, 0.7])
     sources, confirmed = [], None
@@ -107,14 +119,53 @@ def test_aborts_when_no_plan_is_feasible_for_too_long():
         if result.phase is MissionPhase.TRACKING and confirmed is None:
             confirmed = t
         sources.append(result.record.get("source"))
+        # no unchecked thrust, ever: at most a brake against the buoyancy's slow drift
+        x_body = to_rotation_matrix(vehicle.q)[:, 0]
+        assert result.command.thrust * float(x_body @ vehicle.v) <= 0.0
+        assert abs(result.command.thrust) < 0.5
         if result.phase.terminal:
             break
         vehicle.apply(result.command, DT)
     assert result.phase is MissionPhase.ABORTED
     assert "no feasible plan" in mission.reason and "none yet" in mission.reason
     assert confirmed is not None and 1.2 < t - confirmed <= 1.2 + 2 * DT
-    assert set(sources) - {None} == {"creep"}
-    assert result.command.thrust == 0.0
+    assert set(sources) - {None} == {"turn", "at_rest"}
+
+
+def test_no_room_behind_the_ring_stops_with_the_nose_in_it():
+    """A ring 0.35 m before the far wall: the catch brakes at once instead of carrying the hull
+    through, and the vehicle comes to rest inside the walls."""
+    mission = make_mission()
+    vehicle = PointMass([1.0, 2.2, 0.7])
+    ring = np.array([1.0, 3.65, 0.7])
+    sources = []
+    for k in range(int(20.0 / DT)):
+        t = k * DT
+        if k % 3 == 0:
+            see_ring(mission, t, ring, seq=k)
+        result = mission.step(t, vehicle.snapshot())
+        sources.append(result.record.get("source"))
+        if result.phase.terminal:
+            break
+        vehicle.apply(result.command, DT)
+    assert result.phase is MissionPhase.CAUGHT, (result.phase, mission.reason)
+    assert mission.carried_through is False and "passing" not in sources
+    assert "no room behind" in mission.reason
+    tip = vehicle.p + HIPPO3.tip_length * to_rotation_matrix(vehicle.q)[:, 0]
+    assert tip[1] > ring[1]  # the nose is through the opening
+    assert vehicle.p[1] + HIPPO3.bounding_radius < 4.0  # and the hull off the wall
+
+
+def test_phase_changes_follow_the_transition_table():
+    from companion.mission import TRANSITIONS
+
+    mission = make_mission()
+    assert MissionPhase.PASSING not in TRANSITIONS[MissionPhase.WAITING]
+    mission.phase = MissionPhase.CAUGHT
+    import pytest
+
+    with pytest.raises(RuntimeError, match="CAUGHT → TRACKING"):
+        mission._enter(MissionPhase.TRACKING)
 
 
 def test_mission_timeout():

@@ -330,7 +330,7 @@ async def test_a_parameter_changed_on_the_vehicle_fails_the_preflight_unless_ski
         config = make_config(mav_port, det_port, tmp_path, ring_wait_timeout=1.0)
         summary = await asyncio.wait_for(run_service(config, run_directory=tmp_path / "a"), 30)
         assert summary.reason.startswith("preflight failed"), summary.reason
-        assert "UUV_PITCH_P: vehicle 2.0, expected 4.0" in summary.reason
+        assert "UUV_PITCH_P: vehicle 2.0, expected 8.0" in summary.reason
         assert "COM_OBL_RC_ACT: vehicle 6, expected 5" in summary.reason
         assert summary.preflight is not None and not summary.preflight["ok"]
         assert {o["name"] for o in summary.preflight["offending"]} == {

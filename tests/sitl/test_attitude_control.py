@@ -19,11 +19,12 @@ from sitl.attitude_control import (
     attitude_control,
     attitude_control_scalar,
     attitude_error,
+    load_gains,
 )
 from sitl.scenario import InitialState, Scenario
 from sitl.sim import AttitudeSetpoint, Simulation
 
-GAINS = AttitudeGains.load()
+GAINS = load_gains()
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 
 
@@ -90,9 +91,9 @@ def test_exactly_180_degrees_gives_no_error_signal() -> None:
 
 
 def test_torque_signs_saturation_and_feed_forward() -> None:
-    nose_up = rotations.from_axis_angle([0, 1, 0], 0.05)
+    nose_up = rotations.from_axis_angle([0, 1, 0], 0.02)  # inside UUV_TORQUE_SAT's range
     torque, _ = attitude_control(nose_up, np.zeros(3), LEVEL, np.zeros(3), GAINS)
-    assert torque[1] == pytest.approx(-GAINS.pitch_p * math.sin(0.05))
+    assert torque[1] == pytest.approx(-GAINS.pitch_p * math.sin(0.02))
     assert torque[0] == 0.0 and torque[2] == 0.0
     # damping opposes the rate; the feed-forward rate cancels it
     torque, _ = attitude_control(LEVEL, np.array([0.0, 0.0, 0.1]), LEVEL, np.zeros(3), GAINS)
@@ -128,17 +129,17 @@ def test_batched_inputs() -> None:
 
 def test_gains_come_from_the_parameter_file(tmp_path: Path) -> None:
     assert GAINS == AttitudeGains(
-        roll_p=4.0, roll_d=1.5, pitch_p=4.0, pitch_d=2.0, yaw_p=4.0, yaw_d=2.0,
+        roll_p=4.0, roll_d=1.5, pitch_p=8.0, pitch_d=2.0, yaw_p=8.0, yaw_d=2.0,
         torque_sat=0.3, thrust_sat=1.0,
     )  # fmt: skip
     path = tmp_path / "x.params"
     path.write_text("1\t1\tUUV_PITCH_P\t6.5\t9\n1\t1\tOTHER_PARAM\t3\t6\n")
-    gains = AttitudeGains.load(path)
+    gains = load_gains(path)
     assert gains.pitch_p == 6.5
     assert gains.yaw_d == AttitudeGains().yaw_d  # absent: PX4 default
     path.write_text("1\t1\tUUV_TORQUE_SAT\t1.5\t9\n")
     with pytest.raises(ValueError, match=r"x\.params.*torque_sat"):
-        AttitudeGains.load(path)
+        load_gains(path)
     assert Simulation().gains == AttitudeGains.from_param_file(ParamFile.load(GAINS_FILE))
 
 

@@ -123,7 +123,10 @@ def test_wilson_interval_and_classes():
         "reason": "no feasible plan for 1.6 s",
     }
     assert classify({**base, "caught": True, "companion_phase": "CAUGHT"}) == "caught"
-    assert classify({**base, "caught": True, "ring_contacts": 1}) == "contact"
+    # rim contacts are counted apart, never a failure; walls and obstacles are
+    assert classify({**base, "caught": True, "ring_contacts": 1}) == "caught"
+    assert classify({**base, "caught": True, "wall_contacts": 1}) == "contact"
+    assert classify({**base, "caught": True, "obstacle_contacts": 2}) == "contact"
     assert classify({**base, "companion_phase": "CAUGHT"}) == "false catch"
     assert classify({**base, "passes": "RIM"}) == "missed pass"
     assert classify(base) == "no feasible plan"

@@ -11,7 +11,7 @@ from companion.model import rotations
 from companion.model.environment import Environment, Tank
 from companion.model.thruster_model import ThrustCurve
 from companion.model.vehicle import HIPPO3
-from sitl.attitude_control import AttitudeGains
+from sitl.attitude_control import AttitudeGains, load_gains
 from sitl.dynamics import VehicleState
 from sitl.scenario import Disturbance, InitialState, Scenario, load_scenario
 from sitl.sim import AttitudeSetpoint, Simulation, upright_setpoint
@@ -130,7 +130,7 @@ def test_gains_can_be_replaced_at_run_time() -> None:
     sim.gains = soft
     r = sim.step(upright_setpoint(0.0, 0.0), 0.1)  # 90° yaw error, no yaw gain: no yaw torque
     assert r.torque_command[2] == 0.0
-    sim.gains = AttitudeGains.load()
+    sim.gains = load_gains()
     r = sim.step(upright_setpoint(0.0, 0.0), 0.1)
     assert r.torque_command[2] != 0.0
 

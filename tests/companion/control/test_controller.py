@@ -11,12 +11,14 @@ from companion.control.controller import (
     ControllerParams,
     TrajectoryController,
     attitude_for_thrust_direction,
+    flat_reference,
     start_acceleration,
 )
 from companion.model.rotations import from_axis_angle, multiply, to_rotation_matrix
 from companion.model.thruster_model import ThrustCurve
 from companion.model.vehicle import HIPPO3
 from companion.planning.feasibility import force as required_force
+from companion.planning.feasibility import force_acceleration, force_rate
 from companion.planning.primitive import generate
 
 unit = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False)
@@ -72,7 +74,8 @@ def straight_line(v_end=0.5, T=2.0):
 
 
 def test_command_thrust_inverts_the_thrust_curve():
-    ctl = TrajectoryController(HIPPO3, ControllerParams(lookahead=0.3))
+    # the planning model's own assumption (no compensation): x_B along F, thrust ‖F‖
+    ctl = TrajectoryController(HIPPO3, ControllerParams(lookahead=0.3, attitude_compensation=False))
     prim = straight_line()
     cmd = ctl.command(prim, np.array([1.0, 0, 0, 0]))
     force = required_force(
@@ -126,11 +129,14 @@ def test_body_rate_feedforward_matches_the_attitude_derivative():
     )
     q = random_attitude(rng)
     h = 1e-5
+
+    def planned(lookahead, q):
+        params = ControllerParams(lookahead=lookahead, attitude_compensation=False)
+        return TrajectoryController(HIPPO3, params).command(prim, q)
+
     for t in (0.1, 0.7, 1.5):
-        c0 = TrajectoryController(HIPPO3, ControllerParams(lookahead=t)).command(prim, q)
-        c1 = TrajectoryController(HIPPO3, ControllerParams(lookahead=t + h)).command(
-            prim, c0.quaternion
-        )
+        c0 = planned(t, q)
+        c1 = planned(t + h, c0.quaternion)
         R0, R1 = to_rotation_matrix(c0.quaternion), to_rotation_matrix(c1.quaternion)
         skew = R0.T @ (R1 - R0) / h  # ≈ [ω]× in body coordinates
         omega = np.array([skew[2, 1], skew[0, 2], skew[1, 0]])
@@ -145,3 +151,56 @@ def test_start_acceleration_is_consistent_with_the_applied_thrust():
     a0 = start_acceleration(v, q, 3.0, HIPPO3)
     force = HIPPO3.planning_mass * a0 + HIPPO3.planning_damping * v + HIPPO3.planning_force_offset
     np.testing.assert_allclose(force, 3.0 * to_rotation_matrix(q)[:, 0])
+
+
+def test_planned_angular_acceleration_is_the_derivative_of_the_planned_rate():
+    prim = generate(
+        np.array([0.5, 0.5, 0.5]),
+        np.array([0.1, 0.2, 0.0]),
+        np.array([0.1, 0, 0]),
+        np.array([[1.5, 2.5, 1.2]]),
+        np.array([[0.0, 0.4, 0.3]]),
+        np.zeros((1, 3)),
+        np.array([2.5]),
+    )
+    m, d = HIPPO3.planning_mass, HIPPO3.planning_damping
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    h = 1e-4
+
+    def reference(t, q):
+        ts = np.array([t])
+        f = required_force(prim, ts, m, d, HIPPO3.planning_force_offset)[0]
+        return flat_reference(
+            f, force_rate(prim, ts, m, d)[0], force_acceleration(prim, ts, m, d)[0], q
+        )
+
+    for t in (0.1, 0.9, 2.0):
+        r0 = reference(t, q)
+        before, after = reference(t - h, r0.quaternion), reference(t + h, r0.quaternion)
+        # body-frame derivative of the body rate: d/dt(Rᵀω) = Rᵀ α_world (ω × ω = 0)
+        w_before = to_rotation_matrix(before.quaternion) @ before.rates
+        w_after = to_rotation_matrix(after.quaternion) @ after.rates
+        alpha_world = (w_after - w_before) / (2.0 * h)  # central difference, error O(h²)
+        expected = to_rotation_matrix(r0.quaternion).T @ alpha_world
+        np.testing.assert_allclose(
+            r0.acceleration, expected, atol=1e-6 * max(1.0, abs(expected).max())
+        )
+        q = r0.quaternion
+
+
+def test_compensated_thrust_is_the_force_projected_on_the_measured_body_axis():
+    ctl = TrajectoryController(HIPPO3, ControllerParams(lookahead=0.3))
+    prim = straight_line()
+    for yaw in (0.0, 0.6, 1.2, 2.5):  # the force points east (+y); the hull turned by yaw
+        q = from_axis_angle([0.0, 0.0, 1.0], yaw)
+        cmd = ctl.command(prim, q)
+        x_body = to_rotation_matrix(q)[:, 0]
+        assert cmd.thrust == pytest.approx(float(cmd.force @ x_body), abs=0.05)
+        np.testing.assert_allclose(
+            to_rotation_matrix(cmd.reference_quaternion)[:, 0],
+            cmd.force / np.linalg.norm(cmd.force),
+            atol=1e-12,
+        )
+    # facing away from the force: reverse thrust, never the full force sideways
+    back = ctl.command(prim, from_axis_angle([0.0, 0.0, 1.0], -np.pi / 2))
+    assert back.thrust < 0.0 and back.thrust_command < 0.0

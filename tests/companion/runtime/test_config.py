@@ -26,6 +26,7 @@ def test_defaults_are_valid_and_every_section_is_a_table(tmp_path):
         "detections",
         "link",
         "mission",
+        "braking",
         "service",
         "preflight",
         "watchdog",
@@ -55,7 +56,9 @@ def test_sections_load_from_one_file(tmp_path):
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("[mission]\nidle_thrust = 0.1\n", r"mission\.idle_thrust .* must exceed"),
+        ("[mission]\nstart_thrust = 0.1\n", r"mission\.start_thrust .* must exceed"),
+        ("[mission]\nidle_thrust = 2.0\n", r"unknown key 'mission\.idle_thrust'"),
+        ("[braking]\nmax_thrust = 60.0\n", r"braking\.max_thrust .* exceeds"),
         ("[feasibility]\nomega_max = -1.0\n", r"feasibility\.omega_max"),
         (
             "[sampling]\nhorizon_cout = 3\n",

@@ -140,8 +140,9 @@ def test_repository_file_has_the_uuv_attitude_group() -> None:
     values = pf.as_dict()
     # docs/design.md §8 gains
     assert values["UUV_ROLL_P"] == 4.0 and values["UUV_ROLL_D"] == 1.5
-    assert values["UUV_PITCH_P"] == 4.0 and values["UUV_PITCH_D"] == 2.0
-    assert values["UUV_YAW_P"] == 4.0 and values["UUV_YAW_D"] == 2.0
+    # pitch and yaw P doubled from PX4's 4.0: P/D = 4 rad/s covers the planner's 3 rad/s
+    assert values["UUV_PITCH_P"] == 8.0 and values["UUV_PITCH_D"] == 2.0
+    assert values["UUV_YAW_P"] == 8.0 and values["UUV_YAW_D"] == 2.0
     assert 0.0 < values["UUV_TORQUE_SAT"] <= 1.0
     assert 0.0 < values["UUV_THRUST_SAT"] <= 1.0
     comments = [e.text for e in pf.entries if isinstance(e, Comment) and e.text]

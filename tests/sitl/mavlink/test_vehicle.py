@@ -327,8 +327,8 @@ async def test_parameters_round_trip_and_persist_for_the_run():
             await param.set_param_float("UUV_PITCH_P", -1.0)
         with pytest.raises(ParamError):
             await param.set_param_int("UUV_PITCH_P", 3)
-        assert await param.get_param_float("UUV_PITCH_P") == pytest.approx(4.0)
-        assert link.stand_in.simulation.gains.pitch_p == pytest.approx(4.0)
+        assert await param.get_param_float("UUV_PITCH_P") == pytest.approx(8.0)
+        assert link.stand_in.simulation.gains.pitch_p == pytest.approx(8.0)
 
         # persist for the run: the client goes away, a fresh MAVSDK instance on the same
         # port (a restarted companion) reads the changed values
@@ -517,7 +517,7 @@ def test_malformed_unknown_wrong_target_and_a_flood_leave_it_running(udpin_stand
     assert status.counters.malformed >= 7
     assert status.counters.ignored >= 1000  # the wrong-target commands (some UDP may drop)
     assert not status.armed
-    assert stand_in.vehicle.params.value("UUV_PITCH_P") == pytest.approx(4.0)
+    assert stand_in.vehicle.params.value("UUV_PITCH_P") == pytest.approx(8.0)
     # the physics kept real time through the flood (vehicle time vs wall time)
     realtime = (status.time - sim_t0) / (time.monotonic() - t0)
     assert realtime > 0.8, f"vehicle time fell behind during a {flood_time:.2f} s flood"

@@ -1,33 +1,32 @@
-"""The ring-catching mission, one control step at a time (pure logic, no I/O).
+"""The ring-catching mission: :class:`RingCatchingMission`, one method a phase.
 
 Each call of :meth:`RingCatchingMission.step` takes the time and PX4's vehicle estimate and
-returns the setpoint to send plus a log record. Phases (docs/design.md §10):
+returns the setpoint to send plus a log record; the phase decides which method makes the
+setpoint (:data:`~companion.mission.phases.TRANSITIONS`, diagram in docs/design.md §10):
 
-* ``WAITING`` — no confirmed ring track: neutral setpoint (no thrust, hold attitude).
-* ``TRACKING`` — re-plan every step from the measured state (implicit feedback, thesis 3.6)
-  towards the ring *predicted* at each horizon. Only horizons whose predicted centre lies
-  inside the tank are offered (an extrapolated ring never leaves it). The start acceleration is
-  the one the applied thrust gives (docs/design.md §7). Once a plan is chosen its arrival time
-  is a deadline later steps may only bring forward; when nothing meets it the deadline may slip by
-  at most ``deadline_slip`` per step and ``max_total_slip`` in all, and the committed end state
-  (moved with the ring's prediction) is offered again every step, so the choice stays
-  continuous. Without a feasible plan the last plan is flown on — closed loop, with the
-  controller's tracking feedback — for at most ``max_hold_time``; then the vehicle idles
-  (``idle_thrust`` along its attitude); after ``max_no_plan_time`` without a plan it aborts.
-* ``PASSING`` — the nose crossed the predicted ring plane inside the opening (the catch test
-  below): the vehicle carries its hull through the ring at the crossing's speed relative to the
-  ring, steered onto the ring's axis (the rim is an obstacle for the hull once the tip is
-  inside), until the tail is ``pass_clearance`` past the plane.
-* ``CAUGHT`` — the hull is through: thrust cut, attitude held; the vehicle coasts to rest on
-  the water's damping (the planner's stop check proved that stop inside the walls).
-* ``ABORTED`` — no plan for too long, a missed pass, or the mission timeout: neutral, done.
-
-**Catch test** (the simulator's, seen through the estimate; docs/design.md §13): the nose tip
-crosses the estimated ring plane in the direction of the normal, inside the opening with a
-margin of ``catch_sigma`` standard deviations of the estimate in the ring plane
-(ρ + k σ < inner radius), and the tip's velocity relative to the ring is within
-``max_approach_angle`` of the normal. (The hull's own clearance of the rim is the sampler's
-business: it aims the tip at a disc of radius inner − hull_radius − catch_margin.)
+* ``WAITING`` (:meth:`_wait`) — neutral setpoint (no thrust, hold attitude).
+* ``TRACKING`` (:meth:`_track`) — re-plan every step from the measured state (implicit
+  feedback, thesis 3.6) towards the ring *predicted* at each horizon. Only horizons whose
+  predicted centre lies inside the tank are offered. The start acceleration is the one the
+  applied thrust gives (docs/design.md §7), at least ``start_thrust`` along the body axis (a plan
+  from rest applies it with its first setpoint). Once a plan is chosen its arrival is a deadline
+  later steps may only bring forward (slipping by at most ``deadline_slip`` a step and
+  ``max_total_slip`` in all); the committed end state (moved with the ring's prediction) is
+  offered again every step, so the choice stays continuous. Close in front of the ring
+  (``terminal_distance``, the nose inside the opening's radius from the axis: where the last
+  plan ended) the mission stops re-planning and steers the hull along the ring's axis at the
+  pass speed (terminal guidance, :meth:`_steer_through`).
+  **Without a feasible plan** (:meth:`_without_plan`) the last plan is flown on — closed loop —
+  for at most ``max_hold_time``; then the vehicle brakes to rest and turns in place towards the
+  ring with zero collective thrust: it never thrusts along a path no check has proven clear.
+  After ``max_no_plan_time`` without a plan (``first_plan_timeout`` before the first) it aborts.
+* ``PASSING`` (:meth:`_pass`) — the nose crossed the ring plane inside the opening (the catch,
+  :mod:`companion.mission.catch_test`) and there is water behind the ring for the hull and the
+  stop (:meth:`~companion.planning.planner.Planner.through_point`): the hull is carried through
+  on the ring's axis until the tail is ``pass_clearance`` past the plane. Without that room the
+  vehicle brakes at once, its nose in the ring.
+* ``STOPPING`` (:meth:`_stop`) — after a catch or an abort: brake to rest with reverse thrust
+  (:mod:`companion.planning.braking`), then ``CAUGHT`` or ``ABORTED`` with neutral setpoints.
 
 Units SI, world NED, body FRD, quaternions (w, x, y, z).
 """
@@ -35,9 +34,8 @@ Units SI, world NED, body FRD, quaternions (w, x, y, z).
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
-from collections.abc import Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,8 +48,9 @@ from companion.control.controller import (
     start_acceleration,
 )
 from companion.estimation.ring_estimator import RingEstimator, TrackState
+from companion.mission.catch_test import NoseOffset, crossing_verdict, nose_offset
+from companion.mission.phases import TRANSITIONS, MissionParams, MissionPhase
 from companion.model.rotations import to_rotation_matrix
-from companion.params import require_nonnegative, require_positive, section_from_mapping
 from companion.planning.goal_sampler import GoalSet
 from companion.planning.planner import Plan, Planner, PlanStatus, StartState
 from companion.planning.primitive import Primitive
@@ -59,88 +58,6 @@ from companion.planning.primitive import Primitive
 FloatArray = NDArray[np.float64]
 
 _GOLDEN = math.pi * (3.0 - math.sqrt(5.0))
-
-
-@dataclass(frozen=True)
-class MissionParams:
-    """The ``[mission]`` table."""
-
-    rate: float = 50.0
-    """Control rate [Hz]: one plan and one setpoint per step."""
-    idle_thrust: float = 2.0
-    """Forward thrust [N] while tracking without any plan (must exceed feasibility.f_min)."""
-    creep_thrust: float = 1.0
-    """Forward thrust [N] before the first plan (must exceed feasibility.f_min, so that a plan
-    can start from it; ≈ 0.1 m/s)."""
-    first_plan_timeout: float = 6.0
-    """Abort when no plan was found this long [s] after the ring was confirmed."""
-    max_no_plan_time: float = 1.5
-    """Abort after this long [s] without a fresh feasible plan."""
-    max_hold_time: float = 0.4
-    """Fly the last plan on (closed loop) for at most this long [s] without a fresh one."""
-    timeout: float = 60.0
-    """Abort the mission after this long [s] from its start."""
-    deadline_slip: float = 0.2
-    """Largest postponement [s] of the committed arrival in one step."""
-    max_total_slip: float = 2.0
-    """Largest postponement [s] of the committed arrival in all."""
-    catch_sigma: float = 1.0
-    """Standard deviations of the ring estimate kept as margin in the catch test [-]."""
-    max_approach_angle: float = math.radians(45.0)
-    """Largest angle [rad] between the tip's velocity relative to the ring and its normal."""
-    pass_clearance: float = 0.05
-    """How far [m] past the ring plane the tail must be before the thrust is cut."""
-    pass_timeout: float = 3.0
-    """Longest PASSING phase [s] (then the thrust is cut anyway)."""
-    min_pass_speed: float = 0.2
-    """Speed relative to the ring [m/s] kept at least while carrying the hull through."""
-    planning_budget: float = 0.010
-    """Wall time [s] the planner may take in one step, all its calls together (0: no limit).
-    Past it the planner returns the best proven-feasible candidate found so far, so a step
-    never overruns its period because of planning; the lock-step simulation turns it off to
-    stay deterministic."""
-    terminal_distance: float = 0.6
-    """Within this distance [m] in front of the ring plane (and half of it beyond the outer
-    radius off the axis) the mission stops re-planning and steers the hull onto the ring's
-    axis at the pass speed (terminal guidance)."""
-
-    def __post_init__(self) -> None:
-        require_positive("mission.rate", self.rate)
-        require_nonnegative("mission.idle_thrust", self.idle_thrust)
-        require_nonnegative("mission.creep_thrust", self.creep_thrust)
-        require_positive("mission.first_plan_timeout", self.first_plan_timeout)
-        require_positive("mission.max_no_plan_time", self.max_no_plan_time)
-        require_nonnegative("mission.max_hold_time", self.max_hold_time)
-        require_positive("mission.timeout", self.timeout)
-        require_nonnegative("mission.deadline_slip", self.deadline_slip)
-        require_nonnegative("mission.max_total_slip", self.max_total_slip)
-        require_nonnegative("mission.catch_sigma", self.catch_sigma)
-        require_positive("mission.max_approach_angle", self.max_approach_angle)
-        require_nonnegative("mission.pass_clearance", self.pass_clearance)
-        require_positive("mission.pass_timeout", self.pass_timeout)
-        require_nonnegative("mission.min_pass_speed", self.min_pass_speed)
-        require_nonnegative("mission.terminal_distance", self.terminal_distance)
-        require_nonnegative("mission.planning_budget", self.planning_budget)
-
-    @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any], where: str = "mission") -> MissionParams:
-        """Build from a TOML table."""
-        return section_from_mapping(cls, mapping, where)
-
-
-class MissionPhase(enum.Enum):
-    """Where the mission is."""
-
-    WAITING = "waiting"
-    TRACKING = "tracking"
-    PASSING = "passing"
-    CAUGHT = "caught"
-    ABORTED = "aborted"
-
-    @property
-    def terminal(self) -> bool:
-        """Whether the mission is over."""
-        return self in (MissionPhase.CAUGHT, MissionPhase.ABORTED)
 
 
 @dataclass(frozen=True)
@@ -178,6 +95,9 @@ def plan_ok(plan: Plan | None) -> bool:
     return plan is not None and plan.status is PlanStatus.OK and plan.primitive is not None
 
 
+PhaseStep = Callable[[float, VehicleSnapshot, FloatArray, dict[str, Any]], AttitudeThrustCommand]
+
+
 class RingCatchingMission:
     """State of one ring-catching run; call :meth:`step` at the control rate."""
 
@@ -197,6 +117,11 @@ class RingCatchingMission:
         self.steps = 0
         self.start_time: float | None = None
         self.catch_time: float | None = None
+        """When the nose passed through the opening [s] (None: no catch)."""
+        self.carried_through: bool | None = None
+        """After a catch: whether the hull was carried through (room behind the ring)."""
+        self._outcome = MissionPhase.ABORTED
+        self._stop_start: float | None = None
         self._applied_thrust = 0.0
         self._last_plan: Primitive | None = None
         self._last_plan_time = -math.inf
@@ -208,6 +133,15 @@ class RingCatchingMission:
         self._committed_ring: FloatArray | None = None  # (2, 3) ring centre, velocity then
         self._pass_start: float | None = None
         self._pass_speed = 0.0
+        self._step_plan: Plan | None = None
+        self._phases: dict[MissionPhase, PhaseStep] = {
+            MissionPhase.WAITING: self._wait,
+            MissionPhase.TRACKING: self._track,
+            MissionPhase.PASSING: self._pass,
+            MissionPhase.STOPPING: self._stop,
+            MissionPhase.CAUGHT: self._rest,
+            MissionPhase.ABORTED: self._rest,
+        }
 
     # ------------------------------------------------------------------------------------
     def step(self, now: float, vehicle: VehicleSnapshot) -> StepResult:
@@ -224,27 +158,14 @@ class RingCatchingMission:
             "quaternion": q,
             "angular_velocity": vehicle.angular_velocity,
         }
-        plan: Plan | None = None
-        if self.phase.terminal:
-            command = self.controller.neutral(q)
-        elif now - self.start_time > self.params.timeout:
-            command = self._finish(MissionPhase.ABORTED, "mission timeout", q)
-        else:
-            track = self.estimator.state(now)
-            record["track"] = track.name
-            if self.phase is MissionPhase.PASSING:
-                command = self._pass(now, vehicle, q, record)
-            elif track is not TrackState.CONFIRMED:
-                if self.phase is MissionPhase.TRACKING:
-                    # the ring was seen before: keep following the last plan while it lasts
-                    command = self._fallback(now, vehicle, q, record)
-                else:
-                    command = self.controller.neutral(q)
-            else:
-                self.phase = MissionPhase.TRACKING
-                if self._last_ok_time is None:
-                    self._last_ok_time = now
-                command, plan = self._track(now, vehicle, q, record)
+        self._step_plan = None
+        if (
+            not self.phase.terminal
+            and self.phase is not MissionPhase.STOPPING
+            and now - self.start_time > self.params.timeout
+        ):
+            self._begin_stop(now, MissionPhase.ABORTED, "mission timeout")
+        command = self._phases[self.phase](now, vehicle, q, record)
         self._applied_thrust = command.thrust
         record.update(
             phase=self.phase.name,
@@ -255,45 +176,121 @@ class RingCatchingMission:
             command_body_rates=command.body_rates,
             command_saturated=command.saturated,
         )
-        return StepResult(command=command, phase=self.phase, plan=plan, record=record)
+        if command.reference_quaternion is not None:
+            record["reference_quaternion"] = command.reference_quaternion
+            record["torque_saturated"] = command.torque_saturated
+            record["error_clipped"] = command.error_clipped
+        return StepResult(command=command, phase=self.phase, plan=self._step_plan, record=record)
 
-    # ------------------------------------------------------------------------------------
+    def _enter(self, phase: MissionPhase, reason: str | None = None) -> None:
+        if phase is not self.phase:
+            if phase not in TRANSITIONS[self.phase]:
+                raise RuntimeError(f"mission: no transition {self.phase.name} → {phase.name}")
+            self.phase = phase
+        if reason is not None:
+            self.reason = reason
+
+    # ---- WAITING ---------------------------------------------------------------------------
+    def _wait(
+        self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
+    ) -> AttitudeThrustCommand:
+        """Neutral until the ring track is confirmed; then TRACKING from this step on."""
+        track = self.estimator.state(now)
+        record["track"] = track.name
+        if track is not TrackState.CONFIRMED:
+            return self.controller.neutral(q)
+        self._enter(MissionPhase.TRACKING)
+        self._last_ok_time = now
+        return self._track(now, vehicle, q, record)
+
+    # ---- TRACKING --------------------------------------------------------------------------
     def _track(
         self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
-    ) -> tuple[AttitudeThrustCommand, Plan | None]:
+    ) -> AttitudeThrustCommand:
+        """Plan and fly towards the predicted ring; the catch test on every step."""
+        track = self.estimator.state(now)
+        record["track"] = track.name
+        if track is not TrackState.CONFIRMED:
+            # the ring was seen before: the last plan while it lasts, else brake and wait
+            return self._without_plan(now, vehicle, q, record)
         ring_now = self.estimator.predict(np.array([now]))
         centre, normal = ring_now.positions[0], ring_now.normals[0]
         record["ring_position"] = centre
         record["ring_normal"] = normal
-        side, radial = self._nose_offset(vehicle, q, centre, normal)
-        crossing = self._crossing(vehicle, side, radial, normal, ring_now)
-        if crossing is not None:
-            ok, why = crossing
-            if not ok:
-                return self._finish(MissionPhase.ABORTED, f"missed the ring: {why}", q), None
-            self.catch_time = now
-            self.phase = MissionPhase.PASSING
-            self._pass_start = now
-            rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
-            self._pass_speed = max(
-                float(rel @ normal), self._pass_speed, self.params.min_pass_speed
-            )
-            self.reason = "nose passed through the ring"
-            return self._pass(now, vehicle, q, record), None
-        if self._last_plan is not None and self._in_terminal_zone(side, radial):
+        offset = nose_offset(
+            vehicle.position, q, self.controller.vehicle.tip_length, centre, normal
+        )
+        previous, self._previous_side = self._previous_side, offset.side
+        if previous is not None and previous < 0.0 <= offset.side:
+            return self._crossed(now, vehicle, q, record, offset, ring_now)
+        if self._last_plan is not None and self._in_terminal_zone(offset):
             if self._pass_start is None:
                 rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
                 self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
                 self._pass_start = now
             record["source"] = "terminal"
-            return self._steer_through(vehicle, q, centre, normal, ring_now.velocities[0]), None
-        start = StartState(
+            return self._steer_through(vehicle, q, centre, normal, ring_now.velocities[0])
+        command, self._step_plan = self._plan_step(now, vehicle, q, record)
+        return command
+
+    def _crossed(
+        self,
+        now: float,
+        vehicle: VehicleSnapshot,
+        q: FloatArray,
+        record: dict[str, Any],
+        offset: NoseOffset,
+        ring_now: Any,
+    ) -> AttitudeThrustCommand:
+        """The nose crossed the estimated ring plane: a catch (carry through or stop), or a
+        missed pass (abort)."""
+        normal = ring_now.normals[0]
+        ok, why = crossing_verdict(
+            offset,
+            vehicle.velocity,
+            ring_now.velocities[0],
+            normal,
+            ring_now.covariances[0],
+            self.planner.ring.inner_radius,
+            self.params.catch_sigma,
+            self.params.max_approach_angle,
+        )
+        if not ok:
+            self._begin_stop(now, MissionPhase.ABORTED, f"missed the ring: {why}")
+            return self._stop(now, vehicle, q, record)
+        self.catch_time = now
+        rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
+        self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
+        through = self.planner.through_point(vehicle.position, vehicle.velocity, self._pass_speed)
+        self.carried_through = bool(self.planner.inside_walls(through))
+        record["carried_through"] = self.carried_through
+        if self.carried_through:
+            self._enter(MissionPhase.PASSING, "nose passed through the ring")
+            self._pass_start = now
+            return self._pass(now, vehicle, q, record)
+        self._begin_stop(now, MissionPhase.CAUGHT, "nose in the ring (no room behind it)")
+        return self._stop(now, vehicle, q, record)
+
+    def _in_terminal_zone(self, offset: NoseOffset) -> bool:
+        """Whether the nose is close in front of the ring plane and near its axis."""
+        reach = self.planner.ring.inner_radius
+        return -self.params.terminal_distance <= offset.side < 0.0 and offset.radial < reach
+
+    def _start_state(self, vehicle: VehicleSnapshot, q: FloatArray) -> StartState:
+        """The measured state, with the acceleration of the applied thrust — at least
+        ``start_thrust``, which a plan from (near) rest applies with its first setpoint."""
+        thrust = max(self._applied_thrust, self.params.start_thrust)
+        return StartState(
             position=np.asarray(vehicle.position, dtype=np.float64),
             velocity=np.asarray(vehicle.velocity, dtype=np.float64),
-            acceleration=start_acceleration(
-                vehicle.velocity, q, self._applied_thrust, self.controller.vehicle
-            ),
+            acceleration=start_acceleration(vehicle.velocity, q, thrust, self.controller.vehicle),
         )
+
+    def _plan_step(
+        self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
+    ) -> tuple[AttitudeThrustCommand, Plan | None]:
+        """Up to three planner calls (deadline, slipped deadline, afresh); fly the plan."""
+        start = self._start_state(vehicle, q)
         plan = None
         attempts = 0
         budget = self.params.planning_budget
@@ -337,7 +334,8 @@ class RingCatchingMission:
                 "min_clearance": plan.min_clearance,
                 "calculation_duration": plan.calculation_duration,
             }
-        if plan is not None and plan.status is PlanStatus.OK and plan.primitive is not None:
+        if plan_ok(plan):
+            assert plan is not None and plan.primitive is not None
             arrival = now + plan.horizon
             if self._deadline is not None and arrival > self._deadline:
                 self._slip += arrival - self._deadline
@@ -348,7 +346,7 @@ class RingCatchingMission:
                 plan.primitive, q, position=vehicle.position, velocity=vehicle.velocity
             )
             return command, plan
-        return self._fallback(now, vehicle, q, record), plan
+        return self._without_plan(now, vehicle, q, record), plan
 
     def _commit(self, now: float, plan: Plan) -> None:
         """Remember the chosen plan and its end state, to offer it again next step."""
@@ -458,83 +456,53 @@ class RingCatchingMission:
             return None
         return horizons[inside]
 
-    def _fallback(
+    def _without_plan(
         self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
     ) -> AttitudeThrustCommand:
-        """No fresh plan: fly the last one on (closed loop, briefly), else idle, else abort.
-
-        Before the first plan the vehicle creeps (``creep_thrust``) and waits up to
-        ``first_plan_timeout`` for the ring to come within reach (a fast ring in a far corner
-        comes back); after a plan the stricter ``max_no_plan_time`` applies.
-        """
+        """No fresh plan: fly the last one on (closed loop, briefly), else brake to rest and
+        turn towards the ring; abort after ``max_no_plan_time`` (``first_plan_timeout`` before
+        the first plan)."""
         since = now - (self._last_ok_time if self._last_ok_time is not None else now)
+        limit = self.params.max_no_plan_time
         if self._last_plan is None:
-            if since > self.params.first_plan_timeout:
-                return self._finish(
-                    MissionPhase.ABORTED, f"no feasible plan for {since:.2f} s (none yet)", q
-                )
-            record["source"] = "creep"
-            return self.controller.thrust_setpoint(self.params.creep_thrust, q)
-        if since > self.params.max_no_plan_time:
-            return self._finish(MissionPhase.ABORTED, f"no feasible plan for {since:.2f} s", q)
+            limit = self.params.first_plan_timeout
+        if since > limit:
+            extra = "" if self._last_plan is not None else " (none yet)"
+            self._begin_stop(
+                now, MissionPhase.ABORTED, f"no feasible plan for {since:.2f} s{extra}"
+            )
+            return self._stop(now, vehicle, q, record)
         if self._last_plan is not None:
             age = now - self._last_plan_time
             if age <= self.params.max_hold_time and age < float(self._last_plan.duration[0]):
                 record["source"] = "previous_plan"
                 return self.controller.command(
-                    self._last_plan,
-                    q,
-                    at=age,
-                    position=vehicle.position,
-                    velocity=vehicle.velocity,
+                    self._last_plan, q, at=age, position=vehicle.position, velocity=vehicle.velocity
                 )
-        record["source"] = "idle"
-        return self.controller.thrust_setpoint(self.params.idle_thrust, q)
+        if not self._at_rest(vehicle, q):
+            record["source"] = "brake"
+            return self.controller.brake(vehicle.velocity, q, self.planner.braking)
+        record["source"] = "turn"
+        return self._turn_towards_ring(now, vehicle, q)
 
-    def _nose_offset(
-        self, vehicle: VehicleSnapshot, q: FloatArray, centre: FloatArray, normal: FloatArray
-    ) -> tuple[float, float]:
-        """(side, radial) [m] of the nose tip against the ring: its signed distance along the
-        normal (< 0 in front) and its distance from the ring's axis."""
-        x_body = to_rotation_matrix(q)[:, 0]
-        offset = np.asarray(vehicle.position) + self.controller.vehicle.tip_length * x_body - centre
-        side = float(offset @ normal)
-        return side, float(np.linalg.norm(offset - side * normal))
+    def _turn_towards_ring(
+        self, now: float, vehicle: VehicleSnapshot, q: FloatArray
+    ) -> AttitudeThrustCommand:
+        """At rest: point the nose at the ring's centre with zero collective thrust (PX4's
+        attitude law turns the hull by differential thrust), so that a plan can start along it."""
+        if self.estimator.state(now) is TrackState.NONE:
+            return self.controller.neutral(q)
+        centre = self.estimator.predict(np.array([now])).positions[0]
+        direction = centre - np.asarray(vehicle.position)
+        if float(np.linalg.norm(direction)) < 1e-6:
+            return self.controller.neutral(q)
+        return self.controller.turn_to(direction, q, vehicle.velocity)
 
-    def _crossing(
-        self,
-        vehicle: VehicleSnapshot,
-        side: float,
-        radial: float,
-        normal: FloatArray,
-        ring: Any,
-    ) -> tuple[bool, str] | None:
-        """None unless the nose (at ``side``, ``radial`` of :meth:`_nose_offset`) crossed the
-        estimated ring plane since the last step; then (whether the pass counts as a catch,
-        why not)."""
-        previous, self._previous_side = self._previous_side, side
-        if previous is None or not (previous < 0.0 <= side):
-            return None
-        cov = np.asarray(ring.covariances[0])
-        sigma = math.sqrt(max(float(np.trace(cov) - normal @ cov @ normal), 0.0))
-        reach = radial + self.params.catch_sigma * sigma
-        if reach >= self.planner.ring.inner_radius:
-            inner = self.planner.ring.inner_radius
-            return False, f"nose {reach:.3f} m from the centre (opening {inner} m)"
-        rel = np.asarray(vehicle.velocity) - np.asarray(ring.velocities[0])
-        speed = float(np.linalg.norm(rel))
-        along = float(rel @ normal)
-        if along <= 0.0 or speed == 0.0:
-            return False, "not moving through the ring"
-        angle = math.acos(min(1.0, along / speed))
-        if angle > self.params.max_approach_angle:
-            return False, f"approach angle {math.degrees(angle):.0f}°"
-        return True, ""
-
+    # ---- PASSING ---------------------------------------------------------------------------
     def _pass(
         self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
     ) -> AttitudeThrustCommand:
-        """Carry the hull through the ring; cut the thrust once the tail is clear."""
+        """Carry the hull through the ring; brake once the tail is clear."""
         ring = self.estimator.predict(np.array([now]))
         centre, normal, ring_v = ring.positions[0], ring.normals[0], ring.velocities[0]
         record["ring_position"] = centre
@@ -547,15 +515,10 @@ class RingCatchingMission:
             float((tail - centre) @ normal) > self.params.pass_clearance
             or now - self._pass_start > self.params.pass_timeout
         ):
-            return self._finish(MissionPhase.CAUGHT, "nose passed through the ring", q)
+            self._begin_stop(now, MissionPhase.CAUGHT, "hull passed through the ring")
+            return self._stop(now, vehicle, q, record)
         record["source"] = "passing"
         return self._steer_through(vehicle, q, centre, normal, ring_v)
-
-    def _in_terminal_zone(self, side: float, radial: float) -> bool:
-        """Whether the nose (:meth:`_nose_offset`) is in front of the ring plane, near its axis
-        (terminal guidance)."""
-        reach = self.planner.ring.outer_radius + self.params.terminal_distance / 2.0
-        return -self.params.terminal_distance <= side < 0.0 and radial < reach
 
     def _steer_through(
         self,
@@ -576,9 +539,41 @@ class RingCatchingMission:
             + np.asarray(v_params.planning_force_offset)
             + self.controller.correction(lateral, v_des - np.asarray(vehicle.velocity))
         )
-        return self.controller.force_setpoint(force, q)
+        return self.controller.force_setpoint(force, q, vehicle.velocity)
 
-    def _finish(self, phase: MissionPhase, reason: str, q: FloatArray) -> AttitudeThrustCommand:
-        self.phase = phase
-        self.reason = reason
+    # ---- STOPPING and the end --------------------------------------------------------------
+    def _begin_stop(self, now: float, outcome: MissionPhase, reason: str) -> None:
+        self._outcome = outcome
+        self._stop_start = now
+        self._enter(MissionPhase.STOPPING, reason)
+
+    def _stop(
+        self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
+    ) -> AttitudeThrustCommand:
+        """Brake to rest with reverse thrust; at rest (or after the brake's timeout) the
+        mission ends as CAUGHT or ABORTED."""
+        braking = self.planner.braking
+        assert self._stop_start is not None
+        if self._at_rest(vehicle, q) or now - self._stop_start > braking.timeout:
+            self._enter(self._outcome)
+            record["source"] = "at_rest"
+            return self.controller.neutral(q)
+        record["source"] = "brake"
+        return self.controller.brake(vehicle.velocity, q, braking)
+
+    def _at_rest(self, vehicle: VehicleSnapshot, q: FloatArray) -> bool:
+        """Below ``rest_speed`` along the body axis, where thrust acts, and at most the net
+        buoyancy's drift across it (a positively buoyant hull rises at ‖f_b‖/d with zero thrust;
+        no thrust along x_B stops a drift across it)."""
+        v_params = self.controller.vehicle
+        v = np.asarray(vehicle.velocity, dtype=np.float64)
+        rest = self.planner.braking.rest_speed
+        drift = float(np.linalg.norm(v_params.planning_force_offset)) / v_params.planning_damping
+        along = abs(float(v @ to_rotation_matrix(q)[:, 0]))
+        return along < rest and float(np.linalg.norm(v)) < rest + drift
+
+    def _rest(
+        self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
+    ) -> AttitudeThrustCommand:
+        """The mission is over: neutral."""
         return self.controller.neutral(q)
