@@ -28,13 +28,22 @@ def test_allocation_is_the_scaled_plus_minus_quarter_mixer(vehicle) -> None:
 
 
 def test_each_axis_command_produces_only_its_own_wrench() -> None:
-    # linearised (force proportional to command): effectiveness @ allocation is diagonal
-    m = THR.effectiveness @ THR.allocation[:, :4]  # (6, 4)
+    """Linearised (force proportional to command): effectiveness @ allocation is diagonal.
+
+    The allocation is a pseudo-inverse (LAPACK's SVD, condition ~100 here), so its ±1 entries
+    carry errors of ~1e-14 that depend on the CPU's BLAS/LAPACK kernels, and so do the zeros
+    of the product. Each zero is compared with 1e-12 × the size of its own sum (Σ |e||a|,
+    what rounding errors scale with): far above the kernels' noise, and still failing an
+    allocation with one entry off by 1e-9 (a wrong sign or a swapped column couples by half
+    the size). The diagonal is the sum of same-signed terms: every motor helps its axis."""
+    e, a = THR.effectiveness, THR.allocation[:, :4]
+    m = e @ a  # (6, 4)
+    scale = np.abs(e) @ np.abs(a)  # (6, 4): the size of each entry's terms
     rows = [0, 1, 2, 3]  # roll, pitch, yaw moment, x force
     for col, row in enumerate(rows):
-        others = np.delete(m[:, col], row)
-        assert m[row, col] > 0.0
-        np.testing.assert_allclose(others, 0.0, atol=1e-15)
+        assert m[row, col] == pytest.approx(scale[row, col], rel=1e-12)  # all terms add up
+        others, sizes = np.delete(m[:, col], row), np.delete(scale[:, col], row)
+        assert np.all(np.abs(others) <= 1e-12 * sizes), (col, others, sizes)
 
 
 def test_wrench_signs_and_reaction_torque() -> None:
@@ -69,8 +78,12 @@ def test_full_thrust_drives_all_motors_to_one_and_torque_has_priority() -> None:
     # the pitch part is kept whole, thrust reduced to 0.7
     np.testing.assert_allclose(u, 0.7 + 0.3 * THR.allocation[:, 1])
     # torque beyond the motor range: direction kept, thrust dropped
+    # (commands are of size 1: the motors whose roll and pitch parts cancel are compared with
+    # 1e-12, not relatively — they come out as ±1e-16 or so, depending on the BLAS kernels)
     u = THR.allocate([0.8, 0.8, 0.0], [1.0, 0.0, 0.0])
-    np.testing.assert_allclose(u, (0.8 * THR.allocation[:, 0] + 0.8 * THR.allocation[:, 1]) / 1.6)
+    expected = (0.8 * THR.allocation[:, 0] + 0.8 * THR.allocation[:, 1]) / 1.6
+    assert sorted(np.round(expected, 9).tolist()) == [-1.0, 0.0, 0.0, 1.0]
+    np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-12)
     # side and vertical thrust cannot be produced: ignored
     np.testing.assert_allclose(THR.allocate([0, 0, 0], [0.5, 1.0, -1.0]), 0.5)
     for _ in range(200):
@@ -107,6 +120,8 @@ def test_bad_geometry_is_rejected() -> None:
 
 
 def test_scalar_allocation_equals_the_vectorised_one() -> None:
+    # commands are of size 1; the vectorised products go through BLAS (kernel-dependent
+    # rounding), the scalar twin does not: 1e-12, not a few ulps
     rng = np.random.default_rng(11)
     for thr in (THR, ThrusterSet.from_vehicle(DUECKER_HIPPOCAMPUS)):
         for _ in range(500):
@@ -115,5 +130,5 @@ def test_scalar_allocation_equals_the_vectorised_one() -> None:
             np.testing.assert_allclose(
                 thr.allocate_scalar(torque.tolist(), thrust.tolist()),
                 thr.allocate(torque, thrust),
-                atol=1e-14,
+                atol=1e-12,
             )
