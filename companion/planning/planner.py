@@ -288,9 +288,17 @@ class Planner:
         return self._plan_fused(start, grid, extras, env, with_obstacles, t0, deadline)
 
     def stop_safe(self, goals: GoalSet) -> NDArray[np.bool_]:
-        """Whether each goal's stop point after the pass is inside the walls (N,)."""
-        stops = self.stop_points(goals)
-        return np.asarray(np.all(stops @ self._normals.T <= self._offsets, axis=1))
+        """Whether each goal's stop point after the pass is inside the walls (N,).
+
+        The plane products are written out, not ``stops @ normals.T``: a matrix product goes
+        through BLAS, whose kernel is picked per CPU (with or without FMA) and rounds
+        differently; these elementwise sums round as those of
+        :func:`companion.planning.fused.sample_into`, so both backends give the same verdicts
+        bit for bit on any CPU (a sloping wall included).
+        """
+        s, n = self.stop_points(goals), self._normals
+        side = s[:, 0:1] * n[:, 0] + s[:, 1:2] * n[:, 1] + s[:, 2:3] * n[:, 2]  # (N, planes)
+        return np.asarray(np.all(side <= self._offsets, axis=1))
 
     def warm_up(self) -> float:
         """Compile (or load) the fused kernels and plan twice on a synthetic ring; seconds.

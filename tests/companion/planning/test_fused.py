@@ -224,9 +224,18 @@ def test_obstacle_arrays_and_limit_vector_follow_the_declared_order():
     assert center.shape == velocity.shape == (1, 3) and radius[0] == 0.2 and not is_cyl[0]
 
 
-@pytest.mark.parametrize("free_end_acceleration", [False, True])
-def test_sample_into_equals_the_goal_set_the_generation_and_the_stop_check(free_end_acceleration):
-    """The grid kernel gives the numbers of expand → generate → selection → stop check."""
+@pytest.mark.parametrize(
+    ("free_end_acceleration", "sloping_wall"), [(False, False), (True, False), (False, True)]
+)
+def test_sample_into_equals_the_goal_set_the_generation_and_the_stop_check(
+    free_end_acceleration, sloping_wall
+):
+    """The grid kernel gives the numbers of expand → generate → selection → stop check.
+
+    Bit for bit, on any CPU: none of the numpy side goes through BLAS (the stop check's plane
+    products are written out, see :meth:`Planner.stop_safe`; a BLAS product with FMA kernels
+    rounds ~1/3 of a sloping wall's products differently). The tank's walls are axis-aligned,
+    where any rounding gives the same products; the sloping wall makes the check count."""
     from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry, goal_grid
     from companion.planning.planner import Planner, PlannerParams, StartState
 
@@ -237,7 +246,10 @@ def test_sample_into_equals_the_goal_set_the_generation_and_the_stop_check(free_
         direction_count=6,
         free_end_acceleration=free_end_acceleration,
     )
-    planner = Planner(HIPPO3, LIMITS, sampling=sampling, params=PlannerParams(backend="numpy"))
+    env = Environment(half_spaces=(HalfSpace((0.2, 1.0, 0.1), 3.1),) if sloping_wall else ())
+    planner = Planner(
+        HIPPO3, LIMITS, environment=env, sampling=sampling, params=PlannerParams(backend="numpy")
+    )
     start = StartState(np.array([1.0, 0.8, 0.7]), np.array([0.1, 0.2, 0.0]), np.array([0, 1.0, 0]))
     T = sampling.horizons()
     positions = rng.uniform([0.5, 2.0, 0.4], [1.5, 3.0, 1.1], size=(len(T), 3))
@@ -265,6 +277,9 @@ def test_sample_into_equals_the_goal_set_the_generation_and_the_stop_check(free_
     np.testing.assert_allclose(selection, planner.selection_cost(prim.cost, goals), rtol=1e-15)
     np.testing.assert_array_equal(safe, planner.stop_safe(goals))
     assert 0 < safe.sum() < n  # both outcomes of the stop check occur here
+    if sloping_wall:  # and the sloping wall decides some of them
+        tank = Planner(HIPPO3, LIMITS, sampling=sampling, params=PlannerParams(backend="numpy"))
+        assert np.any(tank.stop_safe(goals) & ~safe)
     # single goals are built with the same numbers as the whole set
     some = np.array([0, 7, n - 1])
     picked, whole = grid.goals(some), goals.take(some)
