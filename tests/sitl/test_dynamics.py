@@ -196,7 +196,8 @@ def test_rk4_converges_with_step_size() -> None:
 def test_state_conversion_round_trip_and_validation() -> None:
     start = _tumbling_start()
     back = state_from_vector(body_vector(start), start.time, start.motor_speeds)
-    np.testing.assert_allclose(back.velocity, start.velocity, atol=1e-15)
+    # R (Rᵀ v) through BLAS (kernel-dependent rounding); speeds of order 1 m/s
+    np.testing.assert_allclose(back.velocity, start.velocity, rtol=0, atol=1e-12)
     np.testing.assert_allclose(back.quaternion, start.quaternion)
     with pytest.raises(ValueError, match="position"):
         VehicleState(

@@ -17,8 +17,9 @@ def _random_quats(n: int, seed: int = 0) -> np.ndarray:
 def test_matrix_round_trip_and_orthonormality() -> None:
     q = _random_quats(200)
     r = rotations.to_rotation_matrix(q)  # (200, 3, 3)
+    # products of size-1 matrices through BLAS (kernel-dependent rounding): 1e-12, not ulps
     np.testing.assert_allclose(
-        r @ np.swapaxes(r, 1, 2), np.broadcast_to(np.eye(3), r.shape), atol=1e-14
+        r @ np.swapaxes(r, 1, 2), np.broadcast_to(np.eye(3), r.shape), atol=1e-12
     )
     np.testing.assert_allclose(np.linalg.det(r), 1.0)
     back = rotations.from_rotation_matrix(r)
@@ -42,7 +43,7 @@ def test_multiply_composes_rotations() -> None:
     np.testing.assert_allclose(
         rotations.to_rotation_matrix(rotations.multiply(p, q)),
         rotations.to_rotation_matrix(p) @ rotations.to_rotation_matrix(q),
-        atol=1e-14,
+        atol=1e-12,  # the reference product goes through BLAS
     )
     np.testing.assert_allclose(
         rotations.multiply(q, rotations.conjugate(q)), np.tile([1.0, 0, 0, 0], (50, 1)), atol=1e-15
