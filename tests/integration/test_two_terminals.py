@@ -20,7 +20,7 @@ import pytest
 
 from companion.runtime.config import CompanionConfig
 from companion.tools.cli import build_parser
-from companion.tools.run_command import free_udp_port
+from tests.ports import free_udp_port
 
 pytestmark = pytest.mark.integration
 

@@ -37,12 +37,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.model import rotations
 from companion.runtime.px4_param_file import ParamFile
-from companion.tools.run_command import free_udp_port
 from sitl.dynamics import VehicleState
 from sitl.mavlink.vehicle import MavlinkVehicle, MavlinkVehicleConfig
 from sitl.param_table import load_param_table
 from sitl.runner import DEFAULT_PARAM_FILE, StandIn, create_stand_in, make_setpoint
 from sitl.sim import Simulation
+from tests.ports import free_udp_port
 from tests.sitl.mavlink.peer import RawClient
 from tests.sitl.waits import (
     until,
