@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # mypy checks both packages: the numerical core and the edges (all must stay clean)
 MYPY_TARGETS := companion sitl px4_params
 
-.PHONY: venv demo test lint format typecheck bench clean
+.PHONY: venv demo test test-blas lint format typecheck bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,8 +28,23 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy $(MYPY_TARGETS)
 
-test: $(STAMP) lint typecheck
-	$(BIN)/python -m pytest
+# the suite in parallel worker processes (pytest-xdist, one per core; a file's tests stay on one
+# worker, so its module fixtures are built once)
+PYTEST_PARALLEL := -n auto --dist loadfile
+# numpy's OpenBLAS picks its kernels per CPU: the numerical tests once more under two other
+# kernel sets (AVX without FMA, SSE only) than this machine's own (the main run, unset), so
+# that no test depends on one kernel's rounding
+BLAS_KERNELS := Sandybridge Nehalem
+
+test: $(STAMP) lint typecheck test-blas
+	$(BIN)/python -m pytest $(PYTEST_PARALLEL)
+
+test-blas: $(STAMP)
+	@for kernel in $(BLAS_KERNELS); do \
+		echo "numerical tests with OPENBLAS_CORETYPE=$$kernel"; \
+		OPENBLAS_CORETYPE=$$kernel $(BIN)/python -m pytest tests/companion tests/sitl -q \
+			-m "not integration" $(PYTEST_PARALLEL) || exit 1; \
+	done
 
 bench: $(STAMP)
 	$(BIN)/hippo bench primitive

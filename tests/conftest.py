@@ -1,14 +1,59 @@
-"""Suite-wide settings: a deterministic run.
+"""Suite-wide settings: a deterministic run, safe in parallel (pytest-xdist).
 
 Hypothesis draws the same examples on every run (``derandomize``) and keeps no example database
 between runs, so a run's outcome depends on the code only, not on what an earlier run found or
 on chance. Exploring further is a deliberate act: ``pytest --hypothesis-profile=explore``.
+
+``make test`` runs the suite in worker processes (``-n auto --dist loadfile``); every process
+here is one of them, or the only one:
+
+* the planner's numba kernels are compiled (or loaded from numba's on-disk cache) once per
+  process before its first test, under a file lock: one process compiles and writes the cache,
+  the others wait and then load it, instead of compiling the same kernels side by side (and
+  the subprocesses tests start, e.g. ``hippo demo``, find the cache warm);
+* ports handed to someone else to bind come from :mod:`tests.ports` (a block per worker), and
+  so do those ``hippo demo`` and the detection flood pick for themselves in-process;
+* the long tests (the integration tests) are started first, so that they do not end the run on
+  one worker while the other one is idle.
 """
 
 from __future__ import annotations
 
+import fcntl
+import os
+from pathlib import Path
+
+import pytest
 from hypothesis import settings
+
+from tests import ports
 
 settings.register_profile("deterministic", derandomize=True, database=None, print_blob=True)
 settings.register_profile("explore", derandomize=False, database=None, print_blob=True)
 settings.load_profile("deterministic")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels() -> None:
+    """Compile or load the fused kernels, one process at a time (see the module docstring)."""
+    from companion.model.vehicle import HIPPO3
+    from companion.planning import fused
+    from companion.planning.feasibility import FeasibilityLimits
+    from companion.planning.planner import Planner
+
+    cache = Path(os.environ.get("NUMBA_CACHE_DIR") or Path(fused.__file__).parent / "__pycache__")
+    cache.mkdir(parents=True, exist_ok=True)
+    with (cache / "tests-warm-up.lock").open("a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file is closed
+        Planner(HIPPO3, FeasibilityLimits.from_vehicle(HIPPO3)).warm_up()
+
+
+@pytest.fixture(autouse=True)
+def _worker_ports(monkeypatch: pytest.MonkeyPatch) -> None:
+    """In-process callers of the CLI's port picker get a port of this worker's block too."""
+    monkeypatch.setattr("companion.tools.run_command.free_udp_port", ports.free_udp_port)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Integration tests first (stable otherwise): the longest start while others queue."""
+    items.sort(key=lambda item: item.get_closest_marker("integration") is None)
