@@ -4,6 +4,14 @@ The reference modules (primitive, feasibility, collision) define the algorithms;
 kernels must agree with them exactly in verdict (reason codes included) and to 1e-12 in
 coefficients and costs, on large random batches, and their verdicts must hold against dense
 sampling on their own (the soundness property tests run on the fast path too).
+
+Exact comparisons and the CPU's BLAS kernels (numpy's OpenBLAS picks them per CPU): the
+generation, the selection cost and the stop check are compared bit for bit, and none of their
+numpy side goes through BLAS (the stop check's plane products are written out). The verdicts of
+the checks are compared exactly although the reference's Bernstein products go through BLAS and
+the kernels fuse multiply-adds (their bounds differ by up to ~1e-14): no seeded candidate lands
+that close to a threshold, under any of the kernel sets ``make test-blas`` runs (values are
+compared with tolerances: coefficients 1e-12 relative, witnesses 1e-12, clearances 1e-9).
 """
 
 from __future__ import annotations
