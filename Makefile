@@ -33,8 +33,11 @@ typecheck: $(STAMP)
 PYTEST_PARALLEL := -n auto --dist loadfile
 # numpy's OpenBLAS picks its kernels per CPU: the numerical tests once more under two other
 # kernel sets (AVX without FMA, SSE only) than this machine's own (the main run, unset), so
-# that no test depends on one kernel's rounding
+# that no test depends on one kernel's rounding (not the tests of sockets, processes and the CLI)
 BLAS_KERNELS := Sandybridge Nehalem
+BLAS_TESTS := tests/companion tests/sitl -m "not integration" --ignore=tests/sitl/mavlink \
+	--ignore=tests/sitl/test_runner.py --ignore=tests/sitl/test_campaign.py \
+	--ignore=tests/companion/tools
 
 test: $(STAMP) lint typecheck test-blas
 	$(BIN)/python -m pytest $(PYTEST_PARALLEL)
@@ -42,8 +45,8 @@ test: $(STAMP) lint typecheck test-blas
 test-blas: $(STAMP)
 	@for kernel in $(BLAS_KERNELS); do \
 		echo "numerical tests with OPENBLAS_CORETYPE=$$kernel"; \
-		OPENBLAS_CORETYPE=$$kernel $(BIN)/python -m pytest tests/companion tests/sitl -q \
-			-m "not integration" $(PYTEST_PARALLEL) || exit 1; \
+		OPENBLAS_CORETYPE=$$kernel $(BIN)/python -m pytest $(BLAS_TESTS) -q $(PYTEST_PARALLEL) \
+			|| exit 1; \
 	done
 
 bench: $(STAMP)
