@@ -28,9 +28,9 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy $(MYPY_TARGETS)
 
-# the suite in parallel worker processes (pytest-xdist, one per core; a file's tests stay on one
-# worker, so its module fixtures are built once)
-PYTEST_PARALLEL := -n auto --dist loadfile
+# the suite in parallel worker processes (pytest-xdist, one per core); the real-time integration
+# tests one after the other on one worker (group "realtime", tests/conftest.py)
+PYTEST_PARALLEL := -n auto --dist loadgroup
 # numpy's OpenBLAS picks its kernels per CPU: the numerical tests once more under two other
 # kernel sets (AVX without FMA, SSE only) than this machine's own (the main run, unset), so
 # that no test depends on one kernel's rounding (not the tests of sockets, processes and the CLI)

@@ -4,7 +4,7 @@ Hypothesis draws the same examples on every run (``derandomize``) and keeps no e
 between runs, so a run's outcome depends on the code only, not on what an earlier run found or
 on chance. Exploring further is a deliberate act: ``pytest --hypothesis-profile=explore``.
 
-``make test`` runs the suite in worker processes (``-n auto --dist loadfile``); every process
+``make test`` runs the suite in worker processes (``-n auto --dist loadgroup``); every process
 here is one of them, or the only one:
 
 * the planner's numba kernels are compiled (or loaded from numba's on-disk cache) once per
@@ -13,8 +13,11 @@ here is one of them, or the only one:
   the subprocesses tests start, e.g. ``hippo demo``, find the cache warm);
 * ports handed to someone else to bind come from :mod:`tests.ports` (a block per worker), and
   so do those ``hippo demo`` and the detection flood pick for themselves in-process;
-* the long tests (the integration tests) are started first, so that they do not end the run on
-  one worker while the other one is idle.
+* the integration tests run one after the other on one worker (xdist group ``realtime``), the
+  others' tests spread over all workers: they run a stand-in and the service in real time, and
+  two at once beside the other workers' numerics overloaded a 2-core machine (a stand-in fell
+  0.5 s behind); they are started first, being the longest, so that they do not end the run
+  on one worker while the others are idle.
 """
 
 from __future__ import annotations
@@ -54,6 +57,10 @@ def _worker_ports(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("companion.tools.run_command.free_udp_port", ports.free_udp_port)
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Integration tests first (stable otherwise): the longest start while others queue."""
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Integration tests first (stable otherwise) and, under xdist, on one worker in turn."""
     items.sort(key=lambda item: item.get_closest_marker("integration") is None)
+    if config.pluginmanager.hasplugin("xdist"):
+        for item in items:
+            if item.get_closest_marker("integration") is not None:
+                item.add_marker(pytest.mark.xdist_group("realtime"))
