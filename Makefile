@@ -28,8 +28,9 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy $(MYPY_TARGETS)
 
-# the suite in parallel worker processes (pytest-xdist, one per core); the real-time integration
-# tests one after the other on one worker (group "realtime", tests/conftest.py)
+# the suite in parallel worker processes (pytest-xdist, one per core), then the real-time
+# integration tests (a stand-in and the service in real time) on their own, one after the
+# other: beside the other workers' numerics a 2-core machine let their stand-in fall behind
 PYTEST_PARALLEL := -n auto --dist loadgroup
 # numpy's OpenBLAS picks its kernels per CPU: the numerical tests once more under two other
 # kernel sets (AVX without FMA, SSE only) than this machine's own (the main run, unset), so
@@ -40,7 +41,8 @@ BLAS_TESTS := tests/companion tests/sitl -m "not integration" --ignore=tests/sit
 	--ignore=tests/companion/tools
 
 test: $(STAMP) lint typecheck test-blas
-	$(BIN)/python -m pytest $(PYTEST_PARALLEL)
+	$(BIN)/python -m pytest -m "not integration" $(PYTEST_PARALLEL)
+	$(BIN)/python -m pytest -m integration
 
 test-blas: $(STAMP)
 	@for kernel in $(BLAS_KERNELS); do \
