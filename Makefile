@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # mypy checks both packages: the numerical core and the edges (all must stay clean)
 MYPY_TARGETS := companion sitl px4_params
 
-.PHONY: venv demo test lint format typecheck bench clean
+.PHONY: venv demo test test-blas lint format typecheck bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,8 +28,28 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy $(MYPY_TARGETS)
 
-test: $(STAMP) lint typecheck
-	$(BIN)/python -m pytest
+# the suite in parallel worker processes (pytest-xdist, one per core), then the real-time
+# integration tests (a stand-in and the service in real time) on their own, one after the
+# other: beside the other workers' numerics a 2-core machine let their stand-in fall behind
+PYTEST_PARALLEL := -n auto --dist loadgroup
+# numpy's OpenBLAS picks its kernels per CPU: the numerical tests once more under two other
+# kernel sets (AVX without FMA, SSE only) than this machine's own (the main run, unset), so
+# that no test depends on one kernel's rounding (not the tests of sockets, processes and the CLI)
+BLAS_KERNELS := Sandybridge Nehalem
+BLAS_TESTS := tests/companion tests/sitl -m "not integration" --ignore=tests/sitl/mavlink \
+	--ignore=tests/sitl/test_runner.py --ignore=tests/sitl/test_campaign.py \
+	--ignore=tests/companion/tools
+
+test: $(STAMP) lint typecheck test-blas
+	$(BIN)/python -m pytest -m "not integration" $(PYTEST_PARALLEL)
+	$(BIN)/python -m pytest -m integration
+
+test-blas: $(STAMP)
+	@for kernel in $(BLAS_KERNELS); do \
+		echo "numerical tests with OPENBLAS_CORETYPE=$$kernel"; \
+		OPENBLAS_CORETYPE=$$kernel $(BIN)/python -m pytest $(BLAS_TESTS) -q $(PYTEST_PARALLEL) \
+			|| exit 1; \
+	done
 
 bench: $(STAMP)
 	$(BIN)/hippo bench primitive

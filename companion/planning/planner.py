@@ -314,7 +314,8 @@ class Planner:
         return self._plan_fused(start, grid, extras, env, with_obstacles, t0, deadline)
 
     def stop_safe(self, goals: GoalSet) -> NDArray[np.bool_]:
-        """Whether each goal's stop point is inside the walls (N,)."""
+        """Whether each goal's stop point is inside the walls (N,) (:meth:`inside_walls`: the
+        plane products written out, so that both backends agree bit for bit on any CPU)."""
         return self.inside_walls(self.stop_points(goals))
 
     def warm_up(self) -> float:
