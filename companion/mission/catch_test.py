@@ -60,8 +60,9 @@ def crossing_verdict(
 ) -> tuple[bool, str]:
     """Whether a crossing of the ring plane at ``offset`` is a catch, and why not.
 
-    ``velocity``/``ring_velocity`` (3,) [m/s] world; ``covariance`` (3, 3) [m²] of the ring's
-    estimated centre; ``inner_radius`` [m] of the opening.
+    ``velocity`` (3,) [m/s] of the nose tip (the hull's rotation included), ``ring_velocity``
+    (3,) [m/s], world; ``covariance`` (3, 3) [m²] of the ring's estimated centre;
+    ``inner_radius`` [m] of the opening.
     """
     cov = np.asarray(covariance)
     sigma = math.sqrt(max(float(np.trace(cov) - normal @ cov @ normal), 0.0))

@@ -104,12 +104,23 @@ class MissionParams:
     never overruns its period because of planning; the lock-step simulation turns it off to
     stay deterministic."""
     terminal_distance: float = 0.6
-    """Within this distance [m] in front of the ring plane, with the nose inside the opening's
-    radius from its axis, the mission stops re-planning and steers the hull along the ring's
+    """Within this distance [m] in front of the ring plane, with the nose near the ring's axis
+    (``terminal_radius``), the mission stops re-planning and steers the hull along the ring's
     axis at the pass speed (terminal guidance), where the last plan ended."""
+
+    terminal_radius: float = 0.2
+    """… and the nose within this distance [m] of the ring's axis."""
+    terminal_acceleration: float = 1.5
+    """Largest lateral acceleration [m/s²] of the terminal guidance."""
+    terminal_freeze: float = 0.3
+    """No lateral correction in the last this long [s] before the ring plane (it would turn
+    the hull, and the nose's velocity with it, just as it crosses)."""
 
     def __post_init__(self) -> None:
         require_positive("mission.rate", self.rate)
+        require_nonnegative("mission.terminal_radius", self.terminal_radius)
+        require_positive("mission.terminal_acceleration", self.terminal_acceleration)
+        require_nonnegative("mission.terminal_freeze", self.terminal_freeze)
         require_nonnegative("mission.start_thrust", self.start_thrust)
         require_positive("mission.first_plan_timeout", self.first_plan_timeout)
         require_positive("mission.max_no_plan_time", self.max_no_plan_time)

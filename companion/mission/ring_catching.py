@@ -229,7 +229,9 @@ class RingCatchingMission:
                 self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
                 self._pass_start = now
             record["source"] = "terminal"
-            return self._steer_through(vehicle, q, centre, normal, ring_now.velocities[0])
+            return self._terminal_guidance(
+                vehicle, q, offset, centre, normal, ring_now.velocities[0]
+            )
         command, self._step_plan = self._plan_step(now, vehicle, q, record)
         return command
 
@@ -245,9 +247,14 @@ class RingCatchingMission:
         """The nose crossed the estimated ring plane: a catch (carry through or stop), or a
         missed pass (abort)."""
         normal = ring_now.normals[0]
+        # the tip's own velocity: the hull's turn moves it too (ω × r_tip), as the simulator sees
+        arm = np.array([self.controller.vehicle.tip_length, 0.0, 0.0])
+        tip_velocity = np.asarray(vehicle.velocity) + to_rotation_matrix(q) @ np.cross(
+            np.asarray(vehicle.angular_velocity), arm
+        )
         ok, why = crossing_verdict(
             offset,
-            vehicle.velocity,
+            tip_velocity,
             ring_now.velocities[0],
             normal,
             ring_now.covariances[0],
@@ -273,8 +280,10 @@ class RingCatchingMission:
 
     def _in_terminal_zone(self, offset: NoseOffset) -> bool:
         """Whether the nose is close in front of the ring plane and near its axis."""
-        reach = self.planner.ring.inner_radius
-        return -self.params.terminal_distance <= offset.side < 0.0 and offset.radial < reach
+        return (
+            -self.params.terminal_distance <= offset.side < 0.0
+            and offset.radial < self.params.terminal_radius
+        )
 
     def _start_state(self, vehicle: VehicleSnapshot, q: FloatArray) -> StartState:
         """The measured state, with the acceleration of the applied thrust — at least
@@ -519,6 +528,49 @@ class RingCatchingMission:
             return self._stop(now, vehicle, q, record)
         record["source"] = "passing"
         return self._steer_through(vehicle, q, centre, normal, ring_v)
+
+    def _terminal_guidance(
+        self,
+        vehicle: VehicleSnapshot,
+        q: FloatArray,
+        offset: NoseOffset,
+        centre: FloatArray,
+        normal: FloatArray,
+        ring_velocity: FloatArray,
+    ) -> AttitudeThrustCommand:
+        """The last ``terminal_distance`` to the ring plane: zero-effort-miss guidance of the
+        nose. With t_go the time to the plane at the current closing speed and m the nose's
+        lateral miss if nothing changed (its lateral offset plus its lateral velocity relative
+        to the ring times t_go), the lateral acceleration −2 m / t_go² (capped at
+        ``terminal_acceleration``) nulls the miss at the plane; along the normal the speed
+        relative to the ring is held at the pass speed."""
+        v_params = self.controller.vehicle
+        x_body = to_rotation_matrix(q)[:, 0]
+        tip = np.asarray(vehicle.position) + v_params.tip_length * x_body
+        rel = np.asarray(vehicle.velocity) - np.asarray(ring_velocity)
+        closing = max(float(rel @ normal), self.params.min_pass_speed)
+        t_go = max(-offset.side / closing, 1.0 / self.params.rate)
+        to_tip = tip - centre
+        lateral = to_tip - float(to_tip @ normal) * normal
+        lateral_velocity = rel - float(rel @ normal) * normal
+        miss = lateral + lateral_velocity * t_go
+        accel = -2.0 * miss / t_go**2
+        size = float(np.linalg.norm(accel))
+        if size > self.params.terminal_acceleration:
+            accel *= self.params.terminal_acceleration / size
+        v_des = np.asarray(ring_velocity) + self._pass_speed * normal
+        along = self.controller.params.velocity_gain * float((v_des - vehicle.velocity) @ normal)
+        m, d = v_params.planning_mass, v_params.planning_damping
+        force = (
+            d * np.asarray(vehicle.velocity)
+            + np.asarray(v_params.planning_force_offset)
+            + m * (accel + along * normal)
+        )
+        if t_go <= self.params.terminal_freeze:
+            # the last instants: hold the attitude (a turn now would swing the nose, and its
+            # velocity, just as it crosses), thrust along the hull
+            return self.controller.fly(force, self.controller.still(x_body, q), q, vehicle.velocity)
+        return self.controller.force_setpoint(force, q, vehicle.velocity)
 
     def _steer_through(
         self,

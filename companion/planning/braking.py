@@ -51,16 +51,19 @@ FloatArray = NDArray[np.float64]
 class BrakingParams:
     """The ``[braking]`` table: the brake law and the stop model the planner checks."""
 
-    time_constant: float = 0.3
-    """τ_b: the speed's decay time under the nominal model [s] (shorter than m̃/d = 0.63 s)."""
-    max_thrust: float = 8.0
-    """Largest reverse force [N] (four propellers give ≈ 41 N backwards at full speed)."""
+    time_constant: float = 0.15
+    """τ_b: the speed's decay time under the nominal model [s] (a quarter of m̃/d = 0.63 s)."""
+    max_thrust: float = 12.0
+    """Largest reverse force [N] (four propellers give ≈ 41 N backwards at full speed: this
+    leaves the motors room for the attitude torques)."""
     rest_speed: float = 0.02
     """Speed [m/s] below which the vehicle counts as at rest: the brake ends."""
     align_speed: float = 0.1
     """Above this speed [m/s] the hull is turned along its velocity while braking."""
-    reaction_time: float = 0.2
-    """Time [s] the stop model lets the vehicle go on at its speed before the brake acts."""
+    reaction_time: float = 0.1
+    """Time [s] the stop model lets the vehicle go on at its speed before the brake acts (the
+    step that sees the catch ≤ 20 ms, the motors' lag 10 ms, the telemetry's age; the 6-DOF
+    test measures the stop against the model)."""
     mass_margin: float = 0.2
     """The stop model's vehicle is this much heavier (rigid mass) than the nominal [-]."""
     damping_margin: float = 0.3

@@ -45,6 +45,7 @@ the deadline.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import time
 from collections.abc import Callable, Mapping
@@ -116,6 +117,13 @@ class PlannerParams:
     pass_length: float = 0.45
     """Distance [m] the nose travels past the ring plane, relative to the ring, when the hull is
     carried through after a catch (hull length plus margin: the tail must clear the rim)."""
+    rate_headroom: float = 0.85
+    """Fresh candidates must keep the body-rate bound within this share of ω_max; the committed
+    end state, re-offered every step, only within ω_max itself. The cheapest candidate sits at
+    the edge of what its check allows, so the plan being flown would otherwise drop out of the
+    feasible set at the first disturbance (the measured start differs from the planned state)
+    and the vehicle would lose its plan in mid-flight (hysteresis; both checks are sound, and
+    whatever is flown keeps ω_max) [-]."""
     backend: str = "fused"
     """``"fused"``: compiled kernels, cheapest candidates first, stop at the first feasible
     (:mod:`companion.planning.fused`); ``"numpy"``: the reference, every check on every
@@ -129,6 +137,10 @@ class PlannerParams:
         require_nonnegative("planner.duration_weight", self.duration_weight)
         require_nonnegative("planner.angle_weight", self.angle_weight)
         require_nonnegative("planner.pass_length", self.pass_length)
+        if not 0.0 < self.rate_headroom <= 1.0:
+            raise ConfigError(
+                f"planner.rate_headroom must be in (0, 1], got {self.rate_headroom!r}"
+            )
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], where: str = "planner") -> PlannerParams:
@@ -221,7 +233,12 @@ class Planner:
         self.stop_model = StopModel.of(vehicle, self.braking)
         self._normals, self._offsets = wall_planes(self.environment, limits.wall_distance)
         self._plane_arrays = fused.plane_arrays(self._normals, self._offsets)
-        self._limit_vector = fused.limit_vector(limits)
+        self.fresh_limits = dataclasses.replace(
+            limits, omega_max=self.params.rate_headroom * limits.omega_max
+        )
+        """The limits fresh candidates are checked against (``rate_headroom``)."""
+        self._limit_vector = fused.limit_vector(self.fresh_limits)
+        self._incumbent_limit_vector = fused.limit_vector(limits)
         self._coefficients: FloatArray | None = None
         self._per_candidate: FloatArray | None = None
         self._safe: NDArray[np.bool_] | None = None
@@ -310,7 +327,9 @@ class Planner:
         with_obstacles = self.params.check_obstacles and bool(env.spheres or env.cylinders)
         if self.params.backend == "numpy":
             goals = grid.expand(extras, self._goal_buffers)
-            return self._plan_numpy(start, goals, self.stop_safe(goals), env, with_obstacles, t0)
+            return self._plan_numpy(
+                start, goals, len(grid), self.stop_safe(goals), env, with_obstacles, t0
+            )
         return self._plan_fused(start, grid, extras, env, with_obstacles, t0, deadline)
 
     def stop_safe(self, goals: GoalSet) -> NDArray[np.bool_]:
@@ -354,11 +373,14 @@ class Planner:
         self,
         start: StartState,
         goals: GoalSet,
+        sampled: int,
         safe: NDArray[np.bool_],
         env: Environment,
         with_obstacles: bool,
         t0: float,
     ) -> Plan:
+        """Every check on every candidate; the first ``sampled`` goals are fresh (checked
+        against :attr:`fresh_limits`), the rest the committed ones (against ``limits``)."""
         n = len(goals)
         prim = generate(
             start.position,
@@ -378,7 +400,14 @@ class Planner:
                 break
             sub = prim.take(alive)
             if stage == "inputs":
-                result = check_inputs(sub, self.limits)
+                fresh = alive < sampled
+                outcome = np.empty(alive.size, dtype=np.int8)
+                for mask, limits in ((fresh, self.fresh_limits), (~fresh, self.limits)):
+                    if mask.any():
+                        outcome[mask] = check_inputs(sub.take(np.flatnonzero(mask)), limits).outcome
+                codes[alive] = outcome
+                alive = alive[is_feasible(outcome)]
+                continue
             elif stage == "walls":
                 result = check_walls(
                     sub, self._normals, self._offsets, self.limits.min_section_time
@@ -479,11 +508,11 @@ class Planner:
         if scratch is None:
             scratch = self._scratch[k] = fused.make_scratch(k)
 
-        def check(order: NDArray[np.int64], lo: int, hi: int) -> int:
+        def check(order: NDArray[np.int64], lo: int, hi: int, limits: FloatArray) -> int:
             return int(
                 fused.check_into(
                     order, lo, hi, p0, v0, a0, alpha, beta, gamma, duration,
-                    self._limit_vector, *self._plane_arrays, *obstacles,
+                    limits, *self._plane_arrays, *obstacles,
                     False, codes, witness, clearance, scratch,
                 )
             )  # fmt: skip
@@ -491,7 +520,7 @@ class Planner:
         best = -1
         offered = np.flatnonzero(safe[sampled:]).astype(np.int64) + sampled
         for j in range(offered.size):  # the committed end state(s) first: an incumbent
-            if check(offered, j, j + 1) >= 0 and (
+            if check(offered, j, j + 1, self._incumbent_limit_vector) >= 0 and (
                 best < 0 or selection[offered[j]] < selection[best]
             ):
                 best = int(offered[j])
@@ -512,7 +541,7 @@ class Planner:
             else:
                 take = np.ones(cand.size, dtype=bool)
             order = _cost_order(cand[take], values[take])
-            pos = check(order, 0, order.size)
+            pos = check(order, 0, order.size, self._limit_vector)
             if pos >= 0:
                 best = int(order[pos])
                 break

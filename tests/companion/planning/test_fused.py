@@ -254,15 +254,15 @@ def test_sample_into_equals_the_goal_set_the_generation_and_the_stop_check(
         direction_count=6,
         free_end_acceleration=free_end_acceleration,
     )
-    env = Environment(half_spaces=(HalfSpace((0.2, 1.0, 0.1), 3.1),) if sloping_wall else ())
+    env = Environment(half_spaces=(HalfSpace((0.2, 1.0, 0.1), 3.55),) if sloping_wall else ())
     planner = Planner(
         HIPPO3, LIMITS, environment=env, sampling=sampling, params=PlannerParams(backend="numpy")
     )
     start = StartState(np.array([1.0, 0.8, 0.7]), np.array([0.1, 0.2, 0.0]), np.array([0, 1.0, 0]))
     T = sampling.horizons()
-    positions = rng.uniform([0.5, 2.0, 0.4], [1.5, 3.0, 1.1], size=(len(T), 3))
+    positions = rng.uniform([0.5, 3.0, 0.4], [1.5, 3.7, 1.1], size=(len(T), 3))  # near the far wall
     normals = np.tile([0.0, 1.0, 0.1], (len(T), 1))
-    velocities = rng.uniform(-0.2, 0.2, size=(len(T), 3))
+    velocities = rng.uniform(-0.3, 0.3, size=(len(T), 3))
     grid = goal_grid(positions, normals, T, start.position, sampling, RingGeometry(), HIPPO3,
                      0.4, velocities)  # fmt: skip
     goals = grid.expand()
