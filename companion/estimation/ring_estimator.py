@@ -9,9 +9,9 @@ Two independent filters make up one track:
 * **Position** — a filterpy :class:`~filterpy.kalman.KalmanFilter` over the ring centre with
   one of three motion models (``RingEstimatorParams.motion_model``):
 
-  - ``constant_velocity`` (default), state ``[p, v]`` (6), white-noise acceleration;
+  - ``constant_velocity``, state ``[p, v]`` (6), white-noise acceleration;
   - ``constant_acceleration``, state ``[p, v, a]`` (9), white-noise jerk;
-  - ``circular``, state ``[p, v, Ω]`` (9): the velocity turns at a constant angular velocity,
+  - ``circular`` (default), state ``[p, v, Ω]`` (9): the velocity turns at a constant angular velocity,
     ``ṗ = v, v̇ = Ω × v, Ω̇ = 0`` (random-walk noise on v and Ω). This is circular motion in
     a plane of any orientation. It is *non-linear* (``Ω × v`` is a product of two states, and
     the flow ``exp(t[Ω]×)`` is trigonometric in ``‖Ω‖``), so no transition matrix exists
@@ -93,8 +93,13 @@ class RingEstimatorParams:
     square roots of the power spectral densities.
     """
 
-    motion_model: MotionModel = "constant_velocity"
-    """Position model: ``constant_velocity``, ``constant_acceleration`` or ``circular``."""
+    motion_model: MotionModel = "circular"
+    """Position model: ``constant_velocity``, ``constant_acceleration`` or ``circular``. The
+    circular model contains the straight line (Ω = 0) and is the default: predicted over the
+    planner's horizons (up to 4 s), a ring on a circle leaves a straight-line prediction by
+    tens of centimetres, and the randomized campaign's "no feasible plan" and missed passes
+    were mostly such rings (seed 1: 170 of 200 caught with constant_velocity, 191 with
+    circular)."""
     acceleration_noise: float = 0.1
     """White-noise acceleration density of the ring centre [m/s² /√Hz = m s^-1.5]
     (constant_velocity and circular models)."""

@@ -100,11 +100,15 @@ def errors(traj: Trajectory, params: RingEstimatorParams, observe: float = 1.0) 
 
 # ---------------------------------------------------------------------------- parameters
 
+CV = RingEstimatorParams(motion_model="constant_velocity")
+
 
 def test_params_defaults_and_toml_table() -> None:
     p = RingEstimatorParams.from_mapping({"motion_model": "circular", "position_std": 0.01})
     assert p.motion_model == "circular" and p.position_std == 0.01 and p.state_dim == 9
-    assert RingEstimatorParams().state_dim == 6
+    assert RingEstimatorParams().motion_model == "circular"  # contains the line (Ω = 0)
+    assert RingEstimatorParams().state_dim == 9
+    assert CV.state_dim == 6
     assert 20.0 < RingEstimatorParams().gate_threshold < 21.0  # chi²(5) at 0.999
 
 
@@ -194,12 +198,12 @@ def test_normal_flow_is_exact_and_its_transition_matches_finite_differences() ->
 
 
 def test_line_one_second_ahead_after_one_second() -> None:
-    """Line, CV model (default), after 1 s: measured mean 0.064 m, p95 0.099 m, max 0.11 m.
+    """Line, CV model, after 1 s: measured mean 0.064 m, p95 0.099 m, max 0.11 m.
 
     Last detection + no motion: mean 0.34 m (the ring moves 0.3 m/s × 1.08 s meanwhile).
     NEES mean 0.49 (the default process noise is sized for turning rings: conservative here).
     """
-    e = errors(line, RingEstimatorParams())
+    e = errors(line, CV)
     assert e[:, 0].mean() < 0.09
     assert np.percentile(e[:, 0], 95) < 0.14
     assert e[:, 1].mean() > 0.3
@@ -214,7 +218,7 @@ def test_circle_one_second_ahead_after_one_second() -> None:
     0.18 m/s² moves the ring 6 cm in 0.8 s against 2 cm noise): the CV error is mostly the
     tangent extrapolation's; the circular model gets 0.154 m mean (p95 0.25 m) after 1 s.
     """
-    e = errors(circle, RingEstimatorParams())
+    e = errors(circle, CV)
     assert e[:, 0].mean() < 0.23
     assert np.percentile(e[:, 0], 95) < 0.28
     assert e[:, 0].mean() < 0.7 * e[:, 1].mean()
@@ -231,7 +235,7 @@ def test_circular_model_pays_off_on_the_circle_after_three_seconds() -> None:
     as CV (0.050 m; CV 0.06 m).
     """
     circ = errors(circle, CIRCULAR, observe=3.0)
-    cv = errors(circle, RingEstimatorParams(), observe=3.0)
+    cv = errors(circle, CV, observe=3.0)
     assert circ[:, 0].mean() < 0.09
     assert cv[:, 0].mean() > 0.15
     assert circ[:, 0].mean() < 0.5 * cv[:, 0].mean()
@@ -278,7 +282,7 @@ def test_predict_at_the_filter_time_is_the_posterior_and_times_are_validated() -
     est.add(det(T0, np.array([1.0, 2.0, 0.5])))
     pred = est.predict(T0)  # a scalar is one time
     np.testing.assert_allclose(pred.positions[0], [1.0, 2.0, 0.5])
-    np.testing.assert_allclose(pred.covariances[0], NOISE**2 * np.eye(3))
+    np.testing.assert_allclose(pred.covariances[0], NOISE**2 * np.eye(3), atol=1e-12 * NOISE**2)
     np.testing.assert_allclose(pred.normals[0], NORMAL_X)
     with pytest.raises(ValueError, match="finite"):
         est.predict([T0, math.nan])
