@@ -103,7 +103,8 @@ class LockstepResult:
         """The run's one class, as every report counts it: ``contact`` (the hull touched a
         wall or an obstacle, at any time), ``caught`` (the nose truly passed through the
         opening; rim contacts are counted apart), ``false catch``, ``missed pass``, ``no
-        feasible plan``, ``lost track`` or ``timeout``."""
+        feasible plan``, ``stopped short`` (terminal guidance gave up where the brake would
+        no longer have stopped inside the walls), ``lost track`` or ``timeout``."""
         if self.wall_collisions + self.obstacle_collisions:
             return "contact"
         if self.caught:
@@ -114,6 +115,8 @@ class LockstepResult:
             return "missed pass"
         if "no feasible plan" in self.reason:
             return "no feasible plan"
+        if "no room to stop" in self.reason:
+            return "stopped short"
         if "track" in self.reason or self.phase == "WAITING":
             return "lost track"
         return "timeout"

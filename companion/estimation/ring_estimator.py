@@ -11,8 +11,8 @@ Two independent filters make up one track:
 
   - ``constant_velocity``, state ``[p, v]`` (6), white-noise acceleration;
   - ``constant_acceleration``, state ``[p, v, a]`` (9), white-noise jerk;
-  - ``circular`` (default), state ``[p, v, Ω]`` (9): the velocity turns at a constant angular velocity,
-    ``ṗ = v, v̇ = Ω × v, Ω̇ = 0`` (random-walk noise on v and Ω). This is circular motion in
+  - ``circular`` (default), state ``[p, v, Ω]`` (9): the velocity turns at a constant angular
+    velocity, ``ṗ = v, v̇ = Ω × v, Ω̇ = 0`` (random-walk noise on v and Ω). This is circular motion in
     a plane of any orientation. It is *non-linear* (``Ω × v`` is a product of two states, and
     the flow ``exp(t[Ω]×)`` is trigonometric in ``‖Ω‖``), so no transition matrix exists
     unless Ω were known in advance. The prediction therefore uses the unscented transform

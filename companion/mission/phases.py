@@ -88,8 +88,9 @@ class MissionParams:
     """Largest postponement [s] of the committed arrival in one step."""
     max_total_slip: float = 2.0
     """Largest postponement [s] of the committed arrival in all."""
-    catch_sigma: float = 1.0
-    """Standard deviations of the ring estimate kept as margin in the catch test [-]."""
+    catch_sigma: float = 2.0
+    """Standard deviations of the ring estimate kept as margin in the catch test [-] (at 1σ
+    the campaign saw the companion claim catches the simulator did not: 4 of 400 runs)."""
     max_approach_angle: float = math.radians(45.0)
     """Largest angle [rad] between the tip's velocity relative to the ring and its normal."""
     pass_clearance: float = 0.05

@@ -224,6 +224,9 @@ class RingCatchingMission:
         if previous is not None and previous < 0.0 <= offset.side:
             return self._crossed(now, vehicle, q, record, offset, ring_now)
         if self._last_plan is not None and self._in_terminal_zone(offset):
+            if not self._room_to_stop(vehicle):
+                self._begin_stop(now, MissionPhase.ABORTED, "no room to stop ahead of the ring")
+                return self._stop(now, vehicle, q, record)
             if self._pass_start is None:
                 rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
                 self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
@@ -277,6 +280,13 @@ class RingCatchingMission:
             return self._pass(now, vehicle, q, record)
         self._begin_stop(now, MissionPhase.CAUGHT, "nose in the ring (no room behind it)")
         return self._stop(now, vehicle, q, record)
+
+    def _room_to_stop(self, vehicle: VehicleSnapshot) -> bool:
+        """Whether, one step on at the present velocity, the brake could still stop the CoG
+        inside the walls (the stop check of the planner, for the unplanned terminal steps)."""
+        v = np.asarray(vehicle.velocity, dtype=np.float64)
+        ahead = np.asarray(vehicle.position) + v / self.params.rate
+        return bool(self.planner.inside_walls(self.planner.stop_point(ahead, v)))
 
     def _in_terminal_zone(self, offset: NoseOffset) -> bool:
         """Whether the nose is close in front of the ring plane and near its axis."""

@@ -22,7 +22,9 @@ within the approach angle — the simulator's CAUGHT — and the hull touched no
 any time, stops and aborts included), ``contact`` (a wall or obstacle contact at any time, until
 the vehicle is at rest and watched 3 s more), ``false catch`` (the companion declared a catch
 the simulator did not see), ``missed pass`` (the nose crossed the ring plane outside the
-opening, backwards or at a wrong angle), ``no feasible plan``, ``lost track`` or ``timeout``.
+opening, backwards or at a wrong angle), ``no feasible plan``, ``stopped short`` (terminal
+guidance gave up where the brake would no longer stop inside the walls), ``lost track`` or
+``timeout``.
 Table, summary and figure count ``caught`` by this one definition
 (:func:`sitl.lockstep.LockstepResult.verdict`). Contacts of the hull with the ring's rim are
 no failure: they are counted apart, and the **clean-pass rate** is the share of the catches the
@@ -52,6 +54,7 @@ FAILURE_CLASSES = (
     "false catch",
     "missed pass",
     "no feasible plan",
+    "stopped short",
     "lost track",
     "timeout",
 )
@@ -98,6 +101,8 @@ def classify(result: dict[str, Any]) -> str:
     reason = result["reason"]
     if "no feasible plan" in reason:
         return "no feasible plan"
+    if "no room to stop" in reason:
+        return "stopped short"
     if "track" in reason or result["companion_phase"] == "WAITING":
         return "lost track"
     return "timeout"
