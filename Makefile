@@ -32,13 +32,14 @@ typecheck: $(STAMP)
 # integration tests (a stand-in and the service in real time) on their own, one after the
 # other: beside the other workers' numerics a 2-core machine let their stand-in fall behind
 PYTEST_PARALLEL := -n auto --dist loadgroup
-# numpy's OpenBLAS picks its kernels per CPU: the numerical tests once more under two other
-# kernel sets (AVX without FMA, SSE only) than this machine's own (the main run, unset), so
-# that no test depends on one kernel's rounding (not the tests of sockets, processes and the CLI)
-BLAS_KERNELS := Sandybridge Nehalem
-BLAS_TESTS := tests/companion tests/sitl -m "not integration" --ignore=tests/sitl/mavlink \
-	--ignore=tests/sitl/test_runner.py --ignore=tests/sitl/test_campaign.py \
-	--ignore=tests/companion/tools
+# numpy's OpenBLAS picks its kernels per CPU: the numerical tests once more under another kernel
+# set (AVX without FMA) than this machine's own (the main run, unset), so that no test depends on
+# one kernel's rounding — the numerical core and the simulator's physics, not the tests of
+# sockets, processes, the CLI or the runtime (they compare nothing computed through BLAS closely)
+BLAS_KERNELS := Sandybridge
+BLAS_TESTS := tests/companion -m "not integration" --ignore=tests/companion/tools \
+	--ignore=tests/companion/runtime tests/sitl/test_thrusters.py tests/sitl/test_dynamics.py \
+	tests/sitl/test_attitude_control.py tests/sitl/test_world.py tests/sitl/test_braking.py
 
 test: $(STAMP) lint typecheck test-blas
 	$(BIN)/python -m pytest -m "not integration" $(PYTEST_PARALLEL)

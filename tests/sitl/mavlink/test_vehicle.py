@@ -235,6 +235,27 @@ async def test_discovery_arm_offboard_and_45_degree_pitch():
 
 
 @pytest.mark.asyncio
+async def test_negative_thrust_through_mavsdk_drives_the_reversible_rotors_backwards():
+    """MAVSDK's set_attitude passes a negative thrust_value unchanged (documented 0..1, MAVLink
+    allows −1..1 for reversible vehicles); PX4's receiver puts it into thrust_body[0] for a
+    submarine, uuv_att_control and the allocator pass it to the CA_R_REV rotors: the stand-in
+    spins every motor backwards and the hull moves tail first."""
+    async with connected() as link:
+        offboard = OffboardAsync(link.system)
+        await ActionAsync(link.system).arm()
+        start = np.array(link.status.position)
+        await offboard.set_attitude(Attitude(0.0, 0.0, 90.0, -0.2))  # level, nose east
+        await offboard.start()
+        t0 = link.status.time
+        await until_vehicle_time_async(link.stand_in, t0 + 0.6)
+        speeds = link.stand_in.simulation.state.motor_speeds
+        assert np.all(speeds < -0.15 * 50.0)  # u = −0.2 → n = −10 rev/s, all four reversed
+        moved = np.array(link.status.position) - start
+        assert moved[1] < -0.01 and abs(moved[0]) < 0.01  # backwards: towards west, not aside
+        await offboard.stop()
+
+
+@pytest.mark.asyncio
 async def test_attitude_rate_setpoints_are_rate_control():
     """MAVSDK set_attitude_rate: attitude ignored (type_mask 128), body rates followed."""
     async with connected() as link:
