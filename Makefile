@@ -38,8 +38,8 @@ PYTEST_PARALLEL := -n auto --dist loadgroup
 # sockets, processes, the CLI or the runtime (they compare nothing computed through BLAS closely)
 BLAS_KERNELS := Sandybridge
 BLAS_TESTS := tests/companion -m "not integration" --ignore=tests/companion/tools \
-	--ignore=tests/companion/runtime tests/sitl/test_thrusters.py tests/sitl/test_dynamics.py \
-	tests/sitl/test_attitude_control.py tests/sitl/test_world.py tests/sitl/test_braking.py
+	--ignore=tests/companion/runtime tests/sitl/vehicle/test_thrusters.py tests/sitl/vehicle/test_dynamics.py \
+	tests/sitl/px4/test_attitude_control.py tests/sitl/vehicle/test_world.py tests/sitl/runs/test_braking.py
 
 test: $(STAMP) lint typecheck test-blas
 	$(BIN)/python -m pytest -m "not integration" $(PYTEST_PARALLEL)

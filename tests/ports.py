@@ -8,7 +8,7 @@ it. So these ports are not drawn from the kernel's ephemeral range (where port 0
 worker (``PYTEST_XDIST_WORKER`` = gw0, gw1, …): no other worker of the run is handed a port of
 this worker's block. Within the block ports are handed out in turn from a random start (two
 runs at the same time rarely walk the same ports), each checked free by binding it first.
-Tests that can keep their socket bind port 0 and keep it instead (e.g. ``tests/sitl/mavlink/
+Tests that can keep their socket bind port 0 and keep it instead (e.g. ``tests/sitl/px4/mavlink/
 peer.py``).
 """
 

@@ -2,7 +2,7 @@
 
 The companion must know the law it commands through, so that it can send the attitude that makes
 the law produce the motion it plans (:mod:`companion.control.attitude_inversion`); the stand-in
-runs the same law (:mod:`sitl.attitude_control`). Facts from PX4's source (docs/design.md §8.5):
+runs the same law (:mod:`sitl.px4.attitude_control`). Facts from PX4's source (docs/design.md §8.5):
 
     e_R = ½ vee(R_dᵀ R − Rᵀ R_d),   vee(E) = (E₃₂, E₁₃, E₂₁)
     τ   = −P ∘ e_R − D ∘ (ω − ω_sp)          (per axis roll, pitch, yaw; normalised)

@@ -29,8 +29,8 @@ BENCHMARKS = {
         "companion.tools.bench.ring_estimator",
         "ring Kalman filter and datagram parsing",
     ),
-    "sitl": ("sitl.bench", "simulation speed and attitude step responses"),
-    "stand-in": ("sitl.bench_stand_in", "stand-in loop speed, MAVLink round trips, CPU"),
+    "sitl": ("sitl.bench.simulation", "simulation speed and attitude step responses"),
+    "stand-in": ("sitl.bench.stand_in", "stand-in loop speed, MAVLink round trips, CPU"),
     "flood": (
         "companion.tools.bench.detection_flood",
         "ring catching while another process floods the detection port",
@@ -226,7 +226,7 @@ def _add_params(sub: argparse._SubParsersAction) -> None:
 
 
 def _sitl_command(args: argparse.Namespace) -> int:
-    from sitl.runner import run  # lazy: importing companion never imports sitl
+    from sitl.runs.runner import run  # lazy: importing companion never imports sitl
 
     return run(args)
 

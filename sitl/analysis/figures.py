@@ -1,7 +1,8 @@
 """Figures of closed-loop runs for a paper: the tank to scale, every run, the timing budget.
 
-:func:`draw_closed_loop` draws any list of lock-step runs (:class:`sitl.lockstep.LockstepResult`)
-with the scenario each ran in — the closed-loop analysis and a randomised campaign alike:
+:func:`draw_closed_loop` draws any list of lock-step runs
+(:class:`sitl.runs.lockstep.LockstepResult`) with the scenario each ran in — the closed-loop
+analysis and a randomised campaign alike:
 
 * per scenario a top view (x–y) and a side view (y–z) of the tank with **equal axes** (a metre
   is a metre in both directions): the walls, the obstacles (spheres and posts at t = 0, a moving
@@ -22,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from sitl.lockstep import LockstepResult
-from sitl.scenario import Scenario
+from sitl.runs.lockstep import LockstepResult
+from sitl.runs.scenario import Scenario
 
 OUTCOME_COLOURS = {
     "caught": "#1b9e77",
@@ -35,7 +36,7 @@ OUTCOME_COLOURS = {
 
 def outcome(run: LockstepResult) -> str:
     """``caught``, ``caught, with contact`` or ``missed`` (the simulator's ground truth; a
-    ``caught`` here is a ``caught`` of :attr:`~sitl.lockstep.LockstepResult.verdict`)."""
+    ``caught`` here is a ``caught`` of :attr:`~sitl.runs.lockstep.LockstepResult.verdict`)."""
     if not run.caught:
         return "missed"
     return "caught" if run.verdict == "caught" else "caught, with contact"

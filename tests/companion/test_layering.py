@@ -111,3 +111,36 @@ def test_companion_layers_import_downward_only(module):
         if target == own:
             continue
         assert LAYER[target] < LAYER[own], f"{module} ({own}) imports {imported} ({target})"
+
+
+# ``sitl`` grouped by what it simulates (docs/design.md §1): the vehicle's physics and PX4's side
+# at the bottom, neither importing the other, then the sensors, the runs, the analyses and the
+# benchmarks on top
+SITL_LAYER = {
+    "vehicle": 0,
+    "px4": 0,
+    "sensors": 1,
+    "runs": 2,
+    "analysis": 3,
+    "bench": 4,
+}
+
+
+def _sitl_group_of(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[0] == "sitl" else None
+
+
+def test_sitl_has_only_its_groups_at_the_top():
+    groups = {m.split(".")[1] for m in _modules("sitl") if m.count(".") >= 1}
+    assert groups == set(SITL_LAYER)
+
+
+@pytest.mark.parametrize("module", _modules("sitl"))
+def test_sitl_groups_import_downward_only(module):
+    own = _sitl_group_of(module)
+    for imported, _ in _imports(module):
+        target = _sitl_group_of(imported)
+        if own is None or target is None or target == own:
+            continue
+        assert SITL_LAYER[target] < SITL_LAYER[own], f"{module} ({own}) imports {imported}"

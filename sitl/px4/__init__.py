@@ -1,0 +1,1 @@
+"""PX4's side: attitude controller, commander, parameter table and the MAVLink endpoint."""

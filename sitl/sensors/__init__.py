@@ -1,0 +1,1 @@
+"""The simulated sensors: the camera that detects the ring."""

@@ -1,0 +1,152 @@
+"""Randomized campaign: the scenario generator, the new ring motion and rim contact, the report."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.model.rotations import from_axis_angle, to_rotation_matrix
+from companion.model.vehicle import HIPPO3
+from companion.params import ConfigError
+from sitl.analysis.campaign import FAILURE_CLASSES, breakdown, classify, run_cases, wilson_interval
+from sitl.runs.campaign import CampaignParams, generate_case, generate_cases
+from sitl.vehicle.world import RingMotion, RingParams, World
+
+
+def test_cases_are_reproducible_one_by_one_and_differ_between_seeds():
+    batch = generate_cases(6, seed=3)
+    assert [c.scenario for c in batch] == [generate_case(i, 3).scenario for i in range(6)]
+    assert batch[4].factors == generate_case(4, 3).factors
+    assert batch[0].scenario != generate_case(0, 4).scenario
+
+
+@settings(max_examples=60, deadline=None)
+@given(index=st.integers(0, 10_000), seed=st.integers(0, 1000))
+def test_every_case_respects_the_campaign_bounds(index, seed):
+    p = CampaignParams()
+    case = generate_case(index, seed, p)
+    scen, f = case.scenario, case.factors
+    motion = scen.ring.motion
+    lo, hi = np.array(p.tank.lower), np.array(p.tank.upper)
+    for t in np.linspace(0.0, 30.0, 121):  # the ring keeps its margins over the whole run
+        c = np.array(motion.center_at(float(t)))
+        assert np.all(c >= lo + p.ring_margin - 1e-9) and np.all(c <= hi - p.ring_margin + 1e-9)
+        assert c[1] <= hi[1] - p.behind_margin + 1e-9
+        assert np.linalg.norm(motion.velocity_at(float(t))) <= p.max_ring_speed + 1e-9
+    assert f["motion"] in ("static", "bouncing", "circular")
+    tilt = math.degrees(math.acos(np.clip(np.dot(motion.normal, (0.0, 1.0, 0.0)), -1, 1)))
+    assert tilt == pytest.approx(f["tilt_deg"], abs=1e-6) and tilt <= 30.0 + 1e-9
+    start = np.array(scen.start.position)
+    assert p.start_y[0] <= start[1] <= p.start_y[1] and scen.start.velocity == (0.0, 0.0, 0.0)
+    to_ring = np.array(motion.center_at(0.0)) - start
+    nose = to_rotation_matrix(np.array(scen.start.quaternion))[:, 0]
+    heading = math.degrees(math.atan2(nose[1], nose[0]) - math.atan2(to_ring[1], to_ring[0]))
+    heading = (heading + 180.0) % 360.0 - 180.0
+    assert abs(heading) <= 30.0 + 1e-6 and abs(nose[2]) < 1e-9  # level, facing the ring
+    assert float(np.dot(motion.normal, to_ring)) > 0.0  # starts on the approach side
+    assert 0.8 <= case.sim_vehicle.mass / HIPPO3.mass <= 1.2
+    assert 0.7 <= case.sim_vehicle.linear_damping[0] / HIPPO3.linear_damping[0] <= 1.3
+    env = scen.environment
+    assert len(env.spheres) + len(env.cylinders) == f["obstacles"] <= p.max_obstacles
+    direction = to_ring / np.linalg.norm(to_ring)
+    for s in env.spheres:  # a free corridor along the start–ring line remains
+        rel = np.array(s.center) - start
+        gap = np.linalg.norm(rel - (rel @ direction) * direction) - s.radius
+        assert gap >= p.corridor_width - 1e-9
+    for c in env.cylinders:
+        d2 = direction[:2] / np.linalg.norm(direction[:2])
+        rel = np.array(c.center) - start[:2]
+        assert abs(rel[0] * d2[1] - rel[1] * d2[0]) - c.radius >= p.corridor_width * 0.99
+
+
+def test_bouncing_ring_reflects_at_the_box():
+    m = RingMotion(
+        kind="bouncing",
+        center=(1.0, 2.5, 0.75),
+        velocity=(0.2, 0.0, -0.1),
+        bounds_lower=(0.5, 2.0, 0.5),
+        bounds_upper=(1.5, 3.0, 1.0),
+    )
+    assert m.center_at(0.0) == pytest.approx((1.0, 2.5, 0.75))
+    assert m.center_at(2.5) == pytest.approx((1.5, 2.5, 0.5))  # both faces reached at once
+    assert m.center_at(3.5) == pytest.approx((1.3, 2.5, 0.6))  # reflected: moving back
+    assert m.velocity_at(3.5) == pytest.approx((-0.2, 0.0, 0.1))
+    for t in np.linspace(0.1, 40.0, 200):  # velocity is the derivative of the position
+        h = 1e-6
+        fd = (np.array(m.center_at(t + h)) - np.array(m.center_at(t - h))) / (2 * h)
+        if np.all(np.abs(np.array(m.center_at(t)) - (0.5, 2.0, 0.5)) > 1e-4) and np.all(
+            np.abs(np.array(m.center_at(t)) - (1.5, 3.0, 1.0)) > 1e-4
+        ):
+            np.testing.assert_allclose(fd, m.velocity_at(t), atol=1e-6)
+    with pytest.raises(ConfigError, match="bounce box"):
+        RingMotion(kind="bouncing", center=(0.0, 2.5, 0.75), bounds_lower=(0.5, 2, 0.5))
+
+
+def _x(position, nose):
+    yaw = math.atan2(nose[1], nose[0])
+    q = from_axis_angle((0.0, 0.0, 1.0), yaw)
+    return [*position, *q.tolist(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize(
+    ("lateral", "touching"), [(0.0, False), (0.12, False), (0.16, True), (0.22, True), (0.4, False)]
+)
+def test_the_hull_touches_the_rim_only_where_it_passes_near_it(lateral, touching):
+    ring = RingParams(0.2, 0.25, RingMotion(center=(1.0, 2.5, 0.75), normal=(0.0, 1.0, 0.0)))
+    world = World(ring=ring, vehicle=HIPPO3)  # hull radius 0.06 m
+    x = _x((1.0 + lateral, 2.5, 0.75), (0.0, 1.0, 0.0))  # CoG in the ring plane
+    contact = world.rim_contact(x, 0.0)
+    assert (contact is not None) == touching
+    if touching:
+        assert contact.radial_distance == pytest.approx(lateral)
+        assert world.rim_contact(x, 0.01) is None  # reported once per contact
+    far = _x((1.0 + lateral, 1.5, 0.75), (0.0, 1.0, 0.0))  # hull not in the ring plane
+    assert world.rim_contact(far, 0.02) is None
+
+
+def test_wilson_interval_and_classes():
+    lo, hi = wilson_interval(190, 200)
+    assert lo == pytest.approx(0.9102, abs=1e-3) and hi == pytest.approx(0.9726, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
+    base = {
+        "wall_contacts": 0,
+        "obstacle_contacts": 0,
+        "ring_contacts": 0,
+        "caught": False,
+        "companion_phase": "ABORTED",
+        "passes": "",
+        "reason": "no feasible plan for 1.6 s",
+    }
+    assert classify({**base, "caught": True, "companion_phase": "CAUGHT"}) == "caught"
+    # rim contacts are counted apart, never a failure; walls and obstacles are
+    assert classify({**base, "caught": True, "ring_contacts": 1}) == "caught"
+    assert classify({**base, "caught": True, "wall_contacts": 1}) == "contact"
+    assert classify({**base, "caught": True, "obstacle_contacts": 2}) == "contact"
+    assert classify({**base, "companion_phase": "CAUGHT"}) == "false catch"
+    assert classify({**base, "passes": "RIM"}) == "missed pass"
+    assert classify(base) == "no feasible plan"
+    assert classify({**base, "companion_phase": "WAITING", "reason": "x"}) == "lost track"
+
+
+def test_a_small_campaign_on_a_local_dask_cluster():
+    """Twelve lock-step runs of seed 0 on two worker processes (the campaign is deterministic).
+
+    Asserts what the mission reliably reaches today (4 of 12 caught without contact, no false
+    catch); the issue's target (>= 95 %, no contact) is not reached yet — see the README.
+    """
+    seen = []
+    results = run_cases(12, seed=0, max_time=20.0, workers=2, progress=lambda *a: seen.append(a))
+    assert [r["row"]["index"] for r in results] == list(range(12)) and len(seen) == 12
+    rows = [r["row"] for r in results]
+    assert all(r["class"] in FAILURE_CLASSES for r in rows)
+    assert [r["motion"] for r in rows] == [generate_case(i, 0).factors["motion"] for i in range(12)]
+    table = breakdown(rows)
+    caught = sum(r["class"] == "caught" for r in rows)
+    assert table[0]["runs"] == 12 and table[0]["caught"] == caught
+    assert caught >= 4
+    assert not [r for r in rows if r["class"] == "false catch"]

@@ -1,0 +1,77 @@
+"""The companion's mission closed around the 6-DOF simulator in simulated time."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from companion.model.environment import Environment
+from sitl.runs.lockstep import companion_config_for, run_closed_loop
+from sitl.runs.scenario import InitialState, load_scenario
+from sitl.vehicle.world import RingMotion, RingParams
+from tests.companion.clocks import TickingClock
+
+
+@pytest.mark.parametrize("scenario", ["default", "obstacles"])
+def test_the_ring_is_truly_caught_without_any_contact(scenario):
+    result = run_closed_loop(scenario, seed=3)
+    assert result.phase == "CAUGHT", result.summary()
+    assert result.caught and result.true_catch_time is not None  # simulator's ground truth
+    assert result.wall_collisions == 0 and result.obstacle_collisions == 0
+    assert len(result.time) == len(result.position) == result.steps
+    assert result.plan_times and all(t > 0 for t in result.plan_times)
+
+
+def test_obstacles_are_kept_clear_of_by_the_margin():
+    scenario = load_scenario("obstacles")
+    config = companion_config_for(scenario)
+    result = run_closed_loop(scenario, config, seed=5)
+    assert result.caught
+    limits = config.feasibility.resolve(config.vehicle)
+    path = np.array(result.position)
+    for sphere in scenario.environment.spheres:
+        centres = np.array([sphere.at(t).center for t in result.time])
+        clearance = np.linalg.norm(path - centres, axis=1) - sphere.radius
+        # the hull's bounding sphere never touches the obstacle (ground truth, 6-DOF model)
+        assert clearance.min() > limits.vehicle_radius
+
+
+def test_the_companion_is_told_the_tank_and_ring_size_not_the_motion():
+    scenario = load_scenario("obstacles")
+    config = companion_config_for(scenario)
+    assert config.environment == scenario.environment
+    assert config.ring.inner_radius == scenario.ring.inner_radius
+    default = companion_config_for(load_scenario("default")).environment
+    assert default.spheres == () and default.cylinders == ()
+    assert default.tank == Environment().tank
+
+
+def test_level_start_ring_0_6_m_deeper_is_caught():
+    """The easiest depth change: a static ring 0.6 m below a level vehicle (regression)."""
+    base = load_scenario("static")
+    scenario = dataclasses.replace(
+        base,
+        name="deeper",
+        ring=RingParams(0.2, 0.25, RingMotion(center=(1.0, 2.5, 1.1), normal=(0.0, 1.0, 0.0))),
+        start=InitialState(position=(1.0, 0.5, 0.5), quaternion=base.start.quaternion),
+    )
+    result = run_closed_loop(scenario, keep_records=False)
+    assert result.caught and result.phase == "CAUGHT", result.summary()
+    assert result.wall_collisions == result.obstacle_collisions == 0
+    # the hull still grazes the rim on this pass (the campaign counts it as a contact)
+
+
+def test_a_much_slower_computer_still_catches_within_the_planning_budget():
+    """8 ms a bucket against the 10 ms budget: a step checks the committed goal and the 256
+    cheapest candidates, no more — the ring is still caught without contact."""
+    result = run_closed_loop("obstacles", planner_clock=TickingClock(0.008), max_time=25.0)
+    assert result.caught and result.phase == "CAUGHT", result.reason
+    contacts = result.wall_collisions + result.obstacle_collisions + result.ring_contacts
+    assert contacts == 0
+    plans = [r["plan"] for r in result.records if "plan" in r]
+    cut = [p for p in plans if p["budget_exhausted"]]
+    assert cut, "the budget really ended searches"
+    for plan in cut:
+        assert plan["evaluated"] - plan["counts"]["INFEASIBLE_STOP"] <= 256 + 1
