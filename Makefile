@@ -39,7 +39,7 @@ PYTEST_PARALLEL := -n auto --dist loadgroup
 BLAS_KERNELS := Sandybridge
 BLAS_TESTS := tests/companion -m "not integration" --ignore=tests/companion/tools \
 	--ignore=tests/companion/runtime tests/sitl/vehicle/test_thrusters.py tests/sitl/vehicle/test_dynamics.py \
-	tests/sitl/px4/test_attitude_control.py tests/sitl/vehicle/test_world.py tests/sitl/runs/test_braking.py
+	tests/sitl/px4/test_attitude_control.py tests/sitl/vehicle/test_world.py tests/sitl/simulation/test_braking.py
 
 test: $(STAMP) lint typecheck test-blas
 	$(BIN)/python -m pytest -m "not integration" $(PYTEST_PARALLEL)

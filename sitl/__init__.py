@@ -12,11 +12,11 @@ Layers, each importing only those before it (and the shared models of ``companio
   parameter table (:mod:`~sitl.px4.param_table`) and the MAVLink endpoint
   (:mod:`sitl.px4.mavlink`); it does not import :mod:`sitl.vehicle`;
 - :mod:`sitl.sensors` — the simulated camera (:mod:`~sitl.sensors.camera`);
-- :mod:`sitl.runs` — scenarios and runs: scenarios (:mod:`~sitl.runs.scenario`, the TOML files
-  in ``sitl/runs/scenarios/``), the stepping loop joining physics and PX4's attitude controller
-  (:mod:`~sitl.runs.sim`), the lock-step closed loop (:mod:`~sitl.runs.lockstep`), the
-  ``hippo sitl`` assembly (:mod:`~sitl.runs.runner`) and the campaign's case generator
-  (:mod:`~sitl.runs.campaign`);
+- :mod:`sitl.simulation` — scenarios and runs: scenarios (:mod:`~sitl.simulation.scenario`, the TOML
+  files in ``sitl/simulation/scenarios/``), the stepping loop joining physics and PX4's attitude
+  controller (:mod:`~sitl.simulation.sim`), the lock-step closed loop
+  (:mod:`~sitl.simulation.lockstep`), the ``hippo sitl`` assembly (:mod:`~sitl.simulation.runner`)
+  and the campaign's case generator (:mod:`~sitl.simulation.campaign`);
 - :mod:`sitl.analysis` (``hippo analyse``) and :mod:`sitl.bench` (``hippo bench sitl`` and
   ``stand-in``) on top.
 """

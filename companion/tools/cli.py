@@ -226,7 +226,7 @@ def _add_params(sub: argparse._SubParsersAction) -> None:
 
 
 def _sitl_command(args: argparse.Namespace) -> int:
-    from sitl.runs.runner import run  # lazy: importing companion never imports sitl
+    from sitl.simulation.runner import run  # lazy: importing companion never imports sitl
 
     return run(args)
 

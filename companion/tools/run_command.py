@@ -427,8 +427,8 @@ def demo(args: argparse.Namespace) -> int:
     # the demo is a simulator command: like ``hippo sitl`` it may import ``sitl`` (lazily) to
     # tell the companion what an operator would configure for that tank (obstacles, ring size)
     from companion.runtime.service import build_mission
-    from sitl.runs.lockstep import companion_config_for
-    from sitl.runs.scenario import load_scenario
+    from sitl.simulation.lockstep import companion_config_for
+    from sitl.simulation.scenario import load_scenario
 
     config = companion_config_for(load_scenario(args.scenario), configured(namespace))
     run_dir = prepare_run_directory(

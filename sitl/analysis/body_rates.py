@@ -22,8 +22,8 @@ from numpy.typing import NDArray
 from companion.model import rotations
 from companion.model.environment import Environment, Tank
 from sitl.analysis.report import Report, progress_for
-from sitl.runs.scenario import InitialState, Scenario
-from sitl.runs.sim import AttitudeSetpoint, Simulation
+from sitl.simulation.scenario import InitialState, Scenario
+from sitl.simulation.sim import AttitudeSetpoint, Simulation
 
 FloatArray = NDArray[np.float64]
 

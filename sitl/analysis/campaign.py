@@ -1,9 +1,9 @@
 """The randomized campaign: ring catching over N generated scenarios, in parallel with Dask.
 
 ``hippo analyse campaign [--n 200] [--seed S] [--scheduler ADDRESS] [--workers W]`` draws N
-cases from :mod:`sitl.runs.campaign` (moving rings, tilt, depth difference, obstacles, camera
-latency/dropouts/outliers, model mismatch), runs each in lock step (:mod:`sitl.runs.lockstep`: the
-companion's own mission code against the 6-DOF simulator, ground truth from the simulator) on a
+cases from :mod:`sitl.simulation.campaign` (moving rings, tilt, depth difference, obstacles, camera
+latency/dropouts/outliers, model mismatch), runs each in lock step (:mod:`sitl.simulation.lockstep`:
+the companion's own mission code against the 6-DOF simulator, ground truth from the simulator) on a
 ``dask.distributed`` cluster — a local one of W single-threaded worker processes by default, or
 the existing scheduler at ``--scheduler`` so that a 10,000-run sweep goes to a cluster — and
 writes the usual table/summary/figure:
@@ -26,8 +26,8 @@ opening, backwards or at a wrong angle), ``no feasible plan``, ``stopped short``
 guidance gave up where the brake would no longer stop inside the walls), ``lost track`` or
 ``timeout``.
 Table, summary and figure count ``caught`` by this one definition
-(:func:`sitl.runs.lockstep.LockstepResult.verdict`). Contacts of the hull with the ring's rim are
-no failure: they are counted apart, and the **clean-pass rate** is the share of the catches the
+(:func:`sitl.simulation.lockstep.LockstepResult.verdict`). Contacts of the hull with the ring's rim
+are no failure: they are counted apart, and the **clean-pass rate** is the share of the catches the
 companion carried through (where there was water behind the ring) without touching the rim.
 Wall and obstacle contacts are broken down by the mission's phase (approach, pass, stop, abort,
 after), and the runs by whether the straight line to the ring was blocked by an obstacle.
@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from sitl.analysis.report import Report
-from sitl.runs.campaign import CampaignParams, generate_case
+from sitl.simulation.campaign import CampaignParams, generate_case
 
 FAILURE_CLASSES = (
     "caught",
@@ -110,14 +110,14 @@ def classify(result: dict[str, Any]) -> str:
 
 CONTACT_PHASES = ("approach", "pass", "stop", "abort", "after")
 """The mission's phases in the contact breakdown
-(:attr:`sitl.runs.lockstep.LockstepResult.contacts`)."""
+(:attr:`sitl.simulation.lockstep.LockstepResult.contacts`)."""
 
 
 def run_case(index: int, seed: int, max_time: float, params: CampaignParams | None = None) -> dict:
     """Run campaign case ``index`` of ``seed`` in lock step; a plain dict (cheap to ship)."""
     from threadpoolctl import threadpool_limits
 
-    from sitl.runs.lockstep import run_closed_loop
+    from sitl.simulation.lockstep import run_closed_loop
 
     threadpool_limits(limits=1, user_api="blas")  # one BLAS thread per worker process
     case = generate_case(index, seed, params)

@@ -1,8 +1,8 @@
 """Thesis 4.4 — implicit feedback: ring catching with re-planning every control step.
 
 The companion's mission (estimator, planner, controller; the code that runs on the vehicle)
-against the 6-DOF simulator in lock step (:mod:`sitl.runs.lockstep`), over scenarios (moving ring,
-static ring, obstacles), camera seeds and simulated vehicles (nominal and the model mismatches
+against the 6-DOF simulator in lock step (:mod:`sitl.simulation.lockstep`), over scenarios (moving
+ring, static ring, obstacles), camera seeds and simulated vehicles (nominal and the model mismatches
 of the open-loop analysis). Whether the ring was caught is the simulator's ground truth.
 Reported per run: caught, time to catch, wall/obstacle contacts, planning time (median, p95);
 summarised as the success rate. The figure (:mod:`sitl.analysis.figures`) draws every run.
@@ -17,8 +17,8 @@ from companion.mission import MissionParams
 from sitl.analysis.figures import draw_closed_loop, figure_size
 from sitl.analysis.open_loop import vehicle_variants
 from sitl.analysis.report import Report, progress_for
-from sitl.runs.lockstep import LockstepResult, run_closed_loop
-from sitl.runs.scenario import Scenario, load_scenario
+from sitl.simulation.lockstep import LockstepResult, run_closed_loop
+from sitl.simulation.scenario import Scenario, load_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,7 +1,7 @@
 """Figures of closed-loop runs for a paper: the tank to scale, every run, the timing budget.
 
 :func:`draw_closed_loop` draws any list of lock-step runs
-(:class:`sitl.runs.lockstep.LockstepResult`) with the scenario each ran in — the closed-loop
+(:class:`sitl.simulation.lockstep.LockstepResult`) with the scenario each ran in — the closed-loop
 analysis and a randomised campaign alike:
 
 * per scenario a top view (x–y) and a side view (y–z) of the tank with **equal axes** (a metre
@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from sitl.runs.lockstep import LockstepResult
-from sitl.runs.scenario import Scenario
+from sitl.simulation.lockstep import LockstepResult
+from sitl.simulation.scenario import Scenario
 
 OUTCOME_COLOURS = {
     "caught": "#1b9e77",
@@ -36,7 +36,7 @@ OUTCOME_COLOURS = {
 
 def outcome(run: LockstepResult) -> str:
     """``caught``, ``caught, with contact`` or ``missed`` (the simulator's ground truth; a
-    ``caught`` here is a ``caught`` of :attr:`~sitl.runs.lockstep.LockstepResult.verdict`)."""
+    ``caught`` here is a ``caught`` of :attr:`~sitl.simulation.lockstep.LockstepResult.verdict`)."""
     if not run.caught:
         return "missed"
     return "caught" if run.verdict == "caught" else "caught, with contact"

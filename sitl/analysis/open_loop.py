@@ -30,9 +30,9 @@ from companion.planning.planner import PlanStatus, StartState
 from companion.planning.primitive import Primitive
 from companion.runtime.service import build_mission
 from sitl.analysis.report import Report, progress_for
-from sitl.runs.lockstep import companion_config_for
-from sitl.runs.scenario import load_scenario
-from sitl.runs.sim import AttitudeSetpoint, Simulation
+from sitl.simulation.lockstep import companion_config_for
+from sitl.simulation.scenario import load_scenario
+from sitl.simulation.sim import AttitudeSetpoint, Simulation
 
 FloatArray = NDArray[np.float64]
 

@@ -33,8 +33,8 @@ from companion.planning.planner import Planner, StartState
 from companion.planning.primitive import generate
 from companion.runtime.service import build_mission
 from sitl.analysis.report import Report, progress_for
-from sitl.runs.lockstep import companion_config_for, run_closed_loop
-from sitl.runs.scenario import load_scenario
+from sitl.simulation.lockstep import companion_config_for, run_closed_loop
+from sitl.simulation.scenario import load_scenario
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

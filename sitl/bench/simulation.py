@@ -22,8 +22,8 @@ import numpy as np
 from companion.model import rotations
 from companion.tools.bench.timing import machine_info
 from sitl.analysis.body_rates import step_response
-from sitl.runs.scenario import Scenario, load_scenario
-from sitl.runs.sim import AttitudeSetpoint, Simulation
+from sitl.simulation.scenario import Scenario, load_scenario
+from sitl.simulation.sim import AttitudeSetpoint, Simulation
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

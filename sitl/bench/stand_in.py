@@ -3,8 +3,8 @@
 Run ``hippo bench stand-in [--json] [--seconds S]`` (the CLI imports this module only when the
 benchmark runs: ``companion`` itself never imports ``sitl``). Figures:
 
-- ``sim_step_us``: one 4 ms control step of :class:`sitl.runs.sim.Simulation` (4 physics steps of
-  1 ms with the attitude controller), armed; ``physics_max_speed`` = 4 ms / that.
+- ``sim_step_us``: one 4 ms control step of :class:`sitl.simulation.sim.Simulation` (4 physics steps
+  of 1 ms with the attitude controller), armed; ``physics_max_speed`` = 4 ms / that.
 - ``loop_max_speed``: vehicle seconds per wall second the whole stand-in loop (physics, telemetry
   at 50 Hz, socket service) reaches when asked for speed 100, disarmed, nobody connected.
 - ``ack_rtt_median_ms`` / ``ack_rtt_p95_ms``: COMMAND_LONG → COMMAND_ACK over loopback UDP
@@ -27,9 +27,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.tools.bench.timing import machine_info
-from sitl.runs.runner import create_stand_in, make_setpoint
-from sitl.runs.scenario import load_scenario
-from sitl.runs.sim import Simulation
+from sitl.simulation.runner import create_stand_in, make_setpoint
+from sitl.simulation.scenario import load_scenario
+from sitl.simulation.sim import Simulation
 
 
 def _sim_step_us(n: int = 500) -> float:

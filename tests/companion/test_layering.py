@@ -120,7 +120,7 @@ SITL_LAYER = {
     "vehicle": 0,
     "px4": 0,
     "sensors": 1,
-    "runs": 2,
+    "simulation": 2,
     "analysis": 3,
     "bench": 4,
 }

@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.runtime.config import CompanionConfig
 from companion.runtime.service import run_service
 from companion.runtime.step_log import read_jsonl
-from sitl.runs.runner import create_stand_in
+from sitl.simulation.runner import create_stand_in
 from tests.ports import free_udp_port
 from tests.sitl.px4.mavlink.peer import RawClient
 from tests.sitl.waits import until, until_async

@@ -29,7 +29,7 @@ from companion.runtime.sd_notify import SystemdNotifier
 from companion.runtime.service import run_service
 from companion.runtime.step_log import read_jsonl
 from companion.tools.params_tool import ParamLink
-from sitl.runs.runner import DEFAULT_PARAM_FILE, create_stand_in
+from sitl.simulation.runner import DEFAULT_PARAM_FILE, create_stand_in
 from tests.ports import free_udp_port
 
 pytestmark = pytest.mark.integration

@@ -78,7 +78,7 @@ def _clean_env() -> dict[str, str]:
 
 def test_the_wheel_carries_its_data_and_not_the_checkout(installed, tmp_path):
     probe = (
-        "import companion, sitl, px4_params, sitl.runs.scenario as s\n"
+        "import companion, sitl, px4_params, sitl.simulation.scenario as s\n"
         "print(companion.__file__); print(px4_params.param_file()); print(s.available_scenarios())"
     )
     done = _run([str(installed / "python"), "-c", probe], cwd=tmp_path, env=_clean_env())

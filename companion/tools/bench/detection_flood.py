@@ -87,8 +87,10 @@ def _one_run(args: argparse.Namespace, flooded: bool, directory: Path) -> dict[s
     from companion.runtime.config import CompanionConfig
     from companion.runtime.service import run_service
     from companion.tools.run_command import free_udp_port, simulator_counts
-    from sitl.runs.lockstep import companion_config_for  # laptop benchmark: the simulator, lazily
-    from sitl.runs.scenario import load_scenario
+    from sitl.simulation.lockstep import (
+        companion_config_for,
+    )  # laptop benchmark: the simulator, lazily
+    from sitl.simulation.scenario import load_scenario
 
     mav_port, det_port = free_udp_port(), free_udp_port()
     base = CompanionConfig()

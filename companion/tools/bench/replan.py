@@ -1,9 +1,9 @@
 """``hippo bench replan``: planning time per control step of the lock-step mission.
 
-Runs the companion's mission against the simulator in lock step (``sitl.runs.lockstep``, simulated
-time, no sockets) on the shipped scenarios, once with the default sampling (5,760 candidates a
-step) and once with about 50,000 (three times the tip points and approach directions), and
-reports per step the wall time the planner took — all planner calls of the step together, as
+Runs the companion's mission against the simulator in lock step (``sitl.simulation.lockstep``,
+simulated time, no sockets) on the shipped scenarios, once with the default sampling (5,760
+candidates a step) and once with about 50,000 (three times the tip points and approach directions),
+and reports per step the wall time the planner took — all planner calls of the step together, as
 the service's control loop sees it — as p50/p95/p99/max in ms, with the candidates generated
 and checked per step and each scenario's outcome (caught, contacts), which must not depend on
 the number of threads or the backend's speed. The planning budget is off (lock step is
@@ -58,8 +58,8 @@ def measure(
 ) -> dict[str, Any]:
     """Lock-step runs of ``scenarios``; plan time per step and outcomes."""
     from companion.planning.fused import warm_up
-    from sitl.runs.lockstep import companion_config_for, run_closed_loop
-    from sitl.runs.scenario import load_scenario
+    from sitl.simulation.lockstep import companion_config_for, run_closed_loop
+    from sitl.simulation.scenario import load_scenario
 
     compile_s = warm_up()
     times: list[float] = []

@@ -7,7 +7,8 @@ from typing import Any, Protocol
 
 
 class VehicleModel(Protocol):
-    """What the endpoint needs from the simulation (``sitl.runs.sim.Simulation`` provides it)."""
+    """What the endpoint needs from the simulation (``sitl.simulation.sim.Simulation`` provides
+    it)."""
 
     @property
     def time(self) -> float: ...

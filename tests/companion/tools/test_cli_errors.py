@@ -61,7 +61,7 @@ def test_config_path_that_is_a_directory(tmp_path, capsys):
 def test_missing_config_and_scenario_files_say_which(tmp_path, capsys):
     assert main(["config", "check", str(tmp_path / "nope.toml")]) == 2
     assert "config file not found" in _one_error_line(capsys.readouterr().err)
-    from sitl.runs.scenario import load_scenario
+    from sitl.simulation.scenario import load_scenario
 
     with pytest.raises(ValueError, match=r"scenario file not found: .*nope\.toml"):
         load_scenario(tmp_path / "nope.toml")

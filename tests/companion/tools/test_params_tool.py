@@ -9,7 +9,7 @@ import pytest
 from companion.runtime.px4_param_file import MavParamType, ParamFile, Px4Param
 from companion.tools.cli import main
 from companion.tools.params_tool import values_match
-from sitl.runs.runner import DEFAULT_PARAM_FILE, create_stand_in
+from sitl.simulation.runner import DEFAULT_PARAM_FILE, create_stand_in
 from tests.ports import free_udp_port
 
 pytestmark = pytest.mark.integration

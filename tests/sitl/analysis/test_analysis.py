@@ -84,7 +84,7 @@ def test_unknown_option_is_an_error():
 
 def test_a_recorded_run_is_summarised_from_its_log_alone(tmp_path):
     from companion.runtime.step_log import RunLog
-    from sitl.runs.lockstep import run_closed_loop
+    from sitl.simulation.lockstep import run_closed_loop
 
     result = run_closed_loop("static", seed=2)
     log = RunLog(tmp_path / "run")

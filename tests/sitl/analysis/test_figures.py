@@ -13,8 +13,8 @@ import matplotlib.pyplot as plt
 from matplotlib.colors import to_hex
 
 from sitl.analysis.figures import OUTCOME_COLOURS, draw_closed_loop, figure_size
-from sitl.runs.lockstep import LockstepResult
-from sitl.runs.scenario import load_scenario
+from sitl.simulation.lockstep import LockstepResult
+from sitl.simulation.scenario import load_scenario
 
 
 def _run(scenario: str, caught: bool, contact: bool = False, plan_ms: float = 8.0):

@@ -21,8 +21,8 @@ from sitl.px4.attitude_control import (
     attitude_error,
     load_gains,
 )
-from sitl.runs.scenario import InitialState, Scenario
-from sitl.runs.sim import AttitudeSetpoint, Simulation
+from sitl.simulation.scenario import InitialState, Scenario
+from sitl.simulation.sim import AttitudeSetpoint, Simulation
 
 GAINS = load_gains()
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
@@ -143,7 +143,7 @@ def test_gains_come_from_the_parameter_file(tmp_path: Path) -> None:
     assert Simulation().gains == AttitudeGains.from_param_file(ParamFile.load(GAINS_FILE))
 
 
-GAINS_FILE = Path(__file__).resolve().parents[2] / "px4_params" / "hippocampus.params"
+GAINS_FILE = Path(__file__).resolve().parents[3] / "px4_params" / "hippocampus.params"
 
 
 def test_90_degree_pitch_step_vertical_dive() -> None:

@@ -22,7 +22,7 @@ from sitl.px4.param_table import (
     is_signalling_nan_pattern,
     load_param_table,
 )
-from sitl.runs.runner import DEFAULT_PARAM_FILE
+from sitl.simulation.runner import DEFAULT_PARAM_FILE
 
 
 @settings(max_examples=200, deadline=None)

@@ -11,7 +11,6 @@ import pytest
 from companion.estimation.detection_format import decode
 from companion.model import rotations
 from companion.params import ConfigError, section_from_mapping
-from sitl.runs.scenario import load_scenario
 from sitl.sensors.camera import (
     CameraParams,
     SimulatedCamera,
@@ -19,6 +18,7 @@ from sitl.sensors.camera import (
     observe,
     parse_detection_url,
 )
+from sitl.simulation.scenario import load_scenario
 from sitl.vehicle.dynamics import VehicleState
 from sitl.vehicle.world import World
 

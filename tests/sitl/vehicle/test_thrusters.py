@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from companion.model.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3
-from sitl.runs.sim import AttitudeSetpoint, Simulation
+from sitl.simulation.sim import AttitudeSetpoint, Simulation
 from sitl.vehicle.thrusters import ThrusterSet
 
 THR = ThrusterSet.from_vehicle(HIPPO3)

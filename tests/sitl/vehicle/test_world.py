@@ -11,8 +11,8 @@ from companion.model import rotations
 from companion.model.environment import CylinderObstacle, Environment, SphereObstacle
 from companion.model.vehicle import HIPPO3
 from companion.params import ConfigError
-from sitl.runs.scenario import InitialState, Scenario, load_scenario
-from sitl.runs.sim import AttitudeSetpoint, Simulation
+from sitl.simulation.scenario import InitialState, Scenario, load_scenario
+from sitl.simulation.sim import AttitudeSetpoint, Simulation
 from sitl.vehicle.dynamics import VehicleState
 from sitl.vehicle.world import (
     CatchParams,

@@ -39,8 +39,8 @@ from companion.model import rotations
 from companion.runtime.px4_param_file import ParamFile
 from sitl.px4.mavlink.vehicle import MavlinkVehicle, MavlinkVehicleConfig
 from sitl.px4.param_table import load_param_table
-from sitl.runs.runner import DEFAULT_PARAM_FILE, StandIn, create_stand_in, make_setpoint
-from sitl.runs.sim import Simulation
+from sitl.simulation.runner import DEFAULT_PARAM_FILE, StandIn, create_stand_in, make_setpoint
+from sitl.simulation.sim import Simulation
 from sitl.vehicle.dynamics import VehicleState
 from tests.ports import free_udp_port
 from tests.sitl.px4.mavlink.peer import RawClient

@@ -15,8 +15,8 @@ A scenario is a TOML file (units SI, NED, radians; attitude as a quaternion w, x
     [ring]                        # sitl.vehicle.world.RingParams (omit for a world without ring)
     inner_radius = 0.2
     outer_radius = 0.25
-    [ring.motion]                 # sitl.vehicle.world.RingMotion: static | linear | circular | scripted
-    kind = "circular"
+    [ring.motion]                 # sitl.vehicle.world.RingMotion: static | linear | circular |
+    scripted kind = "circular"
     ...
 
     [catch]                       # sitl.vehicle.world.CatchParams
@@ -29,7 +29,7 @@ A scenario is a TOML file (units SI, NED, radians; attitude as a quaternion w, x
     [disturbance]                 # Disturbance (default: none)
     force_std = 0.0
 
-Scenarios shipped with the simulator live in ``sitl/runs/scenarios/`` and are loaded by name
+Scenarios shipped with the simulator live in ``sitl/simulation/scenarios/`` and are loaded by name
 (``load_scenario("default")``); any other file by path.
 """
 
@@ -142,14 +142,14 @@ class Scenario:
 
 
 def available_scenarios() -> list[str]:
-    """Names of the scenarios shipped in ``sitl/runs/scenarios/``."""
+    """Names of the scenarios shipped in ``sitl/simulation/scenarios/``."""
     return sorted(
         p.name.removesuffix(".toml") for p in SCENARIO_DIR.iterdir() if p.name.endswith(".toml")
     )
 
 
 def load_scenario(name_or_path: str | Path = "default") -> Scenario:
-    """A named scenario (a file in ``sitl/runs/scenarios/``) or a scenario file by path."""
+    """A named scenario (a file in ``sitl/simulation/scenarios/``) or a scenario file by path."""
     text = str(name_or_path)
     path = Path(text)
     if path.suffix == ".toml" or path.exists() or "/" in text:

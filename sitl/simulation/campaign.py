@@ -2,8 +2,8 @@
 
 :func:`generate_cases` draws N :class:`CampaignCase` from one seed; case ``i`` depends only on
 ``(seed, i)`` (``numpy.random.default_rng([seed, i])``), so any single case can be re-run alone.
-Each case is a :class:`~sitl.runs.scenario.Scenario` plus the simulated vehicle (model mismatch) and
-the simulated camera:
+Each case is a :class:`~sitl.simulation.scenario.Scenario` plus the simulated vehicle (model
+mismatch) and the simulated camera:
 
 * **ring motion** — ``static``, ``bouncing`` (straight line, reflected at a box that keeps the
   ring clear of the tank walls) or ``circular`` (a circle about a random axis); speed uniform up
@@ -38,7 +38,7 @@ from companion.model.environment import CylinderObstacle, Environment, SphereObs
 from companion.model.rotations import from_axis_angle, to_rotation_matrix
 from companion.model.vehicle import VehicleParams
 from sitl.sensors.camera import CameraParams
-from sitl.runs.scenario import InitialState, Scenario
+from sitl.simulation.scenario import InitialState, Scenario
 from sitl.vehicle.world import CatchParams, RingMotion, RingParams
 
 MotionKind = Literal["static", "bouncing", "circular"]

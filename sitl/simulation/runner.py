@@ -2,8 +2,8 @@
 
 :func:`create_stand_in` builds the pieces (also used by tests and the demo):
 
-- :class:`sitl.runs.sim.Simulation` for the scenario (tank, ring motion, obstacles, start state),
-  its attitude controller fed with the *live* PX4 parameters (UUV_* gains: a PARAM_SET takes
+- :class:`sitl.simulation.sim.Simulation` for the scenario (tank, ring motion, obstacles, start
+  state), its attitude controller fed with the *live* PX4 parameters (UUV_* gains: a PARAM_SET takes
   effect at the next control step; invalid values are refused and keep the old value);
 - :class:`sitl.px4.mavlink.vehicle.MavlinkVehicle` serving the parameters of ``px4_params/``;
 - optionally :class:`sitl.sensors.camera.SimulatedCamera` sending ring detections to a UDP address,
@@ -37,11 +37,11 @@ from numpy.typing import NDArray
 from companion.params import ConfigError, load_toml, section_from_mapping
 from px4_params import param_file
 from sitl.px4.attitude_control import PX4_NAMES, AttitudeGains
-from sitl.sensors.camera import CameraParams, SimulatedCamera, parse_detection_url
 from sitl.px4.mavlink.vehicle import MavlinkVehicle, MavlinkVehicleConfig
 from sitl.px4.param_table import ParamTable, load_param_table
-from sitl.runs.scenario import Scenario, load_scenario
-from sitl.runs.sim import AttitudeSetpoint, Simulation, StepReport
+from sitl.sensors.camera import CameraParams, SimulatedCamera, parse_detection_url
+from sitl.simulation.scenario import Scenario, load_scenario
+from sitl.simulation.sim import AttitudeSetpoint, Simulation, StepReport
 
 DEFAULT_PARAM_FILE = param_file()
 """The HippoCampus parameter set the stand-in serves by default."""

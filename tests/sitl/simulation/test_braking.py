@@ -24,9 +24,9 @@ from companion.model.rotations import from_axis_angle, multiply, to_rotation_mat
 from companion.model.vehicle import HIPPO3, VehicleParams
 from companion.planning.braking import BrakingParams, StopModel, stopping_distance
 from sitl.px4.attitude_control import load_gains
+from sitl.simulation.scenario import InitialState, Scenario
+from sitl.simulation.sim import AttitudeSetpoint, Simulation
 from sitl.vehicle.dynamics import VehicleState
-from sitl.runs.scenario import InitialState, Scenario
-from sitl.runs.sim import AttitudeSetpoint, Simulation
 
 PERIOD = 0.02
 BRAKING = BrakingParams()

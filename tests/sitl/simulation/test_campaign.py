@@ -13,7 +13,7 @@ from companion.model.rotations import from_axis_angle, to_rotation_matrix
 from companion.model.vehicle import HIPPO3
 from companion.params import ConfigError
 from sitl.analysis.campaign import FAILURE_CLASSES, breakdown, classify, run_cases, wilson_interval
-from sitl.runs.campaign import CampaignParams, generate_case, generate_cases
+from sitl.simulation.campaign import CampaignParams, generate_case, generate_cases
 from sitl.vehicle.world import RingMotion, RingParams, World
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from companion.model.environment import Environment
-from sitl.runs.lockstep import companion_config_for, run_closed_loop
-from sitl.runs.scenario import InitialState, load_scenario
+from sitl.simulation.lockstep import companion_config_for, run_closed_loop
+from sitl.simulation.scenario import InitialState, load_scenario
 from sitl.vehicle.world import RingMotion, RingParams
 from tests.companion.clocks import TickingClock
 

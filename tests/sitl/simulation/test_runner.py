@@ -17,12 +17,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.estimation.detection_format import decode
 from companion.params import ConfigError
 from sitl.sensors.camera import CameraParams
-from sitl.runs.runner import SitlConfig, create_stand_in, format_status
+from sitl.simulation.runner import SitlConfig, create_stand_in, format_status
 from tests.sitl.px4.mavlink.peer import RawClient
 from tests.sitl.waits import until_estimate_ready
 
 pytestmark = pytest.mark.integration
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def _bound_socket() -> socket.socket:

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from companion.model import rotations
 from companion.model.vehicle import HIPPO3, VehicleParams
 from sitl.px4.attitude_control import AttitudeGains, attitude_control_scalar, load_gains
+from sitl.simulation.scenario import Scenario, load_scenario
 from sitl.vehicle.dynamics import (
     BODY_STATE_SIZE,
     HydroModel,
@@ -36,7 +37,6 @@ from sitl.vehicle.dynamics import (
     rk4_step,
     state_from_vector,
 )
-from sitl.runs.scenario import Scenario, load_scenario
 from sitl.vehicle.thrusters import ThrusterSet
 from sitl.vehicle.world import Event, ObstacleCollision, RingPass, WallCollision, World
 

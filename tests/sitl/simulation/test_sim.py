@@ -12,9 +12,9 @@ from companion.model.environment import Environment, Tank
 from companion.model.thruster_model import ThrustCurve
 from companion.model.vehicle import HIPPO3
 from sitl.px4.attitude_control import AttitudeGains, load_gains
+from sitl.simulation.scenario import Disturbance, InitialState, Scenario, load_scenario
+from sitl.simulation.sim import AttitudeSetpoint, Simulation, upright_setpoint
 from sitl.vehicle.dynamics import VehicleState
-from sitl.runs.scenario import Disturbance, InitialState, Scenario, load_scenario
-from sitl.runs.sim import AttitudeSetpoint, Simulation, upright_setpoint
 
 EAST = rotations.from_axis_angle([0, 0, 1], math.pi / 2)
 

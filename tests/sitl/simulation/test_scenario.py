@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from companion.params import ConfigError
-from sitl.runs.scenario import (
+from sitl.simulation.scenario import (
     SCENARIO_DIR,
     Disturbance,
     InitialState,

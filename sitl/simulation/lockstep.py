@@ -28,8 +28,8 @@ from companion.planning.goal_sampler import RingGeometry
 from companion.runtime.config import CompanionConfig
 from companion.runtime.service import build_mission
 from sitl.sensors.camera import CameraParams, SimulatedCamera
-from sitl.runs.scenario import Scenario, load_scenario
-from sitl.runs.sim import AttitudeSetpoint, Simulation
+from sitl.simulation.scenario import Scenario, load_scenario
+from sitl.simulation.sim import AttitudeSetpoint, Simulation
 from sitl.vehicle.world import ObstacleCollision, RingContact, RingPass, WallCollision
 
 FloatArray = NDArray[np.float64]

@@ -1,0 +1,1 @@
+"""Scenarios and runs: scenario files, the stepping loop, lock step, ``hippo sitl``, campaigns."""
