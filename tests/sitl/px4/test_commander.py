@@ -160,7 +160,7 @@ def test_decode_attitude_target_like_px4_for_a_submarine():
 def test_protocol_constants_agree_with_pymavlink():
     from pymavlink.dialects.v20 import common as mavlink2
 
-    from sitl import px4_commander as c
+    from sitl.px4 import commander as c
 
     for name in ("STANDBY", "ACTIVE", "CRITICAL", "FLIGHT_TERMINATION"):
         assert getattr(c, f"MAV_STATE_{name}") == getattr(mavlink2, f"MAV_STATE_{name}")
