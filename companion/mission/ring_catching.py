@@ -133,6 +133,7 @@ class RingCatchingMission:
         self._committed_ring: FloatArray | None = None  # (2, 3) ring centre, velocity then
         self._pass_start: float | None = None
         self._pass_speed = 0.0
+        self._resting = False
         self._step_plan: Plan | None = None
         self._phases: dict[MissionPhase, PhaseStep] = {
             MissionPhase.WAITING: self._wait,
@@ -509,8 +510,8 @@ class RingCatchingMission:
     ) -> AttitudeThrustCommand:
         """At rest: point the nose at the ring's centre with zero collective thrust (PX4's
         attitude law turns the hull by differential thrust), so that a plan can start along it."""
-        if self.estimator.state(now) is TrackState.NONE:
-            return self.controller.neutral(q)
+        if self.estimator.state(now) is not TrackState.CONFIRMED:
+            return self.controller.neutral(q)  # no extrapolation of a lost track to turn to
         centre = self.estimator.predict(np.array([now])).positions[0]
         direction = centre - np.asarray(vehicle.position)
         if float(np.linalg.norm(direction)) < 1e-6:
@@ -626,13 +627,15 @@ class RingCatchingMission:
     def _at_rest(self, vehicle: VehicleSnapshot, q: FloatArray) -> bool:
         """Below ``rest_speed`` along the body axis, where thrust acts, and at most the net
         buoyancy's drift across it (a positively buoyant hull rises at ‖f_b‖/d with zero thrust;
-        no thrust along x_B stops a drift across it)."""
+        no thrust along x_B stops a drift across it). Once at rest, twice that speed is needed
+        to count as moving again (no chatter between braking and turning)."""
         v_params = self.controller.vehicle
         v = np.asarray(vehicle.velocity, dtype=np.float64)
-        rest = self.planner.braking.rest_speed
+        rest = self.planner.braking.rest_speed * (2.0 if self._resting else 1.0)
         drift = float(np.linalg.norm(v_params.planning_force_offset)) / v_params.planning_damping
         along = abs(float(v @ to_rotation_matrix(q)[:, 0]))
-        return along < rest and float(np.linalg.norm(v)) < rest + drift
+        self._resting = along < rest and float(np.linalg.norm(v)) < rest + drift
+        return self._resting
 
     def _rest(
         self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]

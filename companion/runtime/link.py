@@ -11,7 +11,10 @@ An asyncio edge around the MAVSDK ≥ 4 native binding (``mavsdk.asyncio``). It
 Conversions happen here and only here: MAVSDK's ``set_attitude`` takes ZYX Euler angles in
 degrees, so the quaternion setpoint is decomposed at the edge (robustly at pitch ±90°: the
 vehicle dives vertically) and MAVSDK recomposes the quaternion it sends in SET_ATTITUDE_TARGET.
-The scalar thrust goes to PX4's ``thrust_body[0]`` (forward) on a submarine.
+The scalar thrust goes to PX4's ``thrust_body[0]`` (forward) on a submarine, with its sign: a
+negative thrust is reverse thrust on the reversible rotors (MAVSDK passes it unchanged although
+it documents 0..1; PX4's receiver, ``uuv_att_control`` and the allocator keep it, docs/design.md
+§8.3). The command is clipped to [−1, 1].
 
 Link loss: no estimate for ``telemetry_timeout`` seconds, or MAVSDK reporting the system
 disconnected, raises :class:`LinkLost` from :meth:`MavsdkLink.latest_estimate`; PX4's own
@@ -432,7 +435,7 @@ def _mavsdk_attitude(command: AttitudeThrustCommand) -> Any:
     """MAVSDK's Euler-degree Attitude of ``command`` (ValueError if it is not finite)."""
     from mavsdk.plugins.offboard import Attitude
 
-    thrust = float(np.clip(command.thrust_command, 0.0, 1.0))
+    thrust = float(np.clip(command.thrust_command, -1.0, 1.0))  # < 0: reverse (the brake)
     if not math.isfinite(thrust) or not np.all(np.isfinite(command.quaternion)):
         raise ValueError(f"refusing to send a non-finite setpoint: {command}")
     roll, pitch, yaw = euler_zyx_from_quaternion(command.quaternion)

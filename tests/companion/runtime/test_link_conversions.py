@@ -47,3 +47,21 @@ def test_link_params_validation():
         LinkParams(url="localhost")
     with pytest.raises(ConfigError, match=r"link\.telemetry_timeout"):
         LinkParams(telemetry_timeout=0.0)
+
+
+def test_the_mavsdk_setpoint_keeps_reverse_thrust_and_clips_to_one():
+    """A negative thrust is the brake (reverse thrust); clipping it to 0 would leave a catch to
+    coast into the wall behind the ring."""
+    from companion.control.controller import TrajectoryController
+    from companion.model.vehicle import HIPPO3
+    from companion.runtime.link import _mavsdk_attitude
+
+    controller = TrajectoryController(HIPPO3)
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+    brake = controller.thrust_setpoint(-6.0, level)
+    assert brake.thrust_command < 0.0
+    assert _mavsdk_attitude(brake).thrust_value == pytest.approx(brake.thrust_command)
+    full = controller.thrust_setpoint(100.0, level)
+    assert _mavsdk_attitude(full).thrust_value == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        _mavsdk_attitude(controller.thrust_setpoint(1.0, np.array([math.nan, 0.0, 0.0, 0.0])))
