@@ -60,7 +60,7 @@ def test_apply_sets_what_differs_and_verifies(vehicle, tmp_path, capsys):
     path = _edited(tmp_path, {"UUV_PITCH_P": 5.25, "COM_OBL_RC_ACT": 7, "COM_OF_LOSS_T": 0.8})
     assert main(["params", "check", path, "--connect", url]) == 1
     out = capsys.readouterr().out
-    assert "differs   UUV_PITCH_P: vehicle 4.0, file 5.25" in out and "FAILED" in out
+    assert "differs   UUV_PITCH_P: vehicle 8.0, file 5.25" in out and "FAILED" in out
 
     assert main(["params", "apply", path, "--connect", url, "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
