@@ -116,9 +116,9 @@ def test_saturation_and_neutral():
         ctl.command(violent.take([0, 0]), q)
 
 
-def test_body_rate_feedforward_matches_the_attitude_derivative():
-    rng = np.random.default_rng(11)
-    prim = generate(
+def curving_primitive():
+    """A 2.5 s primitive from a moving start that turns in all three axes."""
+    return generate(
         np.array([0.5, 0.5, 0.5]),
         np.array([0.1, 0.2, 0.0]),
         np.array([0.1, 0, 0]),
@@ -127,6 +127,11 @@ def test_body_rate_feedforward_matches_the_attitude_derivative():
         np.zeros((1, 3)),
         np.array([2.5]),
     )
+
+
+def test_body_rate_feedforward_matches_the_attitude_derivative():
+    rng = np.random.default_rng(11)
+    prim = curving_primitive()
     q = random_attitude(rng)
     h = 1e-5
 
@@ -154,15 +159,7 @@ def test_start_acceleration_is_consistent_with_the_applied_thrust():
 
 
 def test_planned_angular_acceleration_is_the_derivative_of_the_planned_rate():
-    prim = generate(
-        np.array([0.5, 0.5, 0.5]),
-        np.array([0.1, 0.2, 0.0]),
-        np.array([0.1, 0, 0]),
-        np.array([[1.5, 2.5, 1.2]]),
-        np.array([[0.0, 0.4, 0.3]]),
-        np.zeros((1, 3)),
-        np.array([2.5]),
-    )
+    prim = curving_primitive()
     m, d = HIPPO3.planning_mass, HIPPO3.planning_damping
     q = np.array([1.0, 0.0, 0.0, 0.0])
     h = 1e-4
