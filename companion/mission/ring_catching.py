@@ -50,7 +50,7 @@ from companion.control.controller import (
 from companion.estimation.ring_estimator import RingEstimator, TrackState
 from companion.mission.catch_test import NoseOffset, crossing_verdict, nose_offset
 from companion.mission.phases import TRANSITIONS, MissionParams, MissionPhase
-from companion.model.rotations import to_rotation_matrix
+from companion.model.rotations import from_axis_angle, multiply, to_rotation_matrix
 from companion.planning.goal_sampler import GoalSet
 from companion.planning.planner import Plan, Planner, PlanStatus, StartState
 from companion.planning.primitive import Primitive
@@ -68,6 +68,24 @@ class VehicleSnapshot:
     velocity: FloatArray  # (3,) [m/s]
     quaternion: FloatArray  # (4,) body → world
     angular_velocity: FloatArray  # (3,) [rad/s] body
+
+    def ahead(self, dt: float) -> VehicleSnapshot:
+        """The snapshot ``dt`` [s] later at constant velocity and body rate: an estimate that is
+        ``dt`` old, brought to the present (the attitude compensation inverts PX4's law against
+        the attitude PX4 has when the setpoint arrives; at 1 rad/s, 12 ms of telemetry age are
+        0.7° of error, a tenth of UUV_TORQUE_SAT at P = 8)."""
+        if dt <= 0.0:
+            return self
+        w = np.asarray(self.angular_velocity, dtype=np.float64)
+        rate = float(np.linalg.norm(w))
+        turn = from_axis_angle(w, rate * dt) if rate > 1e-9 else None
+        q = self.quaternion if turn is None else multiply(self.quaternion, turn)
+        return VehicleSnapshot(
+            position=np.asarray(self.position) + np.asarray(self.velocity) * dt,
+            velocity=self.velocity,
+            quaternion=np.asarray(q, dtype=np.float64),
+            angular_velocity=self.angular_velocity,
+        )
 
     @classmethod
     def of(cls, state: Any) -> VehicleSnapshot:

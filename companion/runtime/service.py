@@ -555,7 +555,10 @@ async def _control_loop(
             detections.busy = True  # the estimator belongs to the step until it returns
             try:
                 result = await loop.run_in_executor(
-                    planning, mission.step, clock(), VehicleSnapshot.of(estimate)
+                    planning,
+                    mission.step,
+                    clock(),
+                    VehicleSnapshot.of(estimate).ahead(loop.time() - estimate.stamp),
                 )
             finally:
                 detections.busy = False

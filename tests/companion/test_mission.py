@@ -214,3 +214,17 @@ def test_without_a_budget_the_search_is_never_cut():
         if plan is not None:
             assert not plan["budget_exhausted"]
         vehicle.apply(result.command, DT)
+
+
+def test_a_snapshot_brought_forward_moves_and_turns_at_its_rates():
+    q = from_axis_angle([0.0, 0.0, 1.0], 0.3)
+    snap = VehicleSnapshot(
+        np.array([1.0, 2.0, 0.5]), np.array([0.4, 0.0, -0.1]), q, np.array([0.0, 0.0, 2.0])
+    )
+    later = snap.ahead(0.05)
+    np.testing.assert_allclose(later.position, [1.02, 2.0, 0.495])
+    np.testing.assert_allclose(later.quaternion, from_axis_angle([0.0, 0.0, 1.0], 0.4), atol=1e-12)
+    np.testing.assert_array_equal(later.velocity, snap.velocity)
+    assert snap.ahead(0.0) is snap and snap.ahead(-1.0) is snap
+    still = VehicleSnapshot(snap.position, snap.velocity, q, np.zeros(3)).ahead(0.1)
+    np.testing.assert_array_equal(still.quaternion, q)
