@@ -504,6 +504,11 @@ class RingEstimator:
         out["replayed"] = self._replayed
         return out
 
+    @property
+    def last_accept_time(self) -> float:
+        """Stamp [s] of the last accepted detection (-inf before any)."""
+        return self._cur.last_accept
+
     def state(self, now: float) -> TrackState:
         """The track state at time ``now`` [s]."""
         cur = self._cur

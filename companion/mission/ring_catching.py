@@ -526,11 +526,15 @@ class RingCatchingMission:
     def _turn_towards_ring(
         self, now: float, vehicle: VehicleSnapshot, q: FloatArray
     ) -> AttitudeThrustCommand:
-        """At rest: point the nose at the ring's centre with zero collective thrust (PX4's
-        attitude law turns the hull by differential thrust), so that a plan can start along it."""
-        if self.estimator.state(now) is not TrackState.CONFIRMED:
-            return self.controller.neutral(q)  # no extrapolation of a lost track to turn to
-        centre = self.estimator.predict(np.array([now])).positions[0]
+        """At rest: point the nose at the ring's centre (where it was last seen) with zero
+        collective thrust (PX4's attitude law turns the hull by differential thrust), so that a
+        plan can start along it and the camera keeps (or finds) the ring."""
+        if self.estimator.state(now) is TrackState.NONE:
+            return self.controller.neutral(q)
+        # where the ring was last seen, not a lost track extrapolated: turning there lets the
+        # camera find it again
+        seen = min(now, self.estimator.last_accept_time)
+        centre = self.estimator.predict(np.array([seen])).positions[0]
         direction = centre - np.asarray(vehicle.position)
         if float(np.linalg.norm(direction)) < 1e-6:
             return self.controller.neutral(q)
