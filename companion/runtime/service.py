@@ -365,7 +365,6 @@ async def _run(
         summary.phase = mission.phase.name  # where it was, also when interrupted
         summary.reason = mission.reason or summary.reason
         notifier.stopping(f"stopping: {summary.reason or summary.phase}")
-        summary.steps = mission.steps
         summary.catch_time = (
             None
             if mission.catch_time is None or mission.start_time is None
@@ -571,6 +570,7 @@ async def _control_loop(
             result.record["estimate_age"] = loop.time() - estimate.stamp
             result.record["px4_time"] = estimate.px4_time
             run_log.step(result.record)
+            summary.steps += 1  # steps sent and logged (a step that a trip cut off is neither)
             if result.plan is not None:
                 summary.plan_times.append(result.plan.calculation_duration)
                 summary.budget_exhausted += int(result.plan.budget_exhausted)
