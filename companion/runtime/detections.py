@@ -220,6 +220,8 @@ class DetectionListener:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._buckets: dict[Any, _Bucket] = {}
+        self._max_rate = float(self.params.max_rate)
+        self._burst = float(self.params.burst)
         self._allowed_cache: dict[str, bool] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self.last_detection: RingDetection | None = None
@@ -295,9 +297,9 @@ class DetectionListener:
             return sum(v for k, v in self._counts.items() if k != SOCKET_ERROR)
 
     # ---- counting (any thread) ----
-    def _count(self, reason: str, detail: str = "") -> None:
+    def _count(self, reason: str, detail: str = "", n: int = 1) -> None:
         with self._counts_lock:
-            self._counts[reason] += 1
+            self._counts[reason] += n
             first = reason not in self._logged and reason != ACCEPTED
             if first:
                 self._logged.add(reason)
@@ -317,6 +319,9 @@ class DetectionListener:
             self.cpu_seconds = time.thread_time()
 
     def _serve(self, sock: socket.socket, fd: int) -> None:
+        recvfrom = sock.recvfrom
+        handle = self._handle
+        size = MAX_DATAGRAM_BYTES + 1
         while not self._stop.is_set():
             try:
                 readable, _, _ = select.select([fd, self._wake_r], [], [])
@@ -325,18 +330,24 @@ class DetectionListener:
                 return
             if fd not in readable:
                 continue
+            # a flood is mostly dropped by the token bucket: those drops are counted once per
+            # burst (one lock instead of one per datagram), the rest one by one
+            dropped = 0
             for _ in range(_BURST_READS):
                 try:
-                    data, addr = sock.recvfrom(MAX_DATAGRAM_BYTES + 1)
+                    data, addr = recvfrom(size)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError as exc:  # e.g. ICMP errors reported on a connected socket
                     self._count(SOCKET_ERROR, str(exc))
                     break
                 try:
-                    self._handle(data, addr)
+                    if not handle(data, addr):
+                        dropped += 1
                 except Exception as exc:  # never let a datagram take the listener down
                     self._count(INTERNAL_ERROR, repr(exc)[:120])
+            if dropped:
+                self._count(RATE_LIMITED, n=dropped)
 
     def _allowed(self, host: str) -> bool:
         allowed = self._allowed_cache.get(host)
@@ -362,40 +373,39 @@ class DetectionListener:
             bucket = self._buckets[sender] = _Bucket(float(self.params.burst), now)
         return bucket
 
-    def _handle(self, data: bytes, addr: Any) -> None:
+    def _handle(self, data: bytes, addr: Any) -> bool:
+        """Count the datagram's outcome, or return False if the sender's bucket is empty
+        (the caller counts those ``rate_limited`` in bulk)."""
         if not self._allowed(addr[0]):
             self._count(SENDER_NOT_ALLOWED, str(addr[0]))
-            return
-        sender = (addr[0], addr[1])
+            return True
         now_mono = time.monotonic()
-        bucket = self._bucket(sender, now_mono)
-        bucket.tokens = min(
-            float(self.params.burst),
-            bucket.tokens + (now_mono - bucket.refilled_at) * self.params.max_rate,
-        )
+        bucket = self._buckets.get(addr) or self._bucket(addr, now_mono)
+        tokens = bucket.tokens + (now_mono - bucket.refilled_at) * self._max_rate
         bucket.refilled_at = now_mono
-        if bucket.tokens < 1.0:
-            self._count(RATE_LIMITED)
-            return
-        bucket.tokens -= 1.0
+        if tokens < 1.0:
+            bucket.tokens = tokens
+            return False
+        bucket.tokens = min(self._burst, tokens) - 1.0
         now = self._clock()
         try:
             detection = decode(data)
         except DetectionFormatError as exc:
             self._count(exc.reason.value, str(exc)[:120])
-            return
+            return True
         if detection.stamp > now + self.params.max_future:
             self._count(STAMP_IN_FUTURE, f"{detection.stamp - now:.3f} s ahead")
-            return
+            return True
         if detection.stamp < now - self.params.max_age:
             self._count(STAMP_TOO_OLD, f"{now - detection.stamp:.3f} s old")
-            return
+            return True
         bucket.accepted += 1
         assert self._loop is not None
         try:
             self._loop.call_soon_threadsafe(self._deliver, detection, now)
         except RuntimeError:  # the loop is closed: we are shutting down
             self._count(INTERNAL_ERROR, "event loop closed")
+        return True
 
     # ---- on the loop ----
     def _deliver(self, detection: RingDetection, received_at: float) -> None:
