@@ -50,7 +50,7 @@ from companion.control.controller import (
 from companion.estimation.ring_estimator import RingEstimator, TrackState
 from companion.mission.catch_test import NoseOffset, crossing_verdict, nose_offset
 from companion.mission.phases import TRANSITIONS, MissionParams, MissionPhase
-from companion.model.rotations import to_rotation_matrix
+from companion.model.rotations import from_axis_angle, multiply, to_rotation_matrix
 from companion.planning.goal_sampler import GoalSet
 from companion.planning.planner import Plan, Planner, PlanStatus, StartState
 from companion.planning.primitive import Primitive
@@ -68,6 +68,24 @@ class VehicleSnapshot:
     velocity: FloatArray  # (3,) [m/s]
     quaternion: FloatArray  # (4,) body → world
     angular_velocity: FloatArray  # (3,) [rad/s] body
+
+    def ahead(self, dt: float) -> VehicleSnapshot:
+        """The snapshot ``dt`` [s] later at constant velocity and body rate: an estimate that is
+        ``dt`` old, brought to the present (the attitude compensation inverts PX4's law against
+        the attitude PX4 has when the setpoint arrives; at 1 rad/s, 12 ms of telemetry age are
+        0.7° of error, a tenth of UUV_TORQUE_SAT at P = 8)."""
+        if dt <= 0.0:
+            return self
+        w = np.asarray(self.angular_velocity, dtype=np.float64)
+        rate = float(np.linalg.norm(w))
+        turn = from_axis_angle(w, rate * dt) if rate > 1e-9 else None
+        q = self.quaternion if turn is None else multiply(self.quaternion, turn)
+        return VehicleSnapshot(
+            position=np.asarray(self.position) + np.asarray(self.velocity) * dt,
+            velocity=self.velocity,
+            quaternion=np.asarray(q, dtype=np.float64),
+            angular_velocity=self.angular_velocity,
+        )
 
     @classmethod
     def of(cls, state: Any) -> VehicleSnapshot:
@@ -133,6 +151,7 @@ class RingCatchingMission:
         self._committed_ring: FloatArray | None = None  # (2, 3) ring centre, velocity then
         self._pass_start: float | None = None
         self._pass_speed = 0.0
+        self._resting = False
         self._step_plan: Plan | None = None
         self._phases: dict[MissionPhase, PhaseStep] = {
             MissionPhase.WAITING: self._wait,
@@ -507,11 +526,15 @@ class RingCatchingMission:
     def _turn_towards_ring(
         self, now: float, vehicle: VehicleSnapshot, q: FloatArray
     ) -> AttitudeThrustCommand:
-        """At rest: point the nose at the ring's centre with zero collective thrust (PX4's
-        attitude law turns the hull by differential thrust), so that a plan can start along it."""
+        """At rest: point the nose at the ring's centre (where it was last seen) with zero
+        collective thrust (PX4's attitude law turns the hull by differential thrust), so that a
+        plan can start along it and the camera keeps (or finds) the ring."""
         if self.estimator.state(now) is TrackState.NONE:
             return self.controller.neutral(q)
-        centre = self.estimator.predict(np.array([now])).positions[0]
+        # where the ring was last seen, not a lost track extrapolated: turning there lets the
+        # camera find it again
+        seen = min(now, self.estimator.last_accept_time)
+        centre = self.estimator.predict(np.array([seen])).positions[0]
         direction = centre - np.asarray(vehicle.position)
         if float(np.linalg.norm(direction)) < 1e-6:
             return self.controller.neutral(q)
@@ -626,13 +649,15 @@ class RingCatchingMission:
     def _at_rest(self, vehicle: VehicleSnapshot, q: FloatArray) -> bool:
         """Below ``rest_speed`` along the body axis, where thrust acts, and at most the net
         buoyancy's drift across it (a positively buoyant hull rises at ‖f_b‖/d with zero thrust;
-        no thrust along x_B stops a drift across it)."""
+        no thrust along x_B stops a drift across it). Once at rest, twice that speed is needed
+        to count as moving again (no chatter between braking and turning)."""
         v_params = self.controller.vehicle
         v = np.asarray(vehicle.velocity, dtype=np.float64)
-        rest = self.planner.braking.rest_speed
+        rest = self.planner.braking.rest_speed * (2.0 if self._resting else 1.0)
         drift = float(np.linalg.norm(v_params.planning_force_offset)) / v_params.planning_damping
         along = abs(float(v @ to_rotation_matrix(q)[:, 0]))
-        return along < rest and float(np.linalg.norm(v)) < rest + drift
+        self._resting = along < rest and float(np.linalg.norm(v)) < rest + drift
+        return self._resting
 
     def _rest(
         self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]

@@ -365,7 +365,6 @@ async def _run(
         summary.phase = mission.phase.name  # where it was, also when interrupted
         summary.reason = mission.reason or summary.reason
         notifier.stopping(f"stopping: {summary.reason or summary.phase}")
-        summary.steps = mission.steps
         summary.catch_time = (
             None
             if mission.catch_time is None or mission.start_time is None
@@ -555,7 +554,10 @@ async def _control_loop(
             detections.busy = True  # the estimator belongs to the step until it returns
             try:
                 result = await loop.run_in_executor(
-                    planning, mission.step, clock(), VehicleSnapshot.of(estimate)
+                    planning,
+                    mission.step,
+                    clock(),
+                    VehicleSnapshot.of(estimate).ahead(loop.time() - estimate.stamp),
                 )
             finally:
                 detections.busy = False
@@ -568,6 +570,7 @@ async def _control_loop(
             result.record["estimate_age"] = loop.time() - estimate.stamp
             result.record["px4_time"] = estimate.px4_time
             run_log.step(result.record)
+            summary.steps += 1  # steps sent and logged (a step that a trip cut off is neither)
             if result.plan is not None:
                 summary.plan_times.append(result.plan.calculation_duration)
                 summary.budget_exhausted += int(result.plan.budget_exhausted)
