@@ -12,7 +12,7 @@ MYPY_TARGETS := companion sitl px4_params
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --upgrade pip
-	$(BIN)/python -m pip install -e '.[sitl,analysis,test]'
+	$(BIN)/python -m pip install -e '.[sitl,analysis,test,vision]'
 	touch $(STAMP)
 
 venv: $(STAMP)
