@@ -63,7 +63,7 @@ from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
 
-from companion.estimation.detection_format import RingDetection
+from companion.estimation.detection_format import FRAME_NED, RingDetection
 from companion.model.rotations import orthonormal_basis
 from companion.params import (
     ConfigError,
@@ -524,6 +524,11 @@ class RingEstimator:
         """Fuse one detection at its stamp; ``now`` [s] is its receive time (for staleness)."""
         if not isinstance(detection, RingDetection):
             raise TypeError(f"detection must be a RingDetection, got {type(detection).__name__}")
+        if detection.frame != FRAME_NED:
+            raise ValueError(
+                f"the estimator fuses world NED detections only, got frame {detection.frame!r} "
+                "(place camera-frame detections in the world first: CameraPlacement)"
+            )
         if now is not None and not math.isfinite(now):
             raise ValueError(f"now must be finite, got {now!r}")
         stamp = detection.stamp

@@ -163,7 +163,7 @@ def _reason_table() -> list[tuple[bytes, str]]:
         (b"\xff\xfe\x00garbage", RejectReason.NOT_UTF8.value),
         (b"{not json", RejectReason.NOT_JSON.value),
         (b"[1, 2, 3]", RejectReason.NOT_OBJECT.value),
-        (obj(v=2), RejectReason.WRONG_VERSION.value),
+        (obj(v=3), RejectReason.WRONG_VERSION.value),
         (obj(v="1"), RejectReason.WRONG_VERSION.value),
         (dumps(missing), RejectReason.MISSING_FIELD.value),
         (obj(colour="red"), RejectReason.UNKNOWN_FIELD.value),
@@ -175,6 +175,13 @@ def _reason_table() -> list[tuple[bytes, str]]:
         (obj(normal=[0.0, 2.0, 0.0]), RejectReason.NOT_UNIT_NORMAL.value),
         (obj(covariance=[[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]), RejectReason.BAD_COVARIANCE.value),
         (obj(frame="enu"), RejectReason.BAD_FRAME.value),
+        (obj(frame="camera"), RejectReason.BAD_FRAME.value),  # version 1 is world NED only
+        (obj(v=2, frame="enu"), RejectReason.BAD_FRAME.value),
+        (dumps({k: v for k, v in valid_obj().items() if k != "frame"} | {"v": 2}), "missing_field"),
+        (obj(v=2, frame="camera", position=[-0.1, 0.0, 1.0]), RejectReason.OUT_OF_RANGE.value),
+        (obj(v=2, frame="camera", normal=[0.0, 0.5, 0.0]), RejectReason.NOT_UNIT_NORMAL.value),
+        (obj(v=2, frame="camera", position=[1.0, math.nan, 0.0]), "not_finite"),
+        (obj(v=2, frame="camera", covariance=[[1, 0, 0], [0, -1, 0], [0, 0, 1]]), "bad_covariance"),
         (b" " * (MAX_DATAGRAM_BYTES + 1), RejectReason.TOO_LARGE.value),
         (obj(stamp=NOW + 1.0), "stamp_in_future"),
         (obj(stamp=NOW - 10.0), "stamp_too_old"),
@@ -294,8 +301,8 @@ def _with_component(field: str, index: int, value: Any) -> bytes:
 random_bytes = st.binary(max_size=MAX_DATAGRAM_BYTES + 100).map(lambda b: (b, None))
 random_text = st.text(max_size=200).map(lambda s: (s.encode("utf-8"), None))
 wrong_version = st.one_of(
-    st.integers().filter(lambda v: v != 1),
-    st.floats(allow_nan=False, allow_infinity=False).filter(lambda v: v != 1.0),
+    st.integers().filter(lambda v: v not in (1, 2)),
+    st.floats(allow_nan=False, allow_infinity=False).filter(lambda v: v not in (1.0, 2.0)),
     st.text(max_size=5),
     st.booleans(),
     st.none(),
