@@ -150,6 +150,23 @@ def angle_between(p: ArrayLike, q: ArrayLike) -> FloatArray:
     return rotation_angle(multiply(conjugate(p), q))
 
 
+def slerp(p: ArrayLike, q: ArrayLike, fraction: float) -> FloatArray:
+    """The attitude ``fraction`` (0: p, 1: q) of the way from ``p`` to ``q`` along the shorter
+    great arc, at constant angular rate (spherical linear interpolation). (4,)."""
+    a = np.asarray(p, dtype=np.float64)
+    b = np.asarray(q, dtype=np.float64)
+    dot = float(a @ b)
+    if dot < 0.0:  # q and -q are one attitude: take the shorter way
+        b, dot = -b, -dot
+    if dot > 1.0 - 1e-12:  # (nearly) the same attitude: the chord is the arc
+        out = a + fraction * (b - a)
+        return out / np.linalg.norm(out)
+    theta = np.arccos(dot)
+    sin_theta = np.sin(theta)
+    out = (np.sin((1.0 - fraction) * theta) * a + np.sin(fraction * theta) * b) / sin_theta
+    return out / np.linalg.norm(out)
+
+
 def rotate(q: ArrayLike, v: ArrayLike) -> FloatArray:
     """``R(q) v``: a body vector expressed in the world frame. (..., 3)."""
     r = to_rotation_matrix(q)

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.control.controller import ControllerParams
+from companion.estimation.camera_frame import CameraMountParams
 from companion.estimation.ring_estimator import RingEstimatorParams
 from companion.mission import MissionParams
 from companion.model.environment import Environment
@@ -58,6 +59,8 @@ class CompanionConfig:
     """``[ring_estimator]``: the Kalman filter that predicts the ring."""
     detections: DetectionInputParams = field(default_factory=DetectionInputParams)
     """``[detections]``: the UDP detection input."""
+    camera: CameraMountParams = field(default_factory=CameraMountParams)
+    """``[camera]``: the camera mount and how camera-frame detections are placed in the world."""
     link: LinkParams = field(default_factory=LinkParams)
     """``[link]``: the MAVSDK connection to PX4."""
     mission: MissionParams = field(default_factory=MissionParams)

@@ -21,8 +21,12 @@ this order, cheapest first:
    the clock the sender stamps with): more than ``max_future`` ahead is ``stamp_in_future``,
    more than ``max_age`` behind is ``stamp_too_old``;
 5. on the loop, the valid detection is handed to ``on_detection(detection, received_at)``
-   (``received_at`` on the same clock) and counted ``accepted``; if the callback raises, it is
-   counted ``handler_error`` instead. Every datagram that reaches us gets exactly one count.
+   (``received_at`` on the same clock) and counted ``accepted``; a camera-frame detection the
+   callback cannot place in the world (its stamp outside PX4's pose history:
+   :class:`~companion.estimation.camera_frame.PlacementError`) is counted by that reason
+   (``before_pose_history``, ``after_pose_history``, ``pose_gap``, ``no_pose``); if the
+   callback raises anything else, it is counted ``handler_error``. Every datagram that
+   reaches us gets exactly one count.
 
 Nothing a sender can put in a datagram raises out of the listener: anything unexpected is
 counted ``internal_error``. Every reason is logged once (WARNING) and then only counted, so
@@ -44,6 +48,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from companion.estimation.camera_frame import PLACEMENT_REASONS, PlacementError
 from companion.estimation.detection_format import (
     MAX_DATAGRAM_BYTES,
     DetectionFormatError,
@@ -68,6 +73,7 @@ SOCKET_ERROR = "socket_error"
 COUNTER_NAMES: tuple[str, ...] = (
     ACCEPTED,
     *(r.value for r in RejectReason),
+    *PLACEMENT_REASONS,
     SENDER_NOT_ALLOWED,
     STAMP_IN_FUTURE,
     STAMP_TOO_OLD,
@@ -179,6 +185,20 @@ def estimator_sink(estimator: RingEstimator) -> DetectionCallback:
         estimator.add(detection, now=received_at)
 
     return sink
+
+
+def placing_sink(
+    place: Callable[[RingDetection], RingDetection], sink: DetectionCallback
+) -> DetectionCallback:
+    """A callback that places each detection in the world (``place``: camera-frame ones with
+    PX4's pose at their stamp, world-frame ones as they are) before handing it to ``sink``;
+    a :class:`~companion.estimation.camera_frame.PlacementError` goes to the listener, which
+    counts it by its reason."""
+
+    def placed(detection: RingDetection, received_at: float) -> Any:
+        return sink(place(detection), received_at)
+
+    return placed
 
 
 class _Bucket:
@@ -416,6 +436,9 @@ class DetectionListener:
         if self._on_detection is not None:
             try:
                 self._on_detection(detection, received_at)
+            except PlacementError as exc:
+                self._count(exc.reason, str(exc)[:120])
+                return
             except Exception as exc:
                 self._count(HANDLER_ERROR, repr(exc)[:120])
                 return

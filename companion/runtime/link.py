@@ -29,7 +29,12 @@ latch order the two: after an emergency stop every further setpoint is refused.
 PX4's clock: every estimate carries ODOMETRY's ``time_usec`` (PX4's time since boot);
 :attr:`MavsdkLink.px4_boot_time` is the wall-clock time of PX4's boot estimated from it
 (the smallest receive time minus PX4 time seen: the offset with the least transport delay),
-which lines the run log up with PX4's ULog.
+which lines the run log up with PX4's ULog. For camera-frame detections the link also keeps
+the odometry of the last ``pose_history`` seconds by PX4 time
+(:attr:`MavsdkLink.pose_history`) and the offset wall − PX4 time over a sliding window
+(:attr:`MavsdkLink.clock_offset`, following the clocks' drift), from which
+:class:`~companion.estimation.camera_frame.CameraPlacement` takes the vehicle's pose at a
+capture stamp.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.control.controller import AttitudeThrustCommand
+from companion.estimation.camera_frame import ClockOffset, PoseHistory
 from companion.model.rotations import quat_from_euler, to_rotation_matrix
 from companion.params import ConfigError, require_positive
 
@@ -81,6 +87,11 @@ class LinkParams:
     """An estimate older than this [s] means the link is lost."""
     telemetry_rate: float = 50.0
     """Rate requested for attitude/position/odometry telemetry [Hz]."""
+    pose_history: float = 1.5
+    """Seconds of PX4 odometry kept to place camera-frame detections at their capture stamp
+    (at least ``detections.max_age`` is useful: older detections are refused anyway)."""
+    clock_window: float = 10.0
+    """Window [s] of the sliding minimum that maps PX4's time to the wall clock."""
 
     def __post_init__(self) -> None:
         if not self.url or "://" not in self.url:
@@ -101,6 +112,8 @@ class LinkParams:
         require_positive("link.estimate_timeout", self.estimate_timeout)
         require_positive("link.telemetry_timeout", self.telemetry_timeout)
         require_positive("link.telemetry_rate", self.telemetry_rate)
+        require_positive("link.pose_history", self.pose_history)
+        require_positive("link.clock_window", self.clock_window)
 
 
 @dataclass(frozen=True)
@@ -165,10 +178,14 @@ class MavsdkLink:
     """One MAVSDK connection to one autopilot. Use ``async with MavsdkLink(params) as link``."""
 
     def __init__(
-        self, params: LinkParams | None = None, clock: Callable[[], float] = time.monotonic
+        self,
+        params: LinkParams | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
         self.params = params or LinkParams()
         self._clock = clock
+        self._wall_clock = wall_clock
         self._mavsdk: Any = None
         self._system: Any = None
         self._offboard: Any = None  # blocking mavsdk.plugins.offboard.Offboard (one instance)
@@ -184,6 +201,10 @@ class MavsdkLink:
         self.offboard_started = False
         self.px4_boot_time: float | None = None
         """Wall-clock time [s] of PX4's boot (``time.time() - px4_time``, smallest seen)."""
+        self.pose_history = PoseHistory(self.params.pose_history)
+        """PX4's odometry of the last ``link.pose_history`` seconds, by PX4 time."""
+        self.clock_offset = ClockOffset(self.params.clock_window)
+        """wall clock − PX4 time, from the odometry's receive times."""
         self._estimate_event = asyncio.Event()
         self._setpoint_lock = threading.Lock()
         self._latched = False
@@ -272,9 +293,14 @@ class MavsdkLink:
             q /= np.linalg.norm(q)
             px4_time = int(odo.time_usec) / 1e6 if int(odo.time_usec) > 0 else math.nan
             if math.isfinite(px4_time):
-                boot = time.time() - px4_time
+                received = self._wall_clock()
+                boot = received - px4_time
                 if self.px4_boot_time is None or boot < self.px4_boot_time:
                     self.px4_boot_time = boot
+                self.clock_offset.add(received, px4_time)
+                v = _vec(odo.velocity_body.x_m_s, odo.velocity_body.y_m_s, odo.velocity_body.z_m_s)
+                velocity = to_rotation_matrix(q) @ v if np.all(np.isfinite(v)) else np.zeros(3)
+                self.pose_history.add(px4_time, p, q, velocity, w)
             self._pose = (self._clock(), p, q, w, px4_time)
             self._notify()
 

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from companion.control.controller import TrajectoryController
+from companion.estimation.camera_frame import CameraPlacement
 from companion.estimation.detection_format import RingDetection
 from companion.estimation.ring_estimator import RingEstimator, TrackState
 from companion.mission import MissionPhase, RingCatchingMission, VehicleSnapshot
@@ -49,7 +50,7 @@ from companion.model.px4_attitude import AttitudeGains
 from companion.params import ConfigError
 from companion.planning.planner import Planner
 from companion.runtime.config import CompanionConfig
-from companion.runtime.detections import DetectionListener, estimator_sink
+from companion.runtime.detections import DetectionListener, estimator_sink, placing_sink
 from companion.runtime.instance_lock import InstanceLock, InstanceLocked
 from companion.runtime.link import LinkError, LinkLost, MavsdkLink
 from companion.runtime.preflight import run_preflight
@@ -290,9 +291,14 @@ async def _run(
     notifier: SystemdNotifier,
 ) -> ServiceSummary:
     mission = build_mission(config)
+    link = MavsdkLink(config.link, wall_clock=clock)
     detections = StepDeferredSink(estimator_sink(mission.estimator))
-    listener = DetectionListener(config.detections, detections, clock=clock)
-    link = MavsdkLink(config.link)
+    # camera-frame detections are placed in the world as they arrive (the link's odometry
+    # history is updated on this loop too), before the step may defer them
+    placement = CameraPlacement(config.camera, link.pose_history, link.clock_offset)
+    listener = DetectionListener(
+        config.detections, placing_sink(placement, detections), clock=clock
+    )
     summary = ServiceSummary(
         phase=MissionPhase.WAITING.name,
         reason="",

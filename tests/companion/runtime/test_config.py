@@ -24,6 +24,7 @@ def test_defaults_are_valid_and_every_section_is_a_table(tmp_path):
         "controller",
         "ring_estimator",
         "detections",
+        "camera",
         "link",
         "mission",
         "braking",

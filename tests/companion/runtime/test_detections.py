@@ -222,6 +222,37 @@ async def test_a_failing_callback_is_counted_and_does_not_stop_the_listener() ->
 
 
 @pytest.mark.asyncio
+async def test_a_detection_the_callback_cannot_place_is_counted_by_its_reason() -> None:
+    from companion.estimation.camera_frame import (
+        BEFORE_POSE_HISTORY,
+        CameraMountParams,
+        CameraPlacement,
+        ClockOffset,
+        PoseHistory,
+    )
+    from companion.runtime.detections import placing_sink
+
+    history, offset = PoseHistory(), ClockOffset()
+    offset.add(NOW, 50.0)  # PX4 time 50 s is NOW on the wall clock
+    history.add(50.0, np.zeros(3), [1.0, 0.0, 0.0, 0.0], np.zeros(3), np.zeros(3))
+    history.add(50.02, np.zeros(3), [1.0, 0.0, 0.0, 0.0], np.zeros(3), np.zeros(3))
+    placed: list[RingDetection] = []
+    sink = placing_sink(
+        CameraPlacement(CameraMountParams(), history, offset), lambda d, _: placed.append(d)
+    )
+    camera = valid_obj(stamp=NOW + 0.01) | {"v": 2, "frame": "camera", "position": [1.0, 0, 0]}
+    early = camera | {"stamp": NOW - 0.2, "seq": 1}
+    async with listening(callback=sink) as (listener, sender, errors):
+        for obj in (camera, early, valid_obj(seq=2)):
+            sender.sendto(dumps(obj), listener.address)
+        await wait_received(listener, 3)
+    assert listener.counts["accepted"] == 2 and listener.counts[BEFORE_POSE_HISTORY] == 1
+    assert [d.frame for d in placed] == ["ned", "ned"]
+    np.testing.assert_allclose(placed[0].position, [1.2, 0.0, 0.0])  # nose camera, 1 m ahead
+    assert not errors
+
+
+@pytest.mark.asyncio
 async def test_flood_is_rate_limited_and_the_listener_keeps_working() -> None:
     params = DetectionInputParams(port=0, max_rate=500.0, burst=50)
     async with listening(params) as (listener, sender, errors):
