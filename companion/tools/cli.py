@@ -44,6 +44,7 @@ ANALYSES = {
     "closed-loop": "ring catching with re-planning every step (thesis 4.4)",
     "campaign": "ring catching over N randomized scenarios, in parallel with Dask",
     "run": "one recorded run (steps.jsonl of hippo run/demo) as table + figure",
+    "detection": "ring pose from rendered frames vs truth: accuracy, decode range, NEES",
 }
 
 # the packages of the laptop extras, and the extra that brings each

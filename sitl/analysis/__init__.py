@@ -14,7 +14,9 @@
   scenarios and seeds (4.4);
 * ``campaign`` — ring catching over N randomized scenarios (moving rings, tilt, depth,
   obstacles, camera faults, model mismatch) on a Dask cluster, with failure classes;
-* ``run --log DIR`` — one recorded run (vehicle, demo) from its log alone.
+* ``run --log DIR`` — one recorded run (vehicle, demo) from its log alone;
+* ``detection`` — the ring's pose from rendered camera frames against the truth (accuracy
+  over distance and view angle, decode range, covariance consistency).
 
 Each module exposes ``add_arguments(parser)`` and ``run(args) -> Report``.
 """
@@ -26,4 +28,5 @@ EXPERIMENTS = {
     "closed-loop": "sitl.analysis.closed_loop",
     "campaign": "sitl.analysis.campaign",
     "run": "sitl.analysis.run_log",
+    "detection": "sitl.analysis.detection",
 }

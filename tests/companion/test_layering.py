@@ -1,8 +1,9 @@
 """The tree is the architecture: layers import downward only, no circles, no simulator.
 
 Layers of ``companion`` in the order of one control step (docs/design.md §1):
-``params`` ← ``model`` ← ``estimation`` | ``planning`` ← ``control`` ← ``mission`` ← ``runtime``
-← ``tools``. ``estimation`` and ``planning`` are siblings and do not import each other.
+``params`` ← ``model`` ← ``estimation`` | ``planning`` ← ``control`` | ``vision`` ← ``mission`` ←
+``runtime`` ← ``tools``. ``estimation`` and ``planning`` are siblings and do not import each
+other; ``vision`` (the camera side, ``hippo detect``) needs only the estimation's datagram.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ LAYER = {
     "estimation": 2,
     "planning": 2,
     "control": 3,
+    "vision": 3,
     "mission": 4,
     "runtime": 5,
     "tools": 6,

@@ -9,6 +9,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 LAPTOP_ONLY = ("pymavlink", "matplotlib")
+OPTIONAL = ("cv2",)  # the vision extra: the camera side, not the base install
 
 # Import every companion module (and the parameter data) with the laptop-only packages made
 # unimportable, then run the commands a vehicle runs offline.
@@ -32,9 +33,9 @@ print(len(names))
 """
 
 
-def test_companion_runs_without_pymavlink_and_matplotlib():
+def test_companion_runs_without_pymavlink_matplotlib_and_opencv():
     done = subprocess.run(
-        [sys.executable, "-c", _WITHOUT_LAPTOP_PACKAGES.format(blocked=LAPTOP_ONLY)],
+        [sys.executable, "-c", _WITHOUT_LAPTOP_PACKAGES.format(blocked=LAPTOP_ONLY + OPTIONAL)],
         cwd=ROOT,
         capture_output=True,
         text=True,
