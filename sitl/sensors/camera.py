@@ -217,6 +217,34 @@ class CameraCounters:
         self.by_visibility[visibility.value] = self.by_visibility.get(visibility.value, 0) + 1
 
 
+class FrameClock:
+    """When a camera running at ``rate`` Hz of vehicle time captures: :meth:`due` is True once
+    per frame period (the first at the first call); frames missed by large steps are skipped."""
+
+    def __init__(self, rate: float) -> None:
+        self.period = 1.0 / rate
+        self._next: float | None = None
+
+    def due(self, time: float) -> bool:
+        """Whether a frame is captured at vehicle time ``time`` [s] (then the next is scheduled)."""
+        if self._next is None:
+            self._next = time
+        if time + 1e-9 < self._next:
+            return False
+        self._next += self.period
+        if self._next <= time:  # fell behind (large steps): skip the missed frames
+            self._next = time + self.period
+        return True
+
+
+def camera_pose(state: Any, mount_position: Vec3) -> tuple[FloatArray, FloatArray]:
+    """(camera position (3,) NED [m], camera FRD → NED (3, 3)) of a camera at
+    ``mount_position`` (body FRD) looking along the body's x axis."""
+    rotation = to_rotation_matrix(np.asarray(state.quaternion, dtype=np.float64))
+    position = np.asarray(state.position, dtype=np.float64) + rotation @ np.array(mount_position)
+    return position, rotation
+
+
 class SimulatedCamera:
     """Captures frames on the vehicle's clock and delivers the detections after the latency.
 
@@ -242,7 +270,7 @@ class SimulatedCamera:
         self._ring_pose = ring_pose
         self._clock_origin = clock_origin
         self._rng = np.random.default_rng(params.seed)
-        self._next_capture: float | None = None
+        self._clock = FrameClock(params.rate)
         self._queue: deque[tuple[float, RingDetection]] = deque()
         self._seq = 0
         self.counters = CameraCounters()
@@ -266,23 +294,14 @@ class SimulatedCamera:
 
     def update(self, time: float, state: Any, world: Any) -> None:
         """Capture if a frame is due at vehicle time ``time`` [s]; send due datagrams."""
-        period = 1.0 / self.params.rate
-        if self._next_capture is None:
-            self._next_capture = time
-        if time + 1e-9 >= self._next_capture:
+        if self._clock.due(time):
             self._capture(time, state, world)
-            self._next_capture += period
-            if self._next_capture <= time:  # fell behind (large steps): skip missed frames
-                self._next_capture = time + period
         while self._queue and self._queue[0][0] <= time + 1e-9:
             _, detection = self._queue.popleft()
             self._send(detection)
 
     def _capture(self, time: float, state: Any, world: Any) -> None:
-        rotation = to_rotation_matrix(np.asarray(state.quaternion, dtype=np.float64))
-        camera_position = np.asarray(state.position) + rotation @ np.array(
-            self.params.mount_position
-        )
+        camera_position, rotation = camera_pose(state, self.params.mount_position)
         pose = self._ring_pose(world, time)
         self.counters.frames += 1
         if pose is None:

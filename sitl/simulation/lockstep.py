@@ -4,8 +4,13 @@ No MAVLink, no sockets, no wall clock: each control period the companion's
 :class:`~companion.mission.RingCatchingMission` sees the simulated vehicle (ground truth as
 PX4's estimate), the simulated camera delivers its detections (with latency, noise, dropouts,
 outliers, field of view) straight into the ring estimator, and the setpoint is held for one
-period of the 6-DOF simulation with PX4's attitude controller. Runs many times faster than
-real time, so the analysis tools can repeat experiments over scenarios, seeds and vehicle
+period of the 6-DOF simulation with PX4's attitude controller. With ``vision=True`` the camera
+renders frames instead (:mod:`sitl.sensors.rendered_camera`), ``hippo detect``'s estimator
+finds the markers in them, and its camera-frame detections are placed in the world as the
+service places them: with the camera mount and the vehicle's pose at the capture stamp from a
+pose history fed each control period
+(:class:`~companion.estimation.camera_frame.CameraPlacement`). Runs many times faster than real
+time, so the analysis tools can repeat experiments over scenarios, seeds and vehicle
 models. The same mission code runs on the vehicle (``hippo run``) and in ``hippo demo``.
 
 Ground truth (the nose really passing through the ring, wall and obstacle contacts) comes from
@@ -15,6 +20,7 @@ the simulation, independently of what the companion believes.
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,12 +28,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.mission import MissionPhase, VehicleSnapshot
+from companion.estimation.camera_frame import (
+    CameraPlacement,
+    ClockOffset,
+    PlacementError,
+    PoseHistory,
+)
+from companion.estimation.detection_format import RingDetection
+from companion.mission import MissionPhase, RingCatchingMission, VehicleSnapshot
 from companion.model.vehicle import VehicleParams
 from companion.planning.goal_sampler import RingGeometry
 from companion.runtime.config import CompanionConfig
 from companion.runtime.service import build_mission
 from sitl.sensors.camera import CameraParams, SimulatedCamera
+from sitl.sensors.rendered_camera import FrameDetector, RenderedCamera
 from sitl.simulation.scenario import Scenario, load_scenario
 from sitl.simulation.sim import AttitudeSetpoint, Simulation
 from sitl.vehicle.world import ObstacleCollision, RingContact, RingPass, WallCollision
@@ -92,6 +106,9 @@ class LockstepResult:
     """True ring centre (3,) at every control step [m], NED (None without a ring)."""
     records: list[dict[str, Any]] = field(default_factory=list)
     """The mission's step records (what the run log of the service holds)."""
+    frames: dict[str, int] = field(default_factory=dict)
+    """With ``vision``: rendered frames by the estimator's outcome (``ok``, ``no_markers``, …)
+    and camera-frame detections refused by the placement (by its reason)."""
 
     @property
     def caught(self) -> bool:
@@ -152,6 +169,7 @@ def run_closed_loop(
     coast_time: float = 3.0,
     keep_records: bool = True,
     planner_clock: Callable[[], float] | None = None,
+    vision: bool = False,
 ) -> LockstepResult:
     """Run one ring-catching mission against the simulator in simulated time.
 
@@ -162,6 +180,9 @@ def run_closed_loop(
     wall or the ring, and a pass the companion declared, are seen (or not) by the simulator.
     ``planner_clock``: the planner measures its time on this clock and
     the mission's planning budget stays on (default: no budget, the run is deterministic).
+    ``vision``: rendered frames through ``hippo detect``'s estimator instead of the simulated
+    detections (the camera's rate, latency and mount from ``camera``; its noise, dropouts and
+    outliers are the pixels').
     """
     scen = load_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg = config or companion_config_for(scen)
@@ -176,9 +197,18 @@ def run_closed_loop(
     mission.planner.warm_up()  # compile/load the kernels outside the measured plan times
     sim = Simulation(scen, vehicle=sim_vehicle or cfg.vehicle, seed=seed)
     cam_params = camera or CameraParams(seed=seed)
-    cam = SimulatedCamera(
-        cam_params, None, 0.0, deliver=lambda d: mission.estimator.add(d, now=sim.time)
-    )
+    history = PoseHistory(cfg.link.pose_history)
+    clock = ClockOffset(cfg.link.clock_window)
+    frames: Counter[str] = Counter()
+    detector: FrameDetector | None = None
+    cam: SimulatedCamera | RenderedCamera
+    if vision:
+        detector = _frame_detector(scen, cfg, cam_params, mission, history, clock, sim, frames)
+        cam = RenderedCamera(cam_params, detector)
+    else:
+        cam = SimulatedCamera(
+            cam_params, None, 0.0, deliver=lambda d: mission.estimator.add(d, now=sim.time)
+        )
     result = LockstepResult(
         scenario=scen.name,
         phase="",
@@ -195,7 +225,14 @@ def run_closed_loop(
     try:
         while sim.time < max_time:
             state = sim.state
+            # PX4's odometry as the link keeps it (lock step: one clock, offset 0)
+            history.add(
+                sim.time, state.position, state.quaternion, state.velocity, state.angular_velocity
+            )
+            clock.add(sim.time, sim.time)
             cam.update(sim.time, state, sim.world)
+            if detector is not None:
+                detector.update(sim.time)
             step = mission.step(sim.time, VehicleSnapshot.of(state))
             if step.plan is not None:
                 result.plan_times.append(step.plan.calculation_duration)
@@ -234,6 +271,8 @@ def run_closed_loop(
                 break
     finally:
         cam.close()
+    if detector is not None:
+        result.frames = dict(frames + detector.outcomes)
     result.true_catches = sim.catches
     result.carried_through = mission.carried_through
     result.rest_speed = float(np.linalg.norm(sim.state.velocity))
@@ -243,6 +282,41 @@ def run_closed_loop(
     if mission.catch_time is not None and mission.start_time is not None:
         result.catch_time = mission.catch_time
     return result
+
+
+def _frame_detector(
+    scenario: Scenario,
+    config: CompanionConfig,
+    camera: CameraParams,
+    mission: RingCatchingMission,
+    history: PoseHistory,
+    clock: ClockOffset,
+    sim: Simulation,
+    refused: Counter[str],
+) -> FrameDetector:
+    """Rendered frames of the scenario's ring through the stand-in's camera and the shipped
+    marker layout, estimated as ``hippo detect`` does and placed as the service does."""
+    from companion.vision.camera_model import load_camera_info, simulated_camera_file
+    from companion.vision.markers import load_layout
+    from companion.vision.ring_pose import RingPoseEstimator
+    from sitl.sensors.rendering import RingRenderer
+
+    intrinsics = load_camera_info(simulated_camera_file())
+    layout = load_layout()
+    ring = scenario.ring
+    inner, outer = (ring.inner_radius, ring.outer_radius) if ring is not None else (0.2, 0.25)
+    renderer = RingRenderer(intrinsics, layout, inner, outer)
+    placement = CameraPlacement(config.camera, history, clock)
+
+    def deliver(detection: RingDetection) -> None:
+        try:
+            mission.estimator.add(placement(detection), now=sim.time)
+        except PlacementError as exc:
+            refused[exc.reason] += 1
+
+    return FrameDetector(
+        renderer, RingPoseEstimator(intrinsics, layout), camera.latency, deliver, camera.seed
+    )
 
 
 def _contact_phase(mission: Any) -> str:

@@ -75,3 +75,16 @@ def test_a_much_slower_computer_still_catches_within_the_planning_budget():
     assert cut, "the budget really ended searches"
     for plan in cut:
         assert plan["evaluated"] - plan["counts"]["INFEASIBLE_STOP"] <= 256 + 1
+
+
+def test_the_detector_on_rendered_frames_catches_the_default_scenario():
+    pytest.importorskip("cv2")  # the vision extra (CI installs it)
+    result = run_closed_loop("default", vision=True, keep_records=False)
+    assert result.verdict == "caught", result.summary()
+    assert result.wall_collisions == result.obstacle_collisions == 0
+    # the ring was seen on most frames before the catch, and no detection fell outside the
+    # pose history (the placement's refusals are counted by reason beside the outcomes)
+    assert result.frames["ok"] >= 30
+    assert not {"before_pose_history", "after_pose_history", "pose_gap", "no_pose"} & set(
+        result.frames
+    )
