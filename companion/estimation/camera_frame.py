@@ -16,9 +16,11 @@ image). The companion places it in world NED with
   odometry itself, as the smallest (receive time − PX4 stamp) of a sliding window: each
   sample is the offset plus that message's transport delay, so the window's minimum is the
   offset plus the *least* delay (a fraction of a millisecond over UDP, the serialisation time
-  of one ODOMETRY, ≈ 2.6 ms, on a 921600 Bd serial link), and the window (10 s) follows the
-  two clocks' drift (tens of ppm). MAVSDK keeps its own TIMESYNC offset internal, and
-  SYSTEM_TIME's Unix time is PX4's real-time clock, which underwater has no GPS to set it.
+  of one ODOMETRY, ≈ 2.6 ms, on a 921600 Bd serial link), and the window
+  (``link.clock_window``, 2 s) follows the two clocks' drift (tens of ppm) and any step of
+  PX4's clock within it. MAVSDK keeps its own TIMESYNC offset internal (``enable_timesync``
+  exposes none), and SYSTEM_TIME's Unix time is PX4's real-time clock, which underwater has
+  no GPS to set it.
 
     p_world = p + R(q) (m + R_m c),   n_world = R(q) R_m n_c,
     Σ_world = R Σ_c Rᵀ + σ_θ² (|r|² I − r rᵀ) + σ_p² I
@@ -208,7 +210,7 @@ class ClockOffset:
     seconds of PX4 time (a sliding minimum, amortised O(1) per sample).
     """
 
-    def __init__(self, window: float = 10.0) -> None:
+    def __init__(self, window: float = 2.0) -> None:
         require_positive("clock window", window)
         self.window = float(window)
         self._candidates: deque[tuple[float, float]] = deque()  # (px4_time, offset), rising

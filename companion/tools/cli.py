@@ -53,6 +53,7 @@ LAPTOP_PACKAGES = {
     "matplotlib": "analysis",
     "dask": "analysis",
     "distributed": "analysis",
+    "cv2": "vision",
 }
 
 EXIT_OK_OR_BAD = """exit status:
@@ -65,6 +66,11 @@ DEPLOY_FILES = {
         "the systemd template unit, one instance per mission (/etc/systemd/system/)",
     ),
     "config": ("companion.toml", "the vehicle's configuration (/etc/hippo/companion.toml)"),
+    "markers": ("ring_markers.toml", "the ring's marker layout (hippo detect --markers)"),
+    "camera": (
+        "camera_sim_640x480.yaml",
+        "the stand-in camera's calibration, an example for hippo detect --intrinsics",
+    ),
 }
 
 
@@ -226,6 +232,25 @@ def _add_params(sub: argparse._SubParsersAction) -> None:
         p.set_defaults(func=params_tool.run)
 
 
+def _add_detect(sub: argparse._SubParsersAction) -> None:
+    from companion.tools import detect_command
+
+    p = _sub(
+        sub,
+        "detect",
+        "ring pose from fiducial markers in camera frames (the vision extra)",
+        "The camera side on the vehicle: frames from a camera device, a video file or a stream "
+        "(OpenCV VideoCapture), the ring's pose from its AprilTag markers, sent as camera-frame "
+        "detections with the capture stamp to the companion's detection port. E.g.\n"
+        "  hippo detect --source /dev/video0 --intrinsics camera.yaml --latency 0.03\n"
+        "  hippo detect --source tcp://127.0.0.1:5600 --intrinsics camera.yaml\n"
+        "  hippo detect --calibrate board.mp4 --board 9x6 --square 0.025 --out camera.yaml",
+        detect_command.EXIT_CODES,
+    )
+    detect_command.add_arguments(p)
+    p.set_defaults(func=detect_command.run)
+
+
 def _sitl_command(args: argparse.Namespace) -> int:
     from sitl.simulation.runner import run  # lazy: importing companion never imports sitl
 
@@ -265,6 +290,13 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
         "--params", default=None, help="PX4 .params file (the shipped hippocampus.params)"
     )
     p.add_argument("--config", default=None, help="TOML with [mavlink] and [camera] tables")
+    p.add_argument(
+        "--video",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="also render the camera's frames and serve them there as a YUV4MPEG2 stream "
+        "(for hippo detect --source; the vision extra)",
+    )
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.set_defaults(func=_sitl_command)
 
@@ -372,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_run_and_demo(sub)
     _add_sitl(sub)
+    _add_detect(sub)
     _add_config(sub)
     _add_params(sub)
     _add_deploy(sub)

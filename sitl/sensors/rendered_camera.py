@@ -25,8 +25,9 @@ import socket
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -153,6 +154,19 @@ def y4m_header(width: int, height: int, rate: float) -> bytes:
         f"YUV4MPEG2 W{width} H{height} F{numerator // divisor}:{denominator // divisor} "
         "Ip A1:1 Cmono\n"
     ).encode("ascii")
+
+
+def write_y4m(path: str | Path, frames: Iterable[NDArray[np.uint8]], rate: float) -> int:
+    """Write grey (H, W) frames as a YUV4MPEG2 file (what ``hippo detect --source`` reads);
+    returns how many."""
+    count = 0
+    with Path(path).open("wb") as out:
+        for frame in frames:
+            if count == 0:
+                out.write(y4m_header(frame.shape[1], frame.shape[0], rate))
+            out.write(b"FRAME\n" + np.ascontiguousarray(frame, dtype=np.uint8).tobytes())
+            count += 1
+    return count
 
 
 @dataclass

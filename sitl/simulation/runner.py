@@ -7,7 +7,10 @@
   effect at the next control step; invalid values are refused and keep the old value);
 - :class:`sitl.px4.mavlink.vehicle.MavlinkVehicle` serving the parameters of ``px4_params/``;
 - optionally :class:`sitl.sensors.camera.SimulatedCamera` sending ring detections to a UDP address,
-  stamped on the wall clock (``time.time()`` at start + vehicle time).
+  stamped on the wall clock (``time.time()`` at start + vehicle time);
+- optionally (``--video tcp://HOST:PORT``) :class:`sitl.sensors.rendered_camera.RenderedCamera`
+  rendering the camera's frames (the stand-in camera's calibration ``camera_sim_640x480.yaml``,
+  the shipped marker layout) and serving them as a YUV4MPEG2 stream for ``hippo detect``.
 
 :func:`run` is the command: it prints one status line a second and stops cleanly on Ctrl-C,
 SIGTERM or after ``--duration`` seconds.
@@ -40,6 +43,7 @@ from sitl.px4.attitude_control import PX4_NAMES, AttitudeGains
 from sitl.px4.mavlink.vehicle import MavlinkVehicle, MavlinkVehicleConfig
 from sitl.px4.param_table import ParamTable, load_param_table
 from sitl.sensors.camera import CameraParams, SimulatedCamera, parse_detection_url
+from sitl.sensors.rendered_camera import RenderedCamera, VideoStream, parse_video_url
 from sitl.simulation.scenario import Scenario, load_scenario
 from sitl.simulation.sim import AttitudeSetpoint, Simulation, StepReport
 
@@ -109,9 +113,12 @@ class StandIn:
     vehicle: MavlinkVehicle
     camera: SimulatedCamera | None
     events: EventCounts = field(default_factory=EventCounts)
+    video: VideoStream | None = None
 
     def start(self) -> None:
-        """Start the vehicle thread."""
+        """Start the video stream (if any) and the vehicle thread."""
+        if self.video is not None:
+            self.video.start()
         self.vehicle.start()
 
     def stop(self) -> None:
@@ -121,6 +128,8 @@ class StandIn:
         finally:
             if self.camera is not None:
                 self.camera.close()
+            if self.video is not None:
+                self.video.close()
 
     def __enter__(self) -> StandIn:
         self.start()
@@ -140,6 +149,7 @@ def create_stand_in(
     config: MavlinkVehicleConfig | None = None,
     camera_params: CameraParams | None = None,
     seed: int = 0,
+    video_url: str | None = None,
 ) -> StandIn:
     """Build (not start) the stand-in; ConfigError/ValueError on bad inputs."""
     if not isinstance(scenario, Scenario):
@@ -159,13 +169,19 @@ def create_stand_in(
         simulation.gains = gains_from_params(params)
 
     camera = None
+    cam_params = camera_params or CameraParams()
     if detections_url is not None:
         destination = parse_detection_url(detections_url)
         camera = SimulatedCamera(
-            camera_params or CameraParams(),
+            cam_params,
             destination,
             clock_origin=time.time() - simulation.time,
         )
+    video = None
+    sensors: list[Any] = [] if camera is None else [camera]
+    if video_url is not None:
+        video = _video_stream(scenario, video_url, cam_params, base.speed, seed)
+        sensors.append(RenderedCamera(cam_params, video))
     tank = simulation.world.tank
 
     def inside_tank(position: NDArray[np.float64]) -> bool:
@@ -179,7 +195,7 @@ def create_stand_in(
             make_setpoint,
             mavlink_url,
             base,
-            sensors=(camera,) if camera is not None else (),
+            sensors=tuple(sensors),
             on_params_changed=apply_params,
             inside_tank=inside_tank,
             on_step=events.add,
@@ -188,7 +204,22 @@ def create_stand_in(
         if camera is not None:
             camera.close()
         raise
-    return StandIn(simulation, vehicle, camera, events)
+    return StandIn(simulation, vehicle, camera, events, video)
+
+
+def _video_stream(
+    scenario: Scenario, url: str, camera: CameraParams, speed: float, seed: int
+) -> VideoStream:
+    """The rendered frames of the stand-in's camera as a stream at ``url`` (not started)."""
+    from companion.vision.camera_model import load_camera_info, simulated_camera_file
+    from companion.vision.markers import load_layout
+    from sitl.sensors.rendering import RingRenderer
+
+    address = parse_video_url(url)
+    ring = scenario.ring
+    inner, outer = (ring.inner_radius, ring.outer_radius) if ring is not None else (0.2, 0.25)
+    renderer = RingRenderer(load_camera_info(simulated_camera_file()), load_layout(), inner, outer)
+    return VideoStream(renderer, address, camera.rate, camera.latency, speed, seed)
 
 
 def format_status(stand_in: StandIn) -> str:
@@ -201,6 +232,9 @@ def format_status(stand_in: StandIn) -> str:
     det = ""
     if stand_in.camera is not None:
         det = f" det={stand_in.camera.counters.sent}"
+    if stand_in.video is not None:
+        video = stand_in.video.counters
+        det += f" video={video.sent}/{video.rendered}"
     return (
         f"t={s.time:7.2f}s rtf={s.realtime_factor:4.2f} "
         f"{'ARMED   ' if s.armed else 'disarmed'} {s.mode:<11} "
@@ -258,6 +292,7 @@ def run(args: argparse.Namespace) -> int:
         param_file=args.params,
         config=config.mavlink,
         camera_params=config.camera,
+        video_url=getattr(args, "video", None),
     )
     stop = threading.Event()
 
@@ -271,9 +306,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         if out is not None:
             scenario = stand_in.simulation.scenario
+            video = f", video {args.video}" if getattr(args, "video", None) else ""
             print(
                 f"hippo sitl: scenario {scenario.name!r}, MAVLink {args.mavlink}, "
-                f"detections {detections or 'off'}, "
+                f"detections {detections or 'off'}{video}, "
                 f"speed {stand_in.vehicle.config.speed:g}; Ctrl-C stops",
                 file=out,
                 flush=True,
