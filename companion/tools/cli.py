@@ -35,6 +35,10 @@ BENCHMARKS = {
         "companion.tools.bench.detection_flood",
         "ring catching while another process floods the detection port",
     ),
+    "detect": (
+        "sitl.bench.detect",
+        "hippo detect's frames/s and latency on rendered 640x480 frames, one core",
+    ),
 }
 
 ANALYSES = {

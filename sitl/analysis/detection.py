@@ -184,8 +184,32 @@ def run(args: argparse.Namespace) -> Report:
         "envelope_nees_band_95": [low, high],
         "envelope_nees_consistent": bool(low <= overall.get("nees_mean", math.nan) <= high),
     }
+    nees = np.array([t.nees for t in every if math.isfinite(t.nees)])
+
+    def draw(fig: Any) -> None:
+        ax1 = fig.add_subplot(1, 2, 1)
+        for degrees in angles:
+            cells = [r for r in rows if r["off_axis_deg"] == degrees and r["with_pose"]]
+            ax1.semilogy(
+                [r["distance_m"] for r in cells],
+                [max(r["position_error_median_mm"], 1e-3) for r in cells],
+                "o-",
+                label=f"{degrees:g}° off axis",
+            )
+        ax1.set(xlabel="distance [m]", ylabel="position error, median [mm]", title="accuracy")
+        ax1.grid(True, which="both")
+        ax1.legend(fontsize=8)
+        ax2 = fig.add_subplot(1, 2, 2)
+        if nees.size:
+            ax2.hist(np.minimum(nees, 30.0), bins=40, density=True, label="frames")
+            x = np.linspace(0.0, 30.0, 200)
+            ax2.plot(x, chi2.pdf(x, 3), label="χ²₃")
+        ax2.set(xlabel="position NEES", title="covariance consistency (0.5–2.5 m)")
+        ax2.legend(fontsize=8)
+
     return Report(
         title="Ring pose from rendered frames (hippo detect's estimator)",
         rows=rows,
         summary=summary,
+        figure=draw,
     )

@@ -103,3 +103,17 @@ def test_a_recorded_run_is_summarised_from_its_log_alone(tmp_path):
 def test_a_directory_without_a_log_is_a_clear_error(tmp_path, capsys):
     assert main(["analyse", "run", "--log", str(tmp_path)]) == 2
     assert "holds no steps.jsonl" in capsys.readouterr().err
+
+
+def test_detection_reports_accuracy_decode_share_and_nees(tmp_path):
+    pytest.importorskip("cv2")  # the vision extra (CI installs it)
+    out = tmp_path / "detection"
+    assert main(["analyse", "detection", "--quick", "--frames", "2", "--out", str(out)]) == 0
+    summary = check_outputs(out)
+    rows = table(out)
+    assert len(rows) == 8  # 4 distances x 2 angles
+    one_metre = [r for r in rows if float(r["distance_m"]) == 1.0]
+    assert all(float(r["decoded_share"]) == 1.0 for r in one_metre)
+    assert all(float(r["position_error_max_mm"]) < 10.0 for r in one_metre)
+    low, high = summary["envelope_nees_band_95"]
+    assert 0 < low < 3 < high
