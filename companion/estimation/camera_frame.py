@@ -17,18 +17,21 @@ image). The companion places it in world NED with
   sample is the offset plus that message's transport delay, so the window's minimum is the
   offset plus the *least* delay (a fraction of a millisecond over UDP, the serialisation time
   of one ODOMETRY, ≈ 2.6 ms, on a 921600 Bd serial link), and the window
-  (``link.clock_window``, 2 s) follows the two clocks' drift (tens of ppm) and any step of
-  PX4's clock within it. MAVSDK keeps its own TIMESYNC offset internal (``enable_timesync``
+  (``link.clock_window``, 1 s) follows the two clocks' drift and any step of PX4's clock
+  within it. MAVSDK keeps its own TIMESYNC offset internal (``enable_timesync``
   exposes none), and SYSTEM_TIME's Unix time is PX4's real-time clock, which underwater has
   no GPS to set it.
 
     p_world = p + R(q) (m + R_m c),   n_world = R(q) R_m n_c,
-    Σ_world = R Σ_c Rᵀ + σ_θ² (|r|² I − r rᵀ) + σ_p² I
+    Σ_world = R Σ_c Rᵀ + σ_θ² (|r|² I − r rᵀ) + σ_p² I + σ_t² u uᵀ
 
 with p, q the vehicle's position and attitude at the stamp, m and R_m the mount, c and n_c the
-detection, R = R(q) R_m, r = p_world − p the lever arm from the CoG to the ring and σ_θ
-``attitude_std`` (PX4's attitude error, which moves the ring by δθ × r) and σ_p
-``position_std``. A stamp that falls outside the history is refused with a reason
+detection, R = R(q) R_m, r = p_world − p the lever arm from the CoG to the ring, σ_θ
+``attitude_std`` (PX4's attitude error, which moves the ring by δθ × r), σ_p
+``position_std``, and σ_t ``stamp_std`` the capture stamp's own uncertainty (exposure,
+rolling shutter, the grab's jitter), which moves the placed ring by how fast the vehicle's
+motion sweeps it: u = v + R(q)(ω × (m + R_m c)) (v, ω the vehicle's velocity and body
+rates). A stamp that falls outside the history is refused with a reason
 (:data:`PLACEMENT_REASONS`) that the detection listener counts.
 
 Pure numpy, no I/O and no clock of its own: the link feeds the history and the clock map, the
@@ -40,7 +43,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -96,6 +99,9 @@ class CameraMountParams:
     position_std: float = 0.0
     """Standard deviation of PX4's position estimate [m] per axis, added to the covariance
     (0: the ring and the vehicle share PX4's position error, which the catch does not see)."""
+    stamp_std: float = 0.01
+    """Standard deviation of the capture stamp [s] (exposure, rolling shutter, the grab's
+    jitter), added over the vehicle's motion at the stamp."""
 
     def __post_init__(self) -> None:
         require_finite("camera.position", self.position)
@@ -107,6 +113,7 @@ class CameraMountParams:
         require_positive("camera.max_gap", self.max_gap)
         require_nonnegative("camera.attitude_std", self.attitude_std)
         require_nonnegative("camera.position_std", self.position_std)
+        require_nonnegative("camera.stamp_std", self.stamp_std)
 
     @property
     def rotation(self) -> FloatArray:
@@ -123,6 +130,10 @@ class PoseSample:
     """(3,) [m] NED."""
     quaternion: FloatArray
     """(4,) w, x, y, z body FRD → world NED."""
+    velocity: FloatArray = field(default_factory=lambda: np.zeros(3))
+    """(3,) [m/s] NED."""
+    angular_velocity: FloatArray = field(default_factory=lambda: np.zeros(3))
+    """(3,) body rates [rad/s] FRD."""
 
 
 class PoseHistory:
@@ -193,14 +204,16 @@ class PoseHistory:
             speed = float(np.linalg.norm(w))
             if speed * ahead > 1e-12:
                 q = multiply(q, from_axis_angle(w, speed * ahead))  # body rates: right product
-            return PoseSample(p + v * ahead, q)
+            return PoseSample(p + v * ahead, q, v, w)
         i = bisect.bisect_right(times, time)  # times[i-1] <= time < times[i]
         t0, t1 = times[i - 1], times[i]
         if t1 - t0 > max_gap:
             raise PlacementError(POSE_GAP, f"no odometry for {t1 - t0:.3f} s around the stamp")
-        (p0, q0, _, _), (p1, q1, _, _) = self._poses[i - 1], self._poses[i]
+        (p0, q0, v0, w0), (p1, q1, v1, w1) = self._poses[i - 1], self._poses[i]
         f = (time - t0) / (t1 - t0)
-        return PoseSample(p0 + f * (p1 - p0), slerp(q0, q1, f))
+        return PoseSample(
+            p0 + f * (p1 - p0), slerp(q0, q1, f), v0 + f * (v1 - v0), w0 + f * (w1 - w0)
+        )
 
 
 class ClockOffset:
@@ -210,7 +223,7 @@ class ClockOffset:
     seconds of PX4 time (a sliding minimum, amortised O(1) per sample).
     """
 
-    def __init__(self, window: float = 2.0) -> None:
+    def __init__(self, window: float = 1.0) -> None:
         require_positive("clock window", window)
         self.window = float(window)
         self._candidates: deque[tuple[float, float]] = deque()  # (px4_time, offset), rising
@@ -248,13 +261,16 @@ def place(detection: RingDetection, pose: PoseSample, mount: CameraMountParams) 
     """The camera-frame ``detection`` in world NED, seen from the vehicle at ``pose``."""
     R_wb = to_rotation_matrix(pose.quaternion)
     R = R_wb @ mount.rotation  # camera FRD → NED
-    lever = R_wb @ np.asarray(mount.position, dtype=np.float64) + R @ detection.position
+    in_body = np.asarray(mount.position, dtype=np.float64) + mount.rotation @ detection.position
+    lever = R_wb @ in_body
     covariance = None
     if detection.covariance is not None:
         covariance = R @ detection.covariance @ R.T
-        sa, sp = mount.attitude_std, mount.position_std
+        sa, sp, st = mount.attitude_std, mount.position_std, mount.stamp_std
         covariance += sa * sa * (float(lever @ lever) * np.eye(3) - np.outer(lever, lever))
         covariance += sp * sp * np.eye(3)
+        sweep = pose.velocity + R_wb @ np.cross(pose.angular_velocity, in_body)
+        covariance += st * st * np.outer(sweep, sweep)
         covariance = 0.5 * (covariance + covariance.T)
     normal_std = detection.normal_std
     if normal_std is not None:

@@ -90,10 +90,10 @@ class LinkParams:
     pose_history: float = 1.5
     """Seconds of PX4 odometry kept to place camera-frame detections at their capture stamp
     (at least ``detections.max_age`` is useful: older detections are refused anyway)."""
-    clock_window: float = 2.0
-    """Window [s] of the sliding minimum that maps PX4's time to the wall clock: 100 samples
-    at 50 Hz find the least delayed one; a short window follows a clock step (a stand-in that
-    fell behind) within it, and the clocks' drift (tens of ppm) costs 0.1 ms."""
+    clock_window: float = 1.0
+    """Window [s] of the sliding minimum that maps PX4's time to the wall clock: the least
+    delayed of 50 samples at 50 Hz; short, so that it follows a clock that drifts (a stand-in
+    running at 97 % of real time under load drifts 30 ms in it) or steps."""
 
     def __post_init__(self) -> None:
         if not self.url or "://" not in self.url:

@@ -30,6 +30,7 @@ import math
 import signal
 import socket
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -121,6 +122,9 @@ class DetectSummary:
     """What a run of the detector did."""
 
     frames: int = 0
+    """Frames estimated."""
+    skipped: int = 0
+    """Live frames grabbed while the estimator was busy and replaced by a newer one."""
     sent: int = 0
     send_errors: int = 0
     seconds: float = 0.0
@@ -129,12 +133,15 @@ class DetectSummary:
     """Grab to datagram sent, per frame [s]."""
     detect_seconds: list[float] = field(default_factory=list)
     """The estimator's time per frame [s]."""
+    released: bool = True
+    """Whether the source is free to be released (no grab still running on it)."""
 
     def as_dict(self) -> dict[str, Any]:
         lat = np.asarray(self.latencies) if self.latencies else np.zeros(1)
         det = np.asarray(self.detect_seconds) if self.detect_seconds else np.zeros(1)
         return {
             "frames": self.frames,
+            "skipped": self.skipped,
             "sent": self.sent,
             "send_errors": self.send_errors,
             "seconds": self.seconds,
@@ -210,19 +217,101 @@ def open_source(
         time.sleep(retry_every)
 
 
+@dataclass(frozen=True)
+class Grabbed:
+    """One frame as it was grabbed."""
+
+    frame: Any
+    wall: float
+    """Wall clock when it was grabbed [s]."""
+    counter: float
+    """``time.perf_counter()`` then [s] (for the latency)."""
+    position_ms: float
+    """OpenCV's ``CAP_PROP_POS_MSEC`` of it."""
+
+
+def _grab(capture: Any, cv2: Any, wall: Callable[[], float]) -> Grabbed | None:
+    if not capture.grab():
+        return None
+    counter, grabbed = time.perf_counter(), wall()
+    ok, frame = capture.retrieve()
+    if not ok:
+        return None
+    return Grabbed(frame, grabbed, counter, float(capture.get(cv2.CAP_PROP_POS_MSEC)))
+
+
+class LiveGrabber:
+    """Grabs a live source in a thread of its own, keeping only the newest frame.
+
+    A live camera or stream delivers frames whether or not the estimator is done with the
+    last one: grabbing them as they come keeps each frame's arrival stamp true (a frame
+    waiting in the socket while the estimator works would be stamped late), and the estimator
+    always gets the newest frame; the ones it had no time for are counted ``skipped``.
+    """
+
+    def __init__(self, capture: Any, cv2: Any, wall: Callable[[], float]) -> None:
+        self._capture = capture
+        self._cv2 = cv2
+        self._wall = wall
+        self._newest: Grabbed | None = None
+        self._ended = False
+        self._condition = threading.Condition()
+        self._stop = threading.Event()
+        self.skipped = 0
+        self._thread = threading.Thread(target=self._run, name="grab", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            grabbed = _grab(self._capture, self._cv2, self._wall)  # releases the GIL inside
+            with self._condition:
+                if grabbed is None:
+                    self._ended = True
+                elif self._newest is not None:
+                    self.skipped += 1
+                self._newest = grabbed if grabbed is not None else self._newest
+                self._condition.notify_all()
+            if grabbed is None:
+                return
+
+    def next(self, stop: Callable[[], bool]) -> Grabbed | None:
+        """The newest frame not handed out yet (waiting for one); None once the source ended
+        or ``stop()``."""
+        with self._condition:
+            while self._newest is None and not self._ended:
+                if stop():
+                    return None
+                self._condition.wait(0.1)
+            grabbed, self._newest = self._newest, None
+            return grabbed
+
+    def close(self, timeout: float = 2.0) -> bool:
+        """Stop grabbing; whether the thread ended within ``timeout`` [s] (it ends after its
+        current grab, which a stalled stream can hold up: then the capture must not be
+        released under it)."""
+        self._stop.set()
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+
 def run_detector(
     capture: Any,
     estimator: Any,
     send: Callable[[bytes], None],
     stamper: FrameStamper,
     *,
+    live: bool = False,
     stop: Callable[[], bool] = lambda: False,
     max_frames: int | None = None,
     duration: float | None = None,
     status: Callable[[DetectSummary], None] | None = None,
     wall: Callable[[], float] = time.time,
 ) -> DetectSummary:
-    """Grab, estimate and send until the source ends, ``stop()`` or a limit; the summary."""
+    """Grab, estimate and send until the source ends, ``stop()`` or a limit; the summary.
+
+    ``live``: grab in a thread of its own and estimate the newest frame (a camera, a stream);
+    otherwise every frame in turn (a file).
+    """
     from companion.vision import import_cv2
 
     cv2 = import_cv2()
@@ -230,40 +319,42 @@ def run_detector(
     started = time.perf_counter()
     next_status = started + 1.0
     seq = 0
-    while not stop():
-        if max_frames is not None and summary.frames >= max_frames:
-            break
-        if duration is not None and time.perf_counter() - started >= duration:
-            break
-        if not capture.grab():
-            break
-        grabbed_at = time.perf_counter()
-        grabbed = wall()
-        ok, frame = capture.retrieve()
-        if not ok:
-            break
-        position_ms = float(capture.get(cv2.CAP_PROP_POS_MSEC))
-        result = estimator.process(frame)
-        summary.frames += 1
-        summary.outcomes[result.outcome] += 1
-        summary.detect_seconds.append(result.detect_seconds + result.pose_seconds)
-        if result.pose is not None:
-            datagram = encode(result.pose.detection(stamper(grabbed, position_ms), seq))
-            seq += 1
-            try:
-                send(datagram)
-                summary.sent += 1
-            except OSError as exc:
-                summary.send_errors += 1
-                if summary.send_errors == 1:
-                    log.warning("cannot send detections: %s (further errors only counted)", exc)
-        summary.latencies.append(time.perf_counter() - grabbed_at)
-        now = time.perf_counter()
-        if status is not None and now >= next_status:
-            summary.seconds = now - started
-            status(summary)
-            next_status += 1.0
+    grabber = LiveGrabber(capture, cv2, wall) if live else None
+    try:
+        while not stop():
+            if max_frames is not None and summary.frames >= max_frames:
+                break
+            if duration is not None and time.perf_counter() - started >= duration:
+                break
+            grabbed = grabber.next(stop) if grabber is not None else _grab(capture, cv2, wall)
+            if grabbed is None:
+                break
+            result = estimator.process(grabbed.frame)
+            summary.frames += 1
+            summary.outcomes[result.outcome] += 1
+            summary.detect_seconds.append(result.detect_seconds + result.pose_seconds)
+            if result.pose is not None:
+                stamp = stamper(grabbed.wall, grabbed.position_ms)
+                datagram = encode(result.pose.detection(stamp, seq))
+                seq += 1
+                try:
+                    send(datagram)
+                    summary.sent += 1
+                except OSError as exc:
+                    summary.send_errors += 1
+                    if summary.send_errors == 1:
+                        log.warning("cannot send detections: %s (further errors only counted)", exc)
+            summary.latencies.append(time.perf_counter() - grabbed.counter)
+            now = time.perf_counter()
+            if status is not None and now >= next_status:
+                summary.seconds = now - started
+                summary.skipped = grabber.skipped if grabber is not None else 0
+                status(summary)
+                next_status += 1.0
+    finally:
+        summary.released = grabber.close() if grabber is not None else True
     summary.seconds = time.perf_counter() - started
+    summary.skipped = grabber.skipped if grabber is not None else 0
     return summary
 
 
@@ -347,12 +438,14 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
+    summary: DetectSummary | None = None
     try:
         summary = run_detector(
             capture,
             estimator,
             send,
             stamper,
+            live=args.stamp != "file" and not Path(args.source).is_file(),
             stop=lambda: stopping["now"],
             max_frames=args.max_frames,
             duration=args.duration,
@@ -361,8 +454,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        capture.release()
         sock.close()
+        if summary is None or summary.released:
+            capture.release()
     figures = summary.as_dict()
     if args.json:
         print(json.dumps(figures, sort_keys=True))

@@ -13,7 +13,10 @@ along the body's x axis) and the ring's true pose — and hands each :class:`Cap
   YUV4MPEG2 grey frame over TCP — the stream ``hippo detect --source tcp://HOST:PORT``
   reads with OpenCV's ``VideoCapture``, as it reads GStreamer's ``y4menc ! tcpserversink``.
   A client connecting gets the stream header and every frame from then on; frames rendered
-  while no client is connected, or that a client is too slow to take, are dropped (counted).
+  while no client is connected, or that a client is too slow to take, are dropped (counted),
+  and so are frames the renderer could not finish within the latency (``late``): the stream
+  keeps the camera's latency, as a real camera's driver does, and a detector stamping frames
+  by their arrival stamps them right.
 """
 
 from __future__ import annotations
@@ -177,6 +180,8 @@ class StreamCounters:
     sent: int = 0
     dropped: int = 0
     """Rendered while no client was connected, or behind a slow one."""
+    late: int = 0
+    """Not rendered by the time they were due (the renderer behind): dropped."""
     clients: int = 0
 
 
@@ -189,6 +194,8 @@ class VideoStream:
     """
 
     MAX_QUEUE = 4
+    LATE = 0.005
+    """A frame rendered more than this [s] after it was due is dropped."""
 
     def __init__(
         self,
@@ -285,9 +292,16 @@ class VideoStream:
             if item is None:
                 return
             due, capture = item
+            keep_latency = self._delay > 0  # latency 0: each frame as soon as it is drawn
+            if keep_latency and time.monotonic() > due:  # behind: it cannot keep the latency
+                self.counters.late += 1
+                continue
             frame = capture.render(self._renderer, self._rng)
             self.counters.rendered += 1
             wait = due - time.monotonic()
+            if keep_latency and wait < -self.LATE:
+                self.counters.late += 1
+                continue
             if wait > 0:
                 time.sleep(wait)
             self._accept()

@@ -234,7 +234,7 @@ def format_status(stand_in: StandIn) -> str:
         det = f" det={stand_in.camera.counters.sent}"
     if stand_in.video is not None:
         video = stand_in.video.counters
-        det += f" video={video.sent}/{video.rendered}"
+        det += f" video={video.sent}/{video.rendered} late={video.late}"
     return (
         f"t={s.time:7.2f}s rtf={s.realtime_factor:4.2f} "
         f"{'ARMED   ' if s.armed else 'disarmed'} {s.mode:<11} "

@@ -52,7 +52,9 @@ def test_a_ring_straight_ahead_of_the_nose_camera_lands_ahead_of_the_nose_in_the
 def test_the_mount_rotation_and_the_covariance_are_carried_into_the_world():
     # a camera looking down (its x along body +z): rotation about body y by -90 degrees
     down = from_axis_angle([0.0, 1.0, 0.0], -math.pi / 2)
-    mount = CameraMountParams(position=(0.1, 0.0, 0.05), quaternion=tuple(down), attitude_std=0.0)
+    mount = CameraMountParams(
+        position=(0.1, 0.0, 0.05), quaternion=tuple(down), attitude_std=0.0, stamp_std=0.0
+    )
     pose = PoseSample(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
     cov = np.diag([9e-4, 1e-4, 4e-4])
     world = place(seen([2.0, 0.0, 0.0], covariance=cov), pose, mount)
@@ -64,7 +66,7 @@ def test_the_mount_rotation_and_the_covariance_are_carried_into_the_world():
 
 
 def test_the_attitude_uncertainty_widens_the_covariance_across_the_lever_arm_only():
-    mount = CameraMountParams(attitude_std=0.01)
+    mount = CameraMountParams(attitude_std=0.01, stamp_std=0.0)
     pose = PoseSample(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
     world = place(seen([1.0, 0.0, 0.0], covariance=np.eye(3) * 1e-6, normal_std=0.02), pose, mount)
     lever = 1.2  # mount 0.2 m + 1.0 m
@@ -72,6 +74,17 @@ def test_the_attitude_uncertainty_widens_the_covariance_across_the_lever_arm_onl
         np.diag(world.covariance), [1e-6, 1e-6 + (0.01 * lever) ** 2, 1e-6 + (0.01 * lever) ** 2]
     )
     assert world.normal_std == pytest.approx(math.hypot(0.02, 0.01))
+
+
+def test_the_stamps_uncertainty_widens_the_covariance_along_the_motion_it_sweeps():
+    mount = CameraMountParams(attitude_std=0.0, stamp_std=0.02)
+    # 1 m/s forward, yawing at 1 rad/s: the ring 1 m ahead of the nose camera sweeps sideways
+    pose = PoseSample(
+        np.zeros(3), np.array([1.0, 0, 0, 0]), np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
+    )
+    world = place(seen([1.0, 0.0, 0.0], covariance=np.zeros((3, 3))), pose, mount)
+    sweep = np.array([1.0, 1.2, 0.0])  # v + ω × (1.2 m along x)
+    np.testing.assert_allclose(world.covariance, 0.02**2 * np.outer(sweep, sweep), atol=1e-15)
 
 
 def history_moving_east(rate: float = 50.0, duration: float = 1.0) -> PoseHistory:
