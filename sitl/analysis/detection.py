@@ -157,6 +157,8 @@ def run(args: argparse.Namespace) -> Report:
     distances = [0.5, 1.0, 2.0, 3.0] if args.quick else [0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0]
     angles = [0.0, 45.0] if args.quick else [0.0, 30.0, 45.0, 60.0]
     renderer, estimator = simulated_setup()
+    layout = estimator.layout
+    K = renderer.intrinsics.camera_matrix
     rng = np.random.default_rng(args.seed)
     rows: list[dict[str, Any]] = []
     every: list[Trial] = []
@@ -177,8 +179,12 @@ def run(args: argparse.Namespace) -> Report:
     overall = summarise(every)
     low, high = nees_band(max(overall["with_pose"], 1))
     summary = {
-        "layout": "4 AprilTag 36h11, 0.12 m, centres (±0.30, ±0.30) m",
-        "camera": "640x480, fx = fy = 400 px, k1 = -0.08, k2 = 0.01",
+        "layout": ", ".join(
+            f"{m.id}: {m.size:g} m at ({m.center[0]:g}, {m.center[1]:g})" for m in layout.markers
+        ),
+        "dictionary": layout.dictionary,
+        "camera": f"{renderer.intrinsics.width}x{renderer.intrinsics.height}, fx {K[0, 0]:g} "
+        f"fy {K[1, 1]:g} px, distortion {list(renderer.intrinsics.distortion)}",
         "envelope": "0.5-2.5 m, 0-60 deg off axis",
         **{f"envelope_{k}": v for k, v in overall.items()},
         "envelope_nees_band_95": [low, high],
