@@ -379,6 +379,12 @@ def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
         "--run-dir", default=None, help="log directory (a new runs/demo-<time>/ if omitted)"
     )
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.add_argument(
+        "--vision",
+        action="store_true",
+        help="the stand-in renders its camera's frames and hippo detect finds the ring in them "
+        "(camera-frame detections; the vision extra) instead of simulated detections",
+    )
 
 
 def free_udp_port() -> int:
@@ -395,9 +401,17 @@ def _last_line(path: Path) -> str:
 
 
 def stand_in_command(
-    scenario: str, mavlink_port: int, detection_port: int, duration: float
+    scenario: str,
+    mavlink_port: int,
+    detection_port: int,
+    duration: float,
+    video_port: int | None = None,
 ) -> list[str]:
-    """The demo's child process: ``hippo sitl`` sending to the two loopback ports."""
+    """The demo's child process: ``hippo sitl`` sending to the two loopback ports (with
+    ``video_port``: its rendered frames there instead of simulated detections)."""
+    detections = ["--detections", f"udp://127.0.0.1:{detection_port}"]
+    if video_port is not None:
+        detections = ["--detections", "off", "--video", f"tcp://127.0.0.1:{video_port}"]
     return [
         sys.executable,
         "-m",
@@ -407,11 +421,44 @@ def stand_in_command(
         scenario,
         "--mavlink",
         f"udpout://127.0.0.1:{mavlink_port}",
-        "--detections",
-        f"udp://127.0.0.1:{detection_port}",
+        *detections,
         "--duration",
         str(duration),
     ]
+
+
+def detector_command(video_port: int, detection_port: int, intrinsics: Path) -> list[str]:
+    """The demo's camera process with ``--vision``: ``hippo detect`` on the stand-in's video."""
+    from sitl.sensors.camera import CameraParams
+
+    return [
+        sys.executable,
+        "-m",
+        "companion",
+        "detect",
+        "-q",
+        "--json",
+        "--source",
+        f"tcp://127.0.0.1:{video_port}",
+        "--intrinsics",
+        str(intrinsics),
+        "--send",
+        f"udp://127.0.0.1:{detection_port}",
+        "--latency",
+        str(CameraParams().latency),
+        "--open-timeout",
+        "60",
+    ]
+
+
+def _stop_child(child: subprocess.Popen[Any]) -> None:
+    if child.poll() is None:
+        child.send_signal(signal.SIGTERM)
+    try:
+        child.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        child.kill()
+        child.wait()
 
 
 def demo(args: argparse.Namespace) -> int:
@@ -436,8 +483,14 @@ def demo(args: argparse.Namespace) -> int:
         or Path(config.service.run_directory) / f"demo-{time.strftime('%Y%m%d-%H%M%S')}",
         config.service.run_directory,
     )
+    vision = bool(getattr(args, "vision", False))
+    video_port = free_udp_port() if vision else None  # a TCP port: the same numbers are free
     command = stand_in_command(
-        args.scenario, mavlink_port, detection_port, duration=config.mission.timeout + 30.0
+        args.scenario,
+        mavlink_port,
+        detection_port,
+        duration=config.mission.timeout + 30.0,
+        video_port=video_port,
     )
     # compile (first run after an install: ~20 s) or load the planner's kernels before the
     # simulated world starts moving, so that the ring is where the scenario puts it when the
@@ -449,6 +502,20 @@ def demo(args: argparse.Namespace) -> int:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     stand_in = subprocess.Popen(command, stdout=sitl_out, stderr=subprocess.STDOUT, env=env)
     log.info("stand-in pid %d (scenario %r), logs in %s", stand_in.pid, args.scenario, run_dir)
+    detector: subprocess.Popen[bytes] | None = None
+    if video_port is not None:
+        from companion.vision.camera_model import simulated_camera_file
+
+        calibration = run_dir / "camera.yaml"
+        calibration.write_text(simulated_camera_file().read_text(encoding="utf-8"))
+        with (run_dir / "detect.json").open("w") as out, (run_dir / "detect.log").open("w") as err:
+            detector = subprocess.Popen(
+                detector_command(video_port, detection_port, calibration),
+                stdout=out,
+                stderr=err,
+                env=env,
+            )
+        log.info("hippo detect pid %d on the stand-in's video", detector.pid)
     try:
         try:
             summary, died = asyncio.run(
@@ -460,13 +527,9 @@ def demo(args: argparse.Namespace) -> int:
         if died is None:
             time.sleep(1.0)  # the vehicle coasts on: let the simulator see the pass (or the miss)
     finally:
-        if stand_in.poll() is None:
-            stand_in.send_signal(signal.SIGTERM)
-        try:
-            stand_in.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            stand_in.kill()
-            stand_in.wait()
+        if detector is not None:
+            _stop_child(detector)
+        _stop_child(stand_in)
         sitl_out.close()
     if died is not None:
         print(

@@ -139,3 +139,19 @@ def test_calibration_from_a_checkerboard_video_recovers_the_intrinsics(tmp_path,
     np.testing.assert_allclose(found.camera_matrix[0, 0], truth.camera_matrix[0, 0], rtol=0.01)
     np.testing.assert_allclose(found.camera_matrix[:2, 2], truth.camera_matrix[:2, 2], atol=3.0)
     assert load_camera_info(simulated_camera_file()).width == 640
+
+
+def test_the_vision_demo_runs_the_stand_in_with_video_and_hippo_detect_on_it():
+    from companion.tools.cli import build_parser
+    from companion.tools.run_command import detector_command, stand_in_command
+
+    sitl = stand_in_command("default", 14600, 5100, 90.0, video_port=5600)
+    assert sitl[sitl.index("--detections") + 1] == "off"
+    assert sitl[sitl.index("--video") + 1] == "tcp://127.0.0.1:5600"
+    detect = detector_command(5600, 5100, simulated_camera_file())
+    assert detect[detect.index("--source") + 1] == "tcp://127.0.0.1:5600"
+    assert detect[detect.index("--send") + 1] == "udp://127.0.0.1:5100"
+    parser = build_parser()  # both command lines are ones the CLI accepts
+    assert parser.parse_args(sitl[3:]).video == "tcp://127.0.0.1:5600"
+    assert parser.parse_args(detect[3:]).latency == 0.05
+    assert parser.parse_args(["demo", "--vision"]).vision
