@@ -93,6 +93,9 @@ class CameraMountParams:
     odometry brought forward (its velocity and body rate); later ones are refused."""
     max_gap: float = 0.1
     """Poses around the stamp further apart than this [s] are not interpolated."""
+    max_wait: float = 0.1
+    """A detection stamped after the newest odometry waits this long [s] for the odometry of
+    its capture instant (then interpolated) before it is extrapolated or refused."""
     attitude_std: float = 0.01
     """Standard deviation of PX4's attitude estimate [rad] per axis, added to the placed
     detection's covariance over the lever arm (and to its normal's std. dev.)."""
@@ -111,6 +114,7 @@ class CameraMountParams:
             raise ConfigError(f"camera.quaternion must be a unit quaternion, got ‖q‖ = {norm:.6g}")
         require_nonnegative("camera.max_extrapolation", self.max_extrapolation)
         require_positive("camera.max_gap", self.max_gap)
+        require_nonnegative("camera.max_wait", self.max_wait)
         require_nonnegative("camera.attitude_std", self.attitude_std)
         require_nonnegative("camera.position_std", self.position_std)
         require_nonnegative("camera.stamp_std", self.stamp_std)

@@ -48,8 +48,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from companion.estimation.camera_frame import PLACEMENT_REASONS, PlacementError
+from companion.estimation.camera_frame import PLACEMENT_REASONS, CameraPlacement, PlacementError
 from companion.estimation.detection_format import (
+    FRAME_CAMERA,
     MAX_DATAGRAM_BYTES,
     DetectionFormatError,
     RejectReason,
@@ -201,6 +202,71 @@ def placing_sink(
     return placed
 
 
+class PlacingSink:
+    """The service's detection callback: camera-frame detections placed in the world first,
+    waiting for PX4's odometry of their capture instant when it has not arrived yet.
+
+    A detection stamped after the newest odometry is held (at most ``max_wait`` seconds of
+    ``clock``) and placed by interpolation once :meth:`poses_arrived` (the link calls it for
+    every odometry) finds the stamp covered; if no odometry covers it in time, it is placed
+    with the newest pose brought forward (``camera.max_extrapolation``) or refused. A refusal
+    of a held detection, which the listener already counted ``accepted``, goes to
+    ``refused(reason, detail)`` (:meth:`DetectionListener.reclassify`); every other
+    :class:`~companion.estimation.camera_frame.PlacementError` to the listener at once.
+    """
+
+    def __init__(
+        self,
+        placement: CameraPlacement,
+        sink: DetectionCallback,
+        clock: Callable[[], float],
+        max_wait: float,
+    ) -> None:
+        self._placement = placement
+        self._sink = sink
+        self._clock = clock
+        self._max_wait = max_wait
+        self._held: list[tuple[RingDetection, float]] = []
+        self.refused: Callable[[str, str], None] | None = None
+        self.waited = 0
+        """Detections held for their odometry (placed or refused later)."""
+
+    def _uncovered(self, detection: RingDetection) -> bool:
+        """Whether the detection's stamp is newer than the newest odometry (PX4's clock known)."""
+        if detection.frame != FRAME_CAMERA:
+            return False
+        span = self._placement.history.span
+        offset = self._placement.clock.offset
+        return span is not None and offset is not None and detection.stamp - offset > span[1]
+
+    def __call__(self, detection: RingDetection, received_at: float) -> Any:
+        if self._uncovered(detection):
+            self._held.append((detection, received_at))
+            self.waited += 1
+            return None
+        return self._sink(self._placement(detection), received_at)
+
+    def poses_arrived(self) -> None:
+        """Place the held detections the odometry now covers, or whose wait is over."""
+        if not self._held:
+            return
+        now = self._clock()
+        keep = []
+        for detection, received_at in self._held:
+            if self._uncovered(detection) and now - received_at < self._max_wait:
+                keep.append((detection, received_at))
+                continue
+            try:
+                self._sink(self._placement(detection), received_at)
+            except PlacementError as exc:
+                if self.refused is not None:
+                    self.refused(exc.reason, str(exc)[:120])
+            except Exception as exc:
+                if self.refused is not None:
+                    self.refused(HANDLER_ERROR, repr(exc)[:120])
+        self._held = keep
+
+
 class _Bucket:
     __slots__ = ("accepted", "refilled_at", "tokens")
 
@@ -315,6 +381,13 @@ class DetectionListener:
         """Datagrams counted in total (accepted or not; socket errors excluded)."""
         with self._counts_lock:
             return sum(v for k, v in self._counts.items() if k != SOCKET_ERROR)
+
+    def reclassify(self, reason: str, detail: str = "") -> None:
+        """A detection counted ``accepted`` turned out ``reason`` (a held camera-frame detection
+        refused later): the count moves, every datagram keeps exactly one."""
+        with self._counts_lock:
+            self._counts[ACCEPTED] -= 1
+        self._count(reason, detail)
 
     # ---- counting (any thread) ----
     def _count(self, reason: str, detail: str = "", n: int = 1) -> None:

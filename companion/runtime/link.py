@@ -207,6 +207,8 @@ class MavsdkLink:
         """PX4's odometry of the last ``link.pose_history`` seconds, by PX4 time."""
         self.clock_offset = ClockOffset(self.params.clock_window)
         """wall clock − PX4 time, from the odometry's receive times."""
+        self.pose_listeners: list[Callable[[], None]] = []
+        """Called (on the loop) after each odometry joined :attr:`pose_history`."""
         self._estimate_event = asyncio.Event()
         self._setpoint_lock = threading.Lock()
         self._latched = False
@@ -303,6 +305,11 @@ class MavsdkLink:
                 v = _vec(odo.velocity_body.x_m_s, odo.velocity_body.y_m_s, odo.velocity_body.z_m_s)
                 velocity = to_rotation_matrix(q) @ v if np.all(np.isfinite(v)) else np.zeros(3)
                 self.pose_history.add(px4_time, p, q, velocity, w)
+                for listener in self.pose_listeners:
+                    try:
+                        listener()
+                    except Exception as exc:  # a listener's failure never stops telemetry
+                        log.warning("pose listener failed: %r", exc)
             self._pose = (self._clock(), p, q, w, px4_time)
             self._notify()
 

@@ -50,7 +50,7 @@ from companion.model.px4_attitude import AttitudeGains
 from companion.params import ConfigError
 from companion.planning.planner import Planner
 from companion.runtime.config import CompanionConfig
-from companion.runtime.detections import DetectionListener, estimator_sink, placing_sink
+from companion.runtime.detections import DetectionListener, PlacingSink, estimator_sink
 from companion.runtime.instance_lock import InstanceLock, InstanceLocked
 from companion.runtime.link import LinkError, LinkLost, MavsdkLink
 from companion.runtime.preflight import run_preflight
@@ -88,6 +88,9 @@ class ServiceSummary:
     """Detections the camera numbered between the first and the last accepted one."""
     detection_cpu_seconds: float = 0.0
     """CPU time of the detection receiver thread [s]."""
+    detections_waited: int = 0
+    """Camera-frame detections that arrived before the odometry of their capture instant and
+    waited for it."""
     budget_exhausted: int = 0
     """Steps whose planning ran into the mission's planning budget."""
     warm_up: dict[str, float] | None = None
@@ -116,6 +119,7 @@ class ServiceSummary:
             "watchdog": self.watchdog,
             "detection_seq_span": self.detection_seq_span,
             "detection_cpu_seconds": self.detection_cpu_seconds,
+            "detections_waited": self.detections_waited,
         }
 
 
@@ -296,9 +300,10 @@ async def _run(
     # camera-frame detections are placed in the world as they arrive (the link's odometry
     # history is updated on this loop too), before the step may defer them
     placement = CameraPlacement(config.camera, link.pose_history, link.clock_offset)
-    listener = DetectionListener(
-        config.detections, placing_sink(placement, detections), clock=clock
-    )
+    placing = PlacingSink(placement, detections, clock, config.camera.max_wait)
+    listener = DetectionListener(config.detections, placing, clock=clock)
+    placing.refused = listener.reclassify
+    link.pose_listeners.append(placing.poses_arrived)
     summary = ServiceSummary(
         phase=MissionPhase.WAITING.name,
         reason="",
@@ -377,6 +382,8 @@ async def _run(
             else mission.catch_time - mission.start_time
         )
         await _make_safe(link, mission, run_log, armed["by_us"] and config.service.disarm_at_end)
+        placing.poses_arrived()  # what still waits is placed or refused now
+        summary.detections_waited = placing.waited
         summary.detection_counts = listener.counts
         if listener.seq_span is not None:
             summary.detection_seq_span = listener.seq_span[1] - listener.seq_span[0] + 1

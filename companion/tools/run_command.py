@@ -485,6 +485,11 @@ def demo(args: argparse.Namespace) -> int:
     )
     vision = bool(getattr(args, "vision", False))
     video_port = free_udp_port() if vision else None  # a TCP port: the same numbers are free
+    if vision:  # the stand-in draws its marker textures before it answers: give it time
+        link = dataclasses.replace(
+            config.link, connect_timeout=max(config.link.connect_timeout, 60)
+        )
+        config = dataclasses.replace(config, link=link)
     command = stand_in_command(
         args.scenario,
         mavlink_port,

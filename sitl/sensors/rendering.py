@@ -154,12 +154,13 @@ class RingRenderer:
                 )
             return round(k)
 
-        # texel centres' distance from the ring's centre: the rim
-        c = (np.arange(n) + 0.5) * texel - extent
-        r = np.hypot(c[None, :], c[:, None])
-        rim = (r >= inner) & (r <= outer)
-        grey_front = np.where(rim, RIM, 0.0)
-        alpha = rim.astype(np.float64)
+        # texel centres' distance from the ring's centre: the rim (premultiplied grey levels
+        # and coverage are exact small integers: 8 bits hold them)
+        c = ((np.arange(n) + 0.5) * texel - extent).astype(np.float32)
+        r2 = c[None, :] ** 2 + c[:, None] ** 2
+        rim = (r2 >= np.float32(inner * inner)) & (r2 <= np.float32(outer * outer))
+        grey_front = np.where(rim, np.uint8(RIM), np.uint8(0))
+        alpha = rim.astype(np.uint8)
         grey_back = grey_front.copy()
         aruco = cv2.aruco
         dictionary = aruco.getPredefinedDictionary(
@@ -182,17 +183,19 @@ class RingRenderer:
             px0, py0 = x0 - k, y0 - k
             grey_front[py0 : py0 + side + 2 * k, px0 : px0 + side + 2 * k] = WHITE
             grey_back[py0 : py0 + side + 2 * k, px0 : px0 + side + 2 * k] = BACK_PLATE
-            alpha[py0 : py0 + side + 2 * k, px0 : px0 + side + 2 * k] = 1.0
-            grey_front[y0 : y0 + side, x0 : x0 + side] = np.where(bits > 127, WHITE, BLACK)
+            alpha[py0 : py0 + side + 2 * k, px0 : px0 + side + 2 * k] = 1
+            grey_front[y0 : y0 + side, x0 : x0 + side] = np.where(
+                bits > 127, np.uint8(WHITE), np.uint8(BLACK)
+            )
 
-        def texture(grey: FloatArray) -> _Texture:
-            base = np.dstack([grey * alpha, alpha * 255.0, np.zeros_like(alpha)]).astype(np.float32)
+        def texture(grey: NDArray[np.uint8]) -> _Texture:
+            base = np.zeros((n, n, 3), dtype=np.uint8)
+            base[:, :, 0] = grey * alpha
+            base[:, :, 1] = alpha * np.uint8(255)
             levels = [base]
             for _ in range(MIP_LEVELS):
                 levels.append(cv2.pyrDown(levels[-1]))
-            return _Texture(
-                tuple(np.rint(level).astype(np.uint8) for level in levels), texel, extent
-            )
+            return _Texture(tuple(levels), texel, extent)
 
         return texture(grey_front), texture(grey_back)
 
@@ -234,8 +237,12 @@ class RingRenderer:
         self._rays = tuple((a / norm).astype(np.float32) for a in (x, y, np.ones_like(x)))
         rng = np.random.default_rng(self.params.pattern_seed)
         pattern = np.zeros((h, w), dtype=np.float32)
+        coarse = (max(w // 8, 8), max(h // 8, 8))  # blurred at an eighth, then enlarged
         for scale in (60.0, 25.0):
-            layer = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), scale)
+            noise = rng.standard_normal((coarse[1], coarse[0])).astype(np.float32)
+            layer = cv2.resize(
+                cv2.GaussianBlur(noise, (0, 0), scale / 8), (w, h), interpolation=cv2.INTER_CUBIC
+            )
             pattern += layer / max(float(np.abs(layer).max()), 1e-9)
         self._pattern = (self.params.background_pattern / 2.0) * pattern
 

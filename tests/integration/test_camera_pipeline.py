@@ -79,6 +79,8 @@ def test_rendered_frames_through_hippo_detect_let_hippo_run_catch_the_ring(tmp_p
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
     calibration = ROOT / "companion" / "deploy" / "camera_sim_640x480.yaml"
     latency = 0.05  # the stand-in camera's capture-to-send delay (its [camera] latency)
+    config = tmp_path / "companion.toml"
+    config.write_text("[link]\nconnect_timeout = 60.0\n")  # the stand-in starts slower
     stand_in = subprocess.Popen(
         [
             *hippo,
@@ -127,6 +129,8 @@ def test_rendered_frames_through_hippo_detect_let_hippo_run_catch_the_ring(tmp_p
                 "run",
                 "-q",
                 "--json",
+                "--config",
+                str(config),
                 "--connect",
                 f"udpin://127.0.0.1:{mavlink}",
                 "--detections",

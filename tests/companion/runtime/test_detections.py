@@ -253,6 +253,46 @@ async def test_a_detection_the_callback_cannot_place_is_counted_by_its_reason() 
 
 
 @pytest.mark.asyncio
+async def test_a_detection_ahead_of_the_odometry_waits_for_it_and_is_interpolated() -> None:
+    from companion.estimation.camera_frame import (
+        AFTER_POSE_HISTORY,
+        CameraMountParams,
+        CameraPlacement,
+        ClockOffset,
+        PoseHistory,
+    )
+    from companion.runtime.detections import PlacingSink
+
+    history, offset = PoseHistory(), ClockOffset()
+    offset.add(NOW - 0.04, 50.0)  # PX4 time 50 s is NOW - 0.04 s on the wall clock
+    east = np.array([0.0, 1.0, 0.0])
+    for k in range(3):  # the vehicle at 1 m/s east, odometry up to NOW - 0.0
+        history.add(50.0 + 0.02 * k, 0.02 * k * east, [1.0, 0, 0, 0], east, np.zeros(3))
+    placed: list[tuple[RingDetection, float]] = []
+    clock_now = {"t": NOW}
+    sink = PlacingSink(
+        CameraPlacement(CameraMountParams(max_extrapolation=0.0), history, offset),
+        lambda d, r: placed.append((d, r)),
+        clock=lambda: clock_now["t"],
+        max_wait=0.1,
+    )
+    refused: list[str] = []
+    sink.refused = lambda reason, detail: refused.append(reason)
+    ahead = RingDetection(NOW + 0.01, np.array([1.0, 0, 0]), np.array([1.0, 0, 0]), frame="camera")
+    sink(ahead, NOW + 0.05)  # captured 10 ms after the newest odometry: it waits
+    assert not placed and sink.waited == 1
+    history.add(50.06, 0.06 * east, [1.0, 0, 0, 0], east, np.zeros(3))
+    sink.poses_arrived()  # now covered: interpolated at 50.05 s
+    assert len(placed) == 1 and placed[0][1] == NOW + 0.05
+    np.testing.assert_allclose(placed[0][0].position, [1.2, 0.05, 0.0], atol=1e-6)
+    late = RingDetection(NOW + 0.2, np.array([1.0, 0, 0]), np.array([1.0, 0, 0]), frame="camera")
+    sink(late, NOW + 0.25)
+    clock_now["t"] = NOW + 0.4  # no odometry came for it in time: refused
+    sink.poses_arrived()
+    assert refused == [AFTER_POSE_HISTORY] and len(placed) == 1
+
+
+@pytest.mark.asyncio
 async def test_flood_is_rate_limited_and_the_listener_keeps_working() -> None:
     params = DetectionInputParams(port=0, max_rate=500.0, burst=50)
     async with listening(params) as (listener, sender, errors):
