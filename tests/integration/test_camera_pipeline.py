@@ -40,18 +40,20 @@ async def test_the_link_keeps_px4s_poses_and_maps_px4s_clock_to_the_wall_clock()
         async with MavsdkLink(LinkParams(url=f"udpin://127.0.0.1:{port}")) as link:
             await link.wait_for_estimate()
             truth: list[tuple[float, np.ndarray]] = []
+            offsets: list[float] = []
 
             def sample() -> bool:  # the stand-in's own (time, position), as it goes on
                 status = stand_in.vehicle.status()
                 truth.append((status.time, np.array(status.position)))
+                offsets.append(time.time() - status.time)
                 return len(link.pose_history) >= 50
 
             await until_async(sample, "a second of odometry")
-            status = stand_in.vehicle.status()
             offset = link.clock_offset.offset
             assert offset is not None
-            # the stand-in's vehicle time runs on the wall clock from its start
-            assert abs(offset - (time.time() - status.time)) < 0.05
+            # wall clock − vehicle time as the test saw it (the stand-in slips behind the wall
+            # clock when this process keeps it from the CPU): the link's offset is among them
+            assert min(offsets) - 0.02 <= offset <= max(offsets) + 0.02
             span = link.pose_history.span
             assert span is not None and 0.8 <= span[1] - span[0] <= 1.5
             inside = [(t, p) for t, p in truth if span[0] < t < span[1]]
