@@ -242,11 +242,18 @@ class VideoStream:
         self._thread.start()
         return self.address
 
+    vehicle_clock: Callable[[float], float] | None = None
+    """Vehicle time → ``time.monotonic()`` of the vehicle loop's pacing: a frame is then due
+    ``latency`` after the instant its capture stands for, also when the loop runs late (as its
+    odometry stamps are); None: ``latency`` after the call."""
+
     def __call__(self, capture: Capture) -> None:
         if self._queue.qsize() >= self.MAX_QUEUE:  # the renderer is behind: skip this frame
             self.counters.dropped += 1
             return
-        self._queue.put((time.monotonic() + self._delay, capture))
+        clock = self.vehicle_clock
+        taken = clock(capture.time) if clock is not None else time.monotonic()
+        self._queue.put((taken + self._delay, capture))
 
     def close(self) -> None:
         """Stop the thread and close the sockets (idempotent)."""

@@ -204,6 +204,8 @@ def create_stand_in(
         if camera is not None:
             camera.close()
         raise
+    if video is not None:
+        video.vehicle_clock = vehicle.monotonic_at
     return StandIn(simulation, vehicle, camera, events, video)
 
 

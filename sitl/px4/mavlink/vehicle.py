@@ -235,6 +235,11 @@ class MavlinkVehicle:
         """The live parameter table (mutated only by the vehicle thread while running)."""
         return self._params
 
+    def monotonic_at(self, vehicle_time: float) -> float:
+        """The ``time.monotonic()`` [s] at which the loop is due to reach ``vehicle_time`` [s]
+        (its pacing; call from the vehicle thread, e.g. a sensor's ``update``)."""
+        return self._wall_anchor + (vehicle_time - self._sim_anchor) / self._config.speed
+
     def status(self) -> VehicleStatus:
         """Latest snapshot (updated every loop iteration)."""
         with self._lock:
