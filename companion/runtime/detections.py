@@ -188,20 +188,6 @@ def estimator_sink(estimator: RingEstimator) -> DetectionCallback:
     return sink
 
 
-def placing_sink(
-    place: Callable[[RingDetection], RingDetection], sink: DetectionCallback
-) -> DetectionCallback:
-    """A callback that places each detection in the world (``place``: camera-frame ones with
-    PX4's pose at their stamp, world-frame ones as they are) before handing it to ``sink``;
-    a :class:`~companion.estimation.camera_frame.PlacementError` goes to the listener, which
-    counts it by its reason."""
-
-    def placed(detection: RingDetection, received_at: float) -> Any:
-        return sink(place(detection), received_at)
-
-    return placed
-
-
 class PlacingSink:
     """The service's detection callback: camera-frame detections placed in the world first,
     waiting for PX4's odometry of their capture instant when it has not arrived yet.

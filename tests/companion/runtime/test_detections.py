@@ -230,15 +230,18 @@ async def test_a_detection_the_callback_cannot_place_is_counted_by_its_reason() 
         ClockOffset,
         PoseHistory,
     )
-    from companion.runtime.detections import placing_sink
+    from companion.runtime.detections import PlacingSink
 
     history, offset = PoseHistory(), ClockOffset()
     offset.add(NOW, 50.0)  # PX4 time 50 s is NOW on the wall clock
     history.add(50.0, np.zeros(3), [1.0, 0.0, 0.0, 0.0], np.zeros(3), np.zeros(3))
     history.add(50.02, np.zeros(3), [1.0, 0.0, 0.0, 0.0], np.zeros(3), np.zeros(3))
     placed: list[RingDetection] = []
-    sink = placing_sink(
-        CameraPlacement(CameraMountParams(), history, offset), lambda d, _: placed.append(d)
+    sink = PlacingSink(
+        CameraPlacement(CameraMountParams(), history, offset),
+        lambda d, _: placed.append(d),
+        clock=clock,
+        max_wait=0.1,
     )
     camera = valid_obj(stamp=NOW + 0.01) | {"v": 2, "frame": "camera", "position": [1.0, 0, 0]}
     early = camera | {"stamp": NOW - 0.2, "seq": 1}
