@@ -231,6 +231,8 @@ class RingPrediction(NamedTuple):
     normal_covariances: FloatArray
     """Covariances (K, 3, 3) [rad²] of the normal's direction error, a rank-2 matrix in the
     plane tangent to the normal (its trace is the mean squared angular error)."""
+    velocity_covariances: FloatArray
+    """Covariances (K, 3, 3) [m²/s²] of the ring centre's velocity."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -591,6 +593,7 @@ class RingEstimator:
             covariances=np.ascontiguousarray(covs[:, 0:3, 0:3]),
             velocities=np.ascontiguousarray(xs[:, 3:6]),
             normal_covariances=ncov_world,
+            velocity_covariances=np.ascontiguousarray(covs[:, 3:6, 3:6]),
         )
 
     # ---- internals ----

@@ -27,7 +27,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from companion.params import require_nonnegative, require_positive, section_from_mapping
+from companion.params import (
+    require_nonnegative,
+    require_positive,
+    require_range,
+    section_from_mapping,
+)
 
 
 class MissionPhase(enum.Enum):
@@ -116,12 +121,18 @@ class MissionParams:
     terminal_freeze: float = 0.3
     """No lateral correction in the last this long [s] before the ring plane (it would turn
     the hull, and the nose's velocity with it, just as it crosses)."""
+    terminal_tilt: float = math.radians(25.0)
+    """Largest angle [rad] between the hull and the ring normal under terminal guidance: the
+    hull points along the guidance force only within this cone around the normal (the
+    sampler's cap of approach directions); thrust is the force along the hull, so a force
+    that would slow the vehicle reverses the rotors instead of turning the hull away."""
 
     def __post_init__(self) -> None:
         require_positive("mission.rate", self.rate)
         require_nonnegative("mission.terminal_radius", self.terminal_radius)
         require_positive("mission.terminal_acceleration", self.terminal_acceleration)
         require_nonnegative("mission.terminal_freeze", self.terminal_freeze)
+        require_range("mission.terminal_tilt", self.terminal_tilt, 0.0, math.pi / 2)
         require_nonnegative("mission.start_thrust", self.start_thrust)
         require_positive("mission.first_plan_timeout", self.first_plan_timeout)
         require_positive("mission.max_no_plan_time", self.max_no_plan_time)

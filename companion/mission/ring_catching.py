@@ -47,8 +47,14 @@ from companion.control.controller import (
     TrajectoryController,
     start_acceleration,
 )
-from companion.estimation.ring_estimator import RingEstimator, TrackState
-from companion.mission.catch_test import NoseOffset, crossing_verdict, nose_offset
+from companion.estimation.ring_estimator import NoTrackError, RingEstimator, TrackState
+from companion.mission.catch_test import (
+    NoseOffset,
+    RingUncertainty,
+    crossing_depth,
+    crossing_verdict,
+    nose_offset,
+)
 from companion.mission.phases import TRANSITIONS, MissionParams, MissionPhase
 from companion.model.rotations import from_axis_angle, multiply, to_rotation_matrix
 from companion.planning.goal_sampler import GoalSet
@@ -145,6 +151,10 @@ class RingCatchingMission:
         self._last_plan_time = -math.inf
         self._last_ok_time: float | None = None
         self._previous_side: float | None = None
+        self._nose_in = False
+        """A catch with no room behind the ring: the nose is going on into the ring."""
+        self._doubt: str | None = None
+        """Why a crossing flown on as a catch is not confirmed by the catch test's margins."""
         self._deadline: float | None = None
         self._slip = 0.0
         self._committed: GoalSet | None = None
@@ -240,6 +250,8 @@ class RingCatchingMission:
             vehicle.position, q, self.controller.vehicle.tip_length, centre, normal
         )
         previous, self._previous_side = self._previous_side, offset.side
+        if self._nose_in:
+            return self._nose_into_ring(now, vehicle, q, record, offset, ring_now)
         if previous is not None and previous < 0.0 <= offset.side:
             return self._crossed(now, vehicle, q, record, offset, ring_now)
         if self._last_plan is not None and self._in_terminal_zone(offset):
@@ -267,27 +279,48 @@ class RingCatchingMission:
         ring_now: Any,
     ) -> AttitudeThrustCommand:
         """The nose crossed the estimated ring plane: a catch (carry through or stop), or a
-        missed pass (abort)."""
+        missed pass (abort).
+
+        The estimate itself (no margins) decides what the vehicle does: a crossing that is a
+        catch by the estimate is flown on as one — the true ring very probably saw one too, and
+        stopping at the estimated plane would keep the nose out of the true one. Whether the
+        catch is *claimed* is the catch test with its margins (``catch_sigma``): a crossing
+        that passes only without them ends ABORTED at rest, "not confirmed", with
+        ``catch_time`` left None."""
         normal = ring_now.normals[0]
         # the tip's own velocity: the hull's turn moves it too (ω × r_tip), as the simulator sees
         arm = np.array([self.controller.vehicle.tip_length, 0.0, 0.0])
         tip_velocity = np.asarray(vehicle.velocity) + to_rotation_matrix(q) @ np.cross(
             np.asarray(vehicle.angular_velocity), arm
         )
-        ok, why = crossing_verdict(
-            offset,
-            tip_velocity,
-            ring_now.velocities[0],
-            normal,
+        uncertainty = RingUncertainty(
             ring_now.covariances[0],
-            self.planner.ring.inner_radius,
-            self.params.catch_sigma,
-            self.params.max_approach_angle,
+            ring_now.normal_covariances[0],
+            ring_now.velocity_covariances[0],
         )
-        if not ok:
+
+        def verdict(sigmas: float) -> tuple[bool, str]:
+            return crossing_verdict(
+                offset,
+                tip_velocity,
+                ring_now.velocities[0],
+                normal,
+                uncertainty,
+                self.planner.ring.inner_radius,
+                sigmas,
+                self.params.max_approach_angle,
+            )
+
+        nominal, why = verdict(0.0)
+        if not nominal:
             self._begin_stop(now, MissionPhase.ABORTED, f"missed the ring: {why}")
             return self._stop(now, vehicle, q, record)
-        self.catch_time = now
+        confirmed, doubt = verdict(self.params.catch_sigma)
+        record["catch_confirmed"] = confirmed
+        if confirmed:
+            self.catch_time = now
+        else:
+            self._doubt = doubt
         rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
         self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
         through = self.planner.through_point(vehicle.position, vehicle.velocity, self._pass_speed)
@@ -297,8 +330,32 @@ class RingCatchingMission:
             self._enter(MissionPhase.PASSING, "nose passed through the ring")
             self._pass_start = now
             return self._pass(now, vehicle, q, record)
-        self._begin_stop(now, MissionPhase.CAUGHT, "nose in the ring (no room behind it)")
-        return self._stop(now, vehicle, q, record)
+        # no room to carry the hull through: the nose goes on into the ring until it is surely
+        # past the true plane, then the vehicle stops with it there
+        self._nose_in = True
+        return self._nose_into_ring(now, vehicle, q, record, offset, ring_now)
+
+    def _nose_into_ring(
+        self,
+        now: float,
+        vehicle: VehicleSnapshot,
+        q: FloatArray,
+        record: dict[str, Any],
+        offset: NoseOffset,
+        ring_now: Any,
+    ) -> AttitudeThrustCommand:
+        """After a catch with no room behind the ring: terminal guidance on until the nose is
+        :func:`crossing_depth` past the estimated plane (where the true plane very probably
+        lies behind it) or the brake would no longer stop inside the walls one step on; then
+        STOPPING. The catch is claimed once the vehicle rests with the nose that deep
+        (:meth:`_stop`); a nose that stopped shallower is not surely through (aborted)."""
+        centre, normal = ring_now.positions[0], ring_now.normals[0]
+        depth = crossing_depth(normal, ring_now.covariances[0], self.params.catch_sigma)
+        if offset.side >= depth or not self._room_to_stop(vehicle):
+            self._begin_stop(now, MissionPhase.CAUGHT, "nose in the ring (no room behind it)")
+            return self._stop(now, vehicle, q, record)
+        record["source"] = "terminal"
+        return self._terminal_guidance(vehicle, q, offset, centre, normal, ring_now.velocities[0])
 
     def _room_to_stop(self, vehicle: VehicleSnapshot) -> bool:
         """Whether, one step on at the present velocity, the brake could still stop the CoG
@@ -571,12 +628,14 @@ class RingCatchingMission:
         normal: FloatArray,
         ring_velocity: FloatArray,
     ) -> AttitudeThrustCommand:
-        """The last ``terminal_distance`` to the ring plane: zero-effort-miss guidance of the
-        nose. With t_go the time to the plane at the current closing speed and m the nose's
-        lateral miss if nothing changed (its lateral offset plus its lateral velocity relative
-        to the ring times t_go), the lateral acceleration −2 m / t_go² (capped at
-        ``terminal_acceleration``) nulls the miss at the plane; along the normal the speed
-        relative to the ring is held at the pass speed."""
+        """The last ``terminal_distance`` to the ring plane: zero-effort-miss and
+        zero-effort-velocity guidance of the nose. With t_go the time to the plane at the
+        current closing speed, r and w the nose's lateral offset and lateral velocity relative
+        to the ring, the lateral acceleration −6 r / t_go² − 4 w / t_go (the least-effort one
+        that brings both to zero at the plane; capped at ``terminal_acceleration``) aims the
+        nose at the centre *and* its velocity along the normal, which is what the approach
+        angle of the catch test measures; along the normal the speed relative to the ring is
+        held at the pass speed."""
         v_params = self.controller.vehicle
         x_body = to_rotation_matrix(q)[:, 0]
         tip = np.asarray(vehicle.position) + v_params.tip_length * x_body
@@ -586,8 +645,7 @@ class RingCatchingMission:
         to_tip = tip - centre
         lateral = to_tip - float(to_tip @ normal) * normal
         lateral_velocity = rel - float(rel @ normal) * normal
-        miss = lateral + lateral_velocity * t_go
-        accel = -2.0 * miss / t_go**2
+        accel = -2.0 * (lateral + lateral_velocity * t_go) / t_go**2
         size = float(np.linalg.norm(accel))
         if size > self.params.terminal_acceleration:
             accel *= self.params.terminal_acceleration / size
@@ -603,7 +661,8 @@ class RingCatchingMission:
             # the last instants: hold the attitude (a turn now would swing the nose, and its
             # velocity, just as it crosses), thrust along the hull
             return self.controller.fly(force, self.controller.still(x_body, q), q, vehicle.velocity)
-        return self.controller.force_setpoint(force, q, vehicle.velocity)
+        hull = direction_within_cone(force, normal, self.params.terminal_tilt)
+        return self.controller.fly(force, self.controller.still(hull, q), q, vehicle.velocity)
 
     def _steer_through(
         self,
@@ -640,11 +699,36 @@ class RingCatchingMission:
         braking = self.planner.braking
         assert self._stop_start is not None
         if self._at_rest(vehicle, q) or now - self._stop_start > braking.timeout:
+            if self._outcome is MissionPhase.CAUGHT and self._doubt is not None:
+                self._outcome = MissionPhase.ABORTED
+                self.reason = f"through the ring, but the catch is not confirmed: {self._doubt}"
+            elif self._nose_in and self._outcome is MissionPhase.CAUGHT:
+                self._confirm_nose_in_ring(now, vehicle, q)
             self._enter(self._outcome)
             record["source"] = "at_rest"
             return self.controller.neutral(q)
         record["source"] = "brake"
         return self.controller.brake(vehicle.velocity, q, braking)
+
+    def _confirm_nose_in_ring(self, now: float, vehicle: VehicleSnapshot, q: FloatArray) -> None:
+        """At rest after a catch with the nose in the ring: the catch stands only if the nose
+        is :func:`crossing_depth` past the estimated plane (else aborted, the claim taken back)."""
+        try:
+            ring = self.estimator.predict(np.array([now]))
+        except NoTrackError:
+            return  # the track that saw the crossing is gone: nothing better to judge by
+        centre, normal = ring.positions[0], ring.normals[0]
+        offset = nose_offset(
+            vehicle.position, q, self.controller.vehicle.tip_length, centre, normal
+        )
+        depth = crossing_depth(normal, ring.covariances[0], self.params.catch_sigma)
+        if offset.side < depth:
+            self._outcome = MissionPhase.ABORTED
+            self.catch_time = None
+            self.reason = (
+                f"nose stopped {100 * offset.side:.1f} cm past the estimated ring plane, within"
+                f" its uncertainty ({100 * depth:.1f} cm): not surely through"
+            )
 
     def _at_rest(self, vehicle: VehicleSnapshot, q: FloatArray) -> bool:
         """Below ``rest_speed`` along the body axis, where thrust acts, and at most the net
@@ -664,3 +748,19 @@ class RingCatchingMission:
     ) -> AttitudeThrustCommand:
         """The mission is over: neutral."""
         return self.controller.neutral(q)
+
+
+def direction_within_cone(force: FloatArray, axis: FloatArray, half_angle: float) -> FloatArray:
+    """The unit direction (3,) nearest to ``force`` (3,) within the cone of ``half_angle``
+    [rad] around the unit ``axis`` (3,): the force's own direction inside it, else the
+    cone's edge on the force's side of the axis (the axis itself for a force along −axis)."""
+    axis = np.asarray(axis, dtype=np.float64)
+    force = np.asarray(force, dtype=np.float64)
+    along = float(force @ axis)
+    lateral = force - along * axis
+    size = float(np.linalg.norm(lateral))
+    if size <= 1e-12:
+        return axis.copy()
+    if along > 0.0 and math.atan2(size, along) <= half_angle:
+        return force / math.hypot(along, size)
+    return math.cos(half_angle) * axis + math.sin(half_angle) * lateral / size

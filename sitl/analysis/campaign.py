@@ -294,6 +294,11 @@ def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
         "ring_contacts": sum(r["ring_contacts"] for r in rows),
         "contacts_after_catch": sum(r["contacts_after_catch"] for r in rows),
         "false_catches": classes.get("false catch", 0),
+        # of the catches (class caught), how many the companion claimed (ended CAUGHT); the
+        # rest it flew through but left unconfirmed (its estimate too uncertain at the crossing)
+        "claimed_catches": sum(
+            r["class"] == "caught" and r["companion_phase"] == "CAUGHT" for r in rows
+        ),
         "classes": {c: classes.get(c, 0) for c in FAILURE_CLASSES},
         "catch_time_median_s": _median([r["catch_time_s"] for r in rows if r["caught"]]),
         "plan_p50_ms": float(np.percentile(plan_ms, 50)) if plan_ms.size else None,

@@ -7,11 +7,14 @@ The vehicle here is the planner's own point-mass model with instantaneous attitu
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from companion.control.controller import TrajectoryController
 from companion.estimation.detection_format import RingDetection
 from companion.estimation.ring_estimator import RingEstimator
 from companion.mission import MissionParams, MissionPhase, RingCatchingMission, VehicleSnapshot
+from companion.mission.catch_test import crossing_depth
+from companion.mission.ring_catching import direction_within_cone
 from companion.model.rotations import from_axis_angle, to_rotation_matrix
 from companion.model.vehicle import HIPPO3
 from companion.planning.feasibility import FeasibilityLimits
@@ -32,9 +35,13 @@ def make_mission(clock=None, **mission):
     return RingCatchingMission(planner, TrajectoryController(HIPPO3), RingEstimator(), params)
 
 
-def see_ring(mission, t, centre, normal=(0.0, 1.0, 0.0), seq=0):
+def see_ring(mission, t, centre, normal=(0.0, 1.0, 0.0), seq=0, covariance=None):
     det = RingDetection(
-        stamp=t, position=np.asarray(centre, float), normal=np.asarray(normal, float), seq=seq
+        stamp=t,
+        position=np.asarray(centre, float),
+        normal=np.asarray(normal, float),
+        covariance=covariance,
+        seq=seq,
     )
     mission.estimator.add(det, now=t)
 
@@ -65,6 +72,26 @@ class PointMass:
             self.p = self.p + self.v * dt / 10
 
 
+def fly(mission, vehicle, ring, seconds=20.0, every=3, covariance=None):
+    """Close the loop: a detection of ``ring(t)`` (centre (3,); with ``covariance`` (3, 3) or
+    the receiver's default) every ``every`` steps (~16 Hz), a mission step, the command
+    applied; until a terminal phase or ``seconds``. Returns every step's result."""
+    results = []
+    for k in range(round(seconds / DT)):
+        t = k * DT
+        if k % every == 0:
+            see_ring(mission, t, ring(t), seq=k, covariance=covariance)
+        results.append(mission.step(t, vehicle.snapshot()))
+        if results[-1].phase.terminal:
+            break
+        vehicle.apply(results[-1].command, DT)
+    return results
+
+
+def sources_of(results):
+    return [r.record.get("source") for r in results]
+
+
 def test_waits_with_neutral_setpoints_until_the_ring_is_confirmed():
     mission = make_mission()
     vehicle = PointMass([1.0, 0.8, 0.7])
@@ -78,18 +105,9 @@ def test_waits_with_neutral_setpoints_until_the_ring_is_confirmed():
 def test_catches_a_moving_ring_in_closed_loop_with_the_planning_model():
     mission = make_mission()
     vehicle = PointMass([1.0, 0.7, 0.7])
-    t = 0.0
-    ring = lambda t: np.array([0.8 + 0.05 * t, 2.7, 0.7])  # noqa: E731  0.05 m/s drift north
-    sources = []
-    for k in range(int(20.0 / DT)):
-        t = k * DT
-        if k % 3 == 0:  # ~16 Hz detections
-            see_ring(mission, t, ring(t), seq=k)
-        result = mission.step(t, vehicle.snapshot())
-        sources.append(result.record.get("source"))
-        if result.phase.terminal:
-            break
-        vehicle.apply(result.command, DT)
+    # 0.05 m/s drift north
+    results = fly(mission, vehicle, lambda t: np.array([0.8 + 0.05 * t, 2.7, 0.7]))
+    result, sources = results[-1], sources_of(results)
     assert result.phase is MissionPhase.CAUGHT, (result.phase, mission.reason)
     # the first plan commits to an arrival within the longest horizon (4 s) after confirmation
     assert mission.catch_time is not None and mission.catch_time < 5.0
@@ -138,22 +156,34 @@ def test_no_room_behind_the_ring_stops_with_the_nose_in_it():
     mission = make_mission()
     vehicle = PointMass([1.0, 2.2, 0.7])
     ring = np.array([1.0, 3.65, 0.7])
-    sources = []
-    for k in range(int(20.0 / DT)):
-        t = k * DT
-        if k % 3 == 0:
-            see_ring(mission, t, ring, seq=k)
-        result = mission.step(t, vehicle.snapshot())
-        sources.append(result.record.get("source"))
-        if result.phase.terminal:
-            break
-        vehicle.apply(result.command, DT)
+    results = fly(mission, vehicle, lambda t: ring)
+    result, sources = results[-1], sources_of(results)
     assert result.phase is MissionPhase.CAUGHT, (result.phase, mission.reason)
     assert mission.carried_through is False and "passing" not in sources
     assert "no room behind" in mission.reason
     tip = vehicle.p + HIPPO3.tip_length * to_rotation_matrix(vehicle.q)[:, 0]
-    assert tip[1] > ring[1]  # the nose is through the opening
+    # the nose went on until it was surely through: 2 sigma of the estimate past the plane
+    estimate = mission.estimator.predict(np.array([len(results) * DT]))
+    depth = crossing_depth(estimate.normals[0], estimate.covariances[0], 2.0)
+    assert depth > 0.005 and tip[1] > ring[1] + depth
     assert vehicle.p[1] + HIPPO3.bounding_radius < 4.0  # and the hull off the wall
+
+
+def test_a_nose_stopped_within_the_estimates_uncertainty_is_not_claimed_a_catch():
+    """The same ring seen with 0.8 m of noise along its normal (and 1 cm across): the nose
+    crosses the estimated plane inside the opening, goes on until the brake must begin, and
+    rests 25 cm past the estimated plane, less than 2 sigma: no catch is claimed."""
+    mission = make_mission()
+    vehicle = PointMass([1.0, 2.2, 0.7])
+    ring = np.array([1.0, 3.65, 0.7])
+    deep = np.diag([1e-4, 0.8**2, 1e-4])
+    results = fly(mission, vehicle, lambda t: ring, covariance=deep)
+    assert results[-1].phase is MissionPhase.ABORTED
+    assert "not surely through" in mission.reason and mission.catch_time is None
+    assert mission.carried_through is False
+    tip = vehicle.p + HIPPO3.tip_length * to_rotation_matrix(vehicle.q)[:, 0]
+    assert tip[1] > ring[1] + 0.1  # it did go on into the ring, as far as the wall allowed
+    assert vehicle.p[1] + HIPPO3.bounding_radius < 4.0
 
 
 def test_phase_changes_follow_the_transition_table():
@@ -182,16 +212,8 @@ def test_mission_timeout():
 def test_the_planning_budget_ends_a_long_search_and_is_recorded():
     # every clock reading is 1 s later: every search runs late
     mission = make_mission(clock=TickingClock(1.0), planning_budget=0.5)
-    vehicle = PointMass([1.0, 0.7, 0.7])
-    plans = []
-    for k in range(60):
-        t = k * DT
-        if k % 3 == 0:
-            see_ring(mission, t, [1.0, 2.7, 0.7], seq=k)
-        result = mission.step(t, vehicle.snapshot())
-        if "plan" in result.record:
-            plans.append(result.record["plan"])
-        vehicle.apply(result.command, DT)
+    results = fly(mission, PointMass([1.0, 0.7, 0.7]), lambda t: [1.0, 2.7, 0.7], 60 * DT)
+    plans = [r.record["plan"] for r in results if "plan" in r.record]
     assert plans, "the ring was confirmed and planned for"
     for plan in plans:
         # past the deadline after the first cost bucket: at most that bucket (+ the
@@ -204,16 +226,9 @@ def test_the_planning_budget_ends_a_long_search_and_is_recorded():
 
 def test_without_a_budget_the_search_is_never_cut():
     mission = make_mission()
-    vehicle = PointMass([1.0, 0.7, 0.7])
-    for k in range(30):
-        t = k * DT
-        if k % 3 == 0:
-            see_ring(mission, t, [1.0, 2.7, 0.7], seq=k)
-        result = mission.step(t, vehicle.snapshot())
-        plan = result.record.get("plan")
-        if plan is not None:
-            assert not plan["budget_exhausted"]
-        vehicle.apply(result.command, DT)
+    results = fly(mission, PointMass([1.0, 0.7, 0.7]), lambda t: [1.0, 2.7, 0.7], 30 * DT)
+    plans = [r.record["plan"] for r in results if "plan" in r.record]
+    assert plans and not any(plan["budget_exhausted"] for plan in plans)
 
 
 def test_a_snapshot_brought_forward_moves_and_turns_at_its_rates():
@@ -228,3 +243,38 @@ def test_a_snapshot_brought_forward_moves_and_turns_at_its_rates():
     assert snap.ahead(0.0) is snap and snap.ahead(-1.0) is snap
     still = VehicleSnapshot(snap.position, snap.velocity, q, np.zeros(3)).ahead(0.1)
     np.testing.assert_array_equal(still.quaternion, q)
+
+
+def test_a_catch_the_margins_do_not_confirm_is_flown_through_but_not_claimed():
+    """Detections 0.2 m uncertain across the ring's axis: the nose crosses at the estimated
+    centre, a catch by the estimate, so the hull is carried through as for any catch; but
+    2 sigma of the centre exceed the opening, so no catch is claimed."""
+    mission = make_mission()
+    vehicle = PointMass([1.0, 0.7, 0.7])
+    ring = np.array([1.0, 2.7, 0.7])
+    wide = np.diag([0.2**2, 1e-4, 0.2**2])
+    results = fly(mission, vehicle, lambda t: ring, covariance=wide)
+    assert results[-1].phase is MissionPhase.ABORTED
+    assert mission.reason.startswith("through the ring, but the catch is not confirmed: nose")
+    assert mission.catch_time is None and mission.carried_through is True
+    assert "passing" in sources_of(results)
+    assert vehicle.p[1] - HIPPO3.tip_length > ring[1]  # the whole hull went through
+    assert [r.record["catch_confirmed"] for r in results if "catch_confirmed" in r.record] == [
+        False
+    ]
+
+
+def test_terminal_guidance_points_the_hull_within_its_cone_around_the_normal():
+    axis = np.array([0.0, 1.0, 0.0])
+    half = np.radians(25.0)
+    inside = np.array([0.3, 1.0, 0.0])
+    np.testing.assert_allclose(
+        direction_within_cone(inside, axis, half), inside / np.linalg.norm(inside)
+    )
+    for force in ([2.0, 1.0, 0.0], [1.0, -3.0, 0.5], [0.0, 0.0, -1.0]):
+        d = direction_within_cone(np.array(force), axis, half)
+        assert np.linalg.norm(d) == pytest.approx(1.0, abs=1e-12)
+        assert np.degrees(np.arccos(d @ axis)) == pytest.approx(25.0, abs=1e-9)
+        lateral = np.array(force) - (np.array(force) @ axis) * axis
+        assert d @ lateral > 0.0  # towards the force's side
+    np.testing.assert_array_equal(direction_within_cone(-2.0 * axis, axis, half), axis)
