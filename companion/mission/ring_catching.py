@@ -324,7 +324,13 @@ class RingCatchingMission:
         rel = np.asarray(vehicle.velocity) - ring_now.velocities[0]
         self._pass_speed = max(float(rel @ normal), self.params.min_pass_speed)
         through = self.planner.through_point(vehicle.position, vehicle.velocity, self._pass_speed)
-        self.carried_through = bool(self.planner.inside_walls(through))
+        # the carry-through and its stop are no planned primitive: their straight path must be
+        # clear of walls and obstacles for any timing the pass and the brake may take
+        window = self.params.pass_timeout + self.planner.braking.timeout
+        assert self.start_time is not None
+        self.carried_through = self.planner.path_clear(
+            vehicle.position, through, window, now - self.start_time
+        )
         record["carried_through"] = self.carried_through
         if self.carried_through:
             self._enter(MissionPhase.PASSING, "nose passed through the ring")

@@ -451,3 +451,61 @@ def check_candidates(
         walls=walls,
         obstacles=obstacles,
     )
+
+
+def segment_distance(p0: FloatArray, p1: FloatArray, q0: FloatArray, q1: FloatArray) -> float:
+    """Least distance [m] between the segments p0–p1 and q0–q1 (points (d,), any dimension d;
+    either segment may be a point): the minimum of ‖p(s) − q(u)‖ over s, u ∈ [0, 1], found as
+    the clamped minimiser of the convex quadratic in (s, u)."""
+    d1 = np.asarray(p1, dtype=np.float64) - p0
+    d2 = np.asarray(q1, dtype=np.float64) - q0
+    r = np.asarray(p0, dtype=np.float64) - q0
+    a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
+    if a <= 1e-18 and e <= 1e-18:
+        return float(np.linalg.norm(r))
+    if a <= 1e-18:
+        s, u = 0.0, min(max(f / e, 0.0), 1.0)
+    else:
+        c = float(d1 @ r)
+        if e <= 1e-18:
+            s, u = min(max(-c / a, 0.0), 1.0), 0.0
+        else:
+            b = float(d1 @ d2)
+            det = a * e - b * b
+            s = min(max((b * f - c * e) / det, 0.0), 1.0) if det > 1e-18 else 0.0
+            u = (b * s + f) / e
+            if u < 0.0:
+                s, u = min(max(-c / a, 0.0), 1.0), 0.0
+            elif u > 1.0:
+                s, u = min(max((b - c) / a, 0.0), 1.0), 1.0
+    return float(np.linalg.norm(r + s * d1 - u * d2))
+
+
+def swept_clearance(
+    start: FloatArray,
+    end: FloatArray,
+    window: float,
+    spheres: Sequence[SphereObstacle],
+    cylinders: Sequence[CylinderObstacle],
+    vehicle_radius: float,
+) -> float:
+    """Least clearance [m] between a CoG moving along the straight segment ``start``–``end``
+    (3,) [m, NED] at *any* timing within ``window`` [s] and the obstacles over that window
+    (positions at its start): for a sphere the distance from the segment to the segment its
+    centre sweeps, minus both radii; for a vertical cylinder the same in the horizontal
+    plane (its height ignored: conservative). Negative: the path may touch. Used where the
+    motion is not a planned primitive (carrying the hull through the ring, then braking), so
+    its timing is not known; the swept volume makes the verdict hold for any timing."""
+    start = np.asarray(start, dtype=np.float64)
+    end = np.asarray(end, dtype=np.float64)
+    least = np.inf
+    for s in spheres:
+        c0 = np.asarray(s.center, dtype=np.float64)
+        c1 = c0 + window * np.asarray(s.velocity, dtype=np.float64)
+        least = min(least, segment_distance(start, end, c0, c1) - s.radius - vehicle_radius)
+    for c in cylinders:
+        a0 = np.asarray(c.center, dtype=np.float64)
+        a1 = a0 + window * np.asarray(c.velocity[:2], dtype=np.float64)
+        gap = segment_distance(start[:2], end[:2], a0, a1)
+        least = min(least, gap - c.radius - vehicle_radius)
+    return float(least)

@@ -60,7 +60,12 @@ from companion.model.vehicle import VehicleParams
 from companion.params import ConfigError, require_nonnegative, section_from_mapping
 from companion.planning import fused
 from companion.planning.braking import BrakingParams, StopModel, stopping_travel
-from companion.planning.collision import check_obstacles, check_walls, wall_planes
+from companion.planning.collision import (
+    check_obstacles,
+    check_walls,
+    swept_clearance,
+    wall_planes,
+)
 from companion.planning.feasibility import (
     FeasibilityLimits,
     Outcome,
@@ -276,6 +281,27 @@ class Planner:
         v = np.asarray(velocity, dtype=np.float64)
         carry = self.params.pass_length / max(relative_speed, 1e-3)
         return self.stop_point(np.asarray(position) + v * carry, v)
+
+    def path_clear(
+        self,
+        start: FloatArray,
+        end: FloatArray,
+        window: float,
+        environment_time: float = 0.0,
+    ) -> bool:
+        """Whether the CoG can move along the straight segment ``start``–``end`` (3,) [m], at
+        any timing within ``window`` [s] from ``environment_time`` [s], inside the walls and
+        clear of every obstacle by ``obstacle_margin`` (:func:`collision.swept_clearance`;
+        for motions that are no planned primitive, e.g. the carry-through and its stop)."""
+        if not bool(np.all(self.inside_walls(np.stack([start, end])))):
+            return False
+        if not self.params.check_obstacles:
+            return True
+        env = self.environment.at(environment_time) if environment_time else self.environment
+        clearance = swept_clearance(
+            start, end, window, env.spheres, env.cylinders, self.limits.vehicle_radius
+        )
+        return clearance >= self.limits.obstacle_margin
 
     def inside_walls(self, points: FloatArray) -> NDArray[np.bool_]:
         """Whether each CoG position (..., 3) satisfies every wall plane (inflated walls).

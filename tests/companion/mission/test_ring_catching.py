@@ -6,6 +6,8 @@ The vehicle here is the planner's own point-mass model with instantaneous attitu
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from companion.estimation.ring_estimator import RingEstimator
 from companion.mission import MissionParams, MissionPhase, RingCatchingMission, VehicleSnapshot
 from companion.mission.catch_test import crossing_depth
 from companion.mission.ring_catching import direction_within_cone
+from companion.model.environment import CylinderObstacle, Environment
 from companion.model.rotations import from_axis_angle, to_rotation_matrix
 from companion.model.vehicle import HIPPO3
 from companion.planning.feasibility import FeasibilityLimits
@@ -25,11 +28,13 @@ from tests.companion.clocks import TickingClock
 DT = 0.02
 
 
-def make_mission(clock=None, **mission):
+def make_mission(clock=None, environment=None, **mission):
     """The mission on the planning model; no wall-clock budget unless asked (deterministic)."""
     sampling = GoalSamplingParams(horizon_min=0.3, horizon_max=4.0, horizon_count=10)
     limits = FeasibilityLimits.from_vehicle(HIPPO3)
     extra = {} if clock is None else {"clock": clock}
+    if environment is not None:
+        extra["environment"] = environment
     planner = Planner(HIPPO3, limits, sampling=sampling, **extra)
     params = MissionParams(**{"planning_budget": 0.0, **mission})
     return RingCatchingMission(planner, TrajectoryController(HIPPO3), RingEstimator(), params)
@@ -278,3 +283,16 @@ def test_terminal_guidance_points_the_hull_within_its_cone_around_the_normal():
         lateral = np.array(force) - (np.array(force) @ axis) * axis
         assert d @ lateral > 0.0  # towards the force's side
     np.testing.assert_array_equal(direction_within_cone(-2.0 * axis, axis, half), axis)
+
+
+def test_a_post_behind_the_ring_keeps_the_hull_from_being_carried_through_into_it():
+    """Water enough behind the ring for the walls, but a post 0.6 m behind it on the axis:
+    the carry-through's path is not clear, so the vehicle stops with the nose in the ring."""
+    post = CylinderObstacle(center=(1.0, 3.3), radius=0.1, z_range=(0.0, 1.5))
+    mission = make_mission(environment=Environment(cylinders=(post,)))
+    vehicle = PointMass([1.0, 0.7, 0.7])
+    results = fly(mission, vehicle, lambda t: np.array([1.0, 2.7, 0.7]))
+    assert results[-1].phase is MissionPhase.CAUGHT, mission.reason
+    assert mission.carried_through is False and "passing" not in sources_of(results)
+    gap = math.hypot(vehicle.p[0] - 1.0, vehicle.p[1] - 3.3) - 0.1 - HIPPO3.bounding_radius
+    assert gap > 0.05

@@ -22,6 +22,8 @@ from companion.planning.collision import (
     check_candidates,
     check_obstacles,
     check_walls,
+    segment_distance,
+    swept_clearance,
     wall_planes,
 )
 from companion.planning.feasibility import (
@@ -396,3 +398,83 @@ def test_non_finite_primitives_and_empty_batches():
     assert check_walls(empty, normals, offsets, MST).outcome.shape == (0,)
     both = check_candidates(empty, Environment(spheres=(MOVING_SPHERE,)), LIMITS)
     assert both.outcome.shape == (0,) and both.obstacles.min_clearance.shape == (0,)
+
+
+# ---- straight paths with unknown timing (the carry-through) ----------------------------------
+_point = hnp.arrays(np.float64, 3, elements=st.floats(-2.0, 2.0))
+_GRID = np.linspace(0.0, 1.0, 201)
+
+
+def _dense_distances(p0, p1, q0, q1):
+    """‖p(s) − q(u)‖ on a 201 × 201 grid of (s, u)."""
+    p = p0 + _GRID[:, None] * (p1 - p0)  # (S, d)
+    q = q0 + _GRID[:, None] * (q1 - q0)  # (U, d)
+    return np.linalg.norm(p[:, None, :] - q[None, :, :], axis=-1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_point, _point, _point, _point, st.booleans(), st.booleans())
+def test_segment_distance_is_the_least_distance_of_the_segments(p0, p1, q0, q1, pdot, qdot):
+    """Never more than any sampled pair's distance (sound for clearance), and no more than
+    the grid's resolution below the sampled least one (not needlessly strict)."""
+    p1 = p0 if pdot else p1
+    q1 = q0 if qdot else q1
+    d = segment_distance(p0, p1, q0, q1)
+    dense = _dense_distances(p0, p1, q0, q1)
+    assert d <= dense.min() + 1e-9
+    step = (np.linalg.norm(p1 - p0) + np.linalg.norm(q1 - q0)) / 200.0
+    assert d >= dense.min() - step - 1e-9
+
+
+def test_segment_distance_of_crossing_parallel_and_skew_segments():
+    o, x, y = np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    assert segment_distance(-x, x, -y, y) == pytest.approx(0.0, abs=1e-15)  # crossing
+    assert segment_distance(o, x, y, x + y) == pytest.approx(1.0, abs=1e-15)  # parallel
+    z = np.array([0, 0, 0.5])
+    assert segment_distance(-x, x, z - y, z + y) == pytest.approx(0.5, abs=1e-15)  # skew
+    assert segment_distance(o, x, 2 * x, 3 * x) == pytest.approx(1.0, abs=1e-15)  # in line
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    _point,
+    _point,
+    _point,
+    hnp.arrays(np.float64, 3, elements=st.floats(-0.1, 0.1)),
+    st.floats(0.05, 0.3),
+    st.floats(0.0, 8.0),
+)
+def test_swept_clearance_holds_for_any_timing_of_the_path(start, end, centre, velocity, r, window):
+    """Whatever the timing (s along the path, u·window the time), the CoG keeps at least the
+    reported clearance from the sphere and from the post at their positions then."""
+    radius = 0.2
+    sphere = SphereObstacle(center=tuple(centre), radius=r, velocity=tuple(velocity))
+    post = CylinderObstacle(
+        center=(centre[0], centre[1]), radius=r, z_range=(-5.0, 5.0), velocity=tuple(velocity)
+    )
+    c_sweep = (centre, centre + window * velocity)
+    for obstacles, dims in (((sphere,), ()), ((), (post,))):
+        got = swept_clearance(start, end, window, obstacles, dims, radius)
+        k = 3 if obstacles else 2
+        dense = _dense_distances(start[:k], end[:k], c_sweep[0][:k], c_sweep[1][:k])
+        assert (dense - r - radius).min() >= got - 1e-9
+
+
+def test_the_carry_through_path_is_checked_against_posts_and_drifting_balls():
+    post = CylinderObstacle(center=(1.0, 3.3), radius=0.1, z_range=(0.0, 1.5))
+    env = Environment(cylinders=(post,))
+    limits = FeasibilityLimits.from_vehicle(HIPPO3)
+    from companion.planning.planner import Planner
+
+    planner = Planner(HIPPO3, limits, environment=env)
+    start = np.array([1.0, 2.6, 0.7])
+    assert not planner.path_clear(start, np.array([1.0, 3.5, 0.7]), 8.0)  # through the post
+    assert planner.path_clear(start, np.array([1.0, 2.9, 0.7]), 8.0)  # stops short of it
+    assert not planner.path_clear(start, np.array([1.0, 4.5, 0.7]), 0.0)  # beyond the wall
+    # a ball 0.6 m beside the path drifting towards it at 0.05 m/s: clear for 2 s, not for 8
+    ball = SphereObstacle(center=(1.6, 3.0, 0.7), radius=0.1, velocity=(-0.05, 0.0, 0.0))
+    planner = Planner(HIPPO3, limits, environment=Environment(spheres=(ball,)))
+    end = np.array([1.0, 3.4, 0.7])
+    assert planner.path_clear(start, end, 2.0) and not planner.path_clear(start, end, 8.0)
+    # and the ball's position is taken at the environment time given
+    assert not planner.path_clear(start, end, 2.0, environment_time=6.0)
