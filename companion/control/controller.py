@@ -9,7 +9,12 @@ axis must point along F and the thrust magnitude must be ‖F‖.
 velocity, the commanded force adds ``m̃ (k_p (p_ref − p) + k_v (v_ref − v))`` to the
 feed-forward force (the correction is limited to ``max_correction``). Right after a re-plan
 from the measured state the errors are zero; the feedback matters when an older plan is held
-and under model mismatch (mass, damping), which feed-forward alone cannot see.
+and under model mismatch (mass, damping), which feed-forward alone cannot see. The feedback
+tilts the hull at most ``max_correction_tilt`` from the planned thrust direction (beyond it,
+the corrected force acts through the thrust along the hull, reversed if need be), and the
+planned rotation (rate, angular acceleration) is the plan's own, which the planner checked: a
+correction that nearly cancels a small planned force would otherwise swing the commanded
+attitude (and the rates ‖F × Ḟ‖/‖F‖² with it) around, up to 110° off the plan in the campaign.
 
 The roll about x is free (the hull is rotationally symmetric); it is chosen closest to the
 current roll so that the setpoint never spins the vehicle about its axis.
@@ -37,6 +42,7 @@ Frames: world NED, body FRD, quaternions (w, x, y, z) body → world; SI units.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,7 +53,7 @@ from companion.model.px4_attitude import AttitudeGains
 from companion.model.rotations import from_rotation_matrix, to_rotation_matrix
 from companion.model.thruster_model import ThrustCurve
 from companion.model.vehicle import VehicleParams
-from companion.params import require_nonnegative, require_positive
+from companion.params import require_nonnegative, require_positive, require_range
 from companion.planning.braking import BrakingParams, brake_force
 from companion.planning.feasibility import force as required_force
 from companion.planning.feasibility import force_acceleration as required_force_acceleration
@@ -74,6 +80,9 @@ class ControllerParams:
     """k_v of the tracking feedback [1/s] (velocity error → acceleration)."""
     max_correction: float = 3.0
     """Largest feedback force ‖m̃ (k_p e_p + k_v e_v)‖ [N]."""
+    max_correction_tilt: float = math.radians(30.0)
+    """Largest angle [rad] by which the feedback turns the hull from the planned thrust
+    direction."""
 
     def __post_init__(self) -> None:
         require_nonnegative("controller.lookahead", self.lookahead)
@@ -81,6 +90,7 @@ class ControllerParams:
         require_nonnegative("controller.position_gain", self.position_gain)
         require_nonnegative("controller.velocity_gain", self.velocity_gain)
         require_nonnegative("controller.max_correction", self.max_correction)
+        require_range("controller.max_correction_tilt", self.max_correction_tilt, 0.0, math.pi)
 
 
 @dataclass(frozen=True)
@@ -141,6 +151,22 @@ def start_acceleration(
     return (applied_thrust * x_body - vehicle.planning_damping * v - offset) / vehicle.planning_mass
 
 
+def direction_within_cone(force: FloatArray, axis: FloatArray, half_angle: float) -> FloatArray:
+    """The unit direction (3,) nearest to ``force`` (3,) within the cone of ``half_angle``
+    [rad] around the unit ``axis`` (3,): the force's own direction inside it, else the
+    cone's edge on the force's side of the axis (the axis itself for a force along −axis)."""
+    axis = np.asarray(axis, dtype=np.float64)
+    force = np.asarray(force, dtype=np.float64)
+    along = float(force @ axis)
+    lateral = force - along * axis
+    size = float(np.linalg.norm(lateral))
+    if size <= 1e-12 * max(abs(along), 1.0):
+        return axis.copy() if along <= 0.0 else force / along
+    if math.atan2(size, along) <= half_angle:
+        return force / math.hypot(along, size)
+    return math.cos(half_angle) * axis + math.sin(half_angle) * lateral / size
+
+
 def flat_reference(
     force: FloatArray, force_rate: FloatArray, force_acceleration: FloatArray, current: FloatArray
 ) -> AttitudeReference:
@@ -199,20 +225,32 @@ class TrajectoryController:
         q_now = np.asarray(current_quaternion, dtype=np.float64)
         t = np.array([min(at + self.params.lookahead, float(prim.duration[0]))])
         m, d = self.vehicle.planning_mass, self.vehicle.planning_damping
-        force = required_force(prim, t, m, d, self.vehicle.planning_force_offset)[0]
+        planned = required_force(prim, t, m, d, self.vehicle.planning_force_offset)[0]
+        force = planned
         if position is not None and velocity is not None:
             now = np.array([min(at, float(prim.duration[0]))])
-            force = force + self.correction(
+            force = planned + self.correction(
                 prim.position(now)[0] - position, prim.velocity(now)[0] - velocity
             )
         if float(np.linalg.norm(force)) < self.params.min_force:
             return self.thrust_setpoint(0.0, q_now, None, force)
         reference = flat_reference(
-            force,
+            planned,
             required_force_rate(prim, t, m, d)[0],
             required_force_acceleration(prim, t, m, d)[0],
             q_now,
         )
+        if force is not planned:  # the feedback turns the hull, within its tilt
+            x_plan = planned / float(np.linalg.norm(planned))
+            direction = direction_within_cone(force, x_plan, self.params.max_correction_tilt)
+            quaternion = attitude_for_thrust_direction(direction, q_now)
+            # the planned rotation in the corrected body frame, still roll-free
+            r_plan = to_rotation_matrix(reference.quaternion)
+            omega, alpha = r_plan @ reference.rates, r_plan @ reference.acceleration
+            omega = omega - float(omega @ direction) * direction
+            alpha = alpha - float(alpha @ direction) * direction
+            r_t = to_rotation_matrix(quaternion).T
+            reference = AttitudeReference(quaternion, r_t @ omega, r_t @ alpha)
         return self.fly(force, reference, q_now, velocity)
 
     def fly(

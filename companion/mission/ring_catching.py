@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 from companion.control.controller import (
     AttitudeThrustCommand,
     TrajectoryController,
+    direction_within_cone,
     start_acceleration,
 )
 from companion.estimation.ring_estimator import NoTrackError, RingEstimator, TrackState
@@ -754,19 +755,3 @@ class RingCatchingMission:
     ) -> AttitudeThrustCommand:
         """The mission is over: neutral."""
         return self.controller.neutral(q)
-
-
-def direction_within_cone(force: FloatArray, axis: FloatArray, half_angle: float) -> FloatArray:
-    """The unit direction (3,) nearest to ``force`` (3,) within the cone of ``half_angle``
-    [rad] around the unit ``axis`` (3,): the force's own direction inside it, else the
-    cone's edge on the force's side of the axis (the axis itself for a force along −axis)."""
-    axis = np.asarray(axis, dtype=np.float64)
-    force = np.asarray(force, dtype=np.float64)
-    along = float(force @ axis)
-    lateral = force - along * axis
-    size = float(np.linalg.norm(lateral))
-    if size <= 1e-12:
-        return axis.copy()
-    if along > 0.0 and math.atan2(size, along) <= half_angle:
-        return force / math.hypot(along, size)
-    return math.cos(half_angle) * axis + math.sin(half_angle) * lateral / size

@@ -11,12 +11,11 @@ import math
 import numpy as np
 import pytest
 
-from companion.control.controller import TrajectoryController
+from companion.control.controller import TrajectoryController, direction_within_cone
 from companion.estimation.detection_format import RingDetection
 from companion.estimation.ring_estimator import RingEstimator
 from companion.mission import MissionParams, MissionPhase, RingCatchingMission, VehicleSnapshot
 from companion.mission.catch_test import crossing_depth
-from companion.mission.ring_catching import direction_within_cone
 from companion.model.environment import CylinderObstacle, Environment
 from companion.model.rotations import from_axis_angle, to_rotation_matrix
 from companion.model.vehicle import HIPPO3
