@@ -201,3 +201,41 @@ def test_compensated_thrust_is_the_force_projected_on_the_measured_body_axis():
     # facing away from the force: reverse thrust, never the full force sideways
     back = ctl.command(prim, from_axis_angle([0.0, 0.0, 1.0], -np.pi / 2))
     assert back.thrust < 0.0 and back.thrust_command < 0.0
+
+
+@pytest.mark.parametrize("error", [0.05, 0.4, 1.5])
+def test_the_feedback_tilts_the_hull_within_its_cone_and_keeps_the_planned_rotation(error):
+    """A held plan the vehicle has overshot by ``error`` metres along its path, near its end
+    where the planned force is small: the correction points (nearly) backwards. The hull
+    stays within max_correction_tilt of the planned direction (the corrected force acts
+    through the thrust along it), and the rotation is the plan's own."""
+    params = ControllerParams(attitude_compensation=False)
+    controller = TrajectoryController(HIPPO3, params)
+    prim = curving_primitive()
+    at = 2.3
+    t = np.array([at + params.lookahead])
+    m, d = HIPPO3.planning_mass, HIPPO3.planning_damping
+    planned = required_force(prim, t, m, d, HIPPO3.planning_force_offset)[0]
+    x_plan = planned / np.linalg.norm(planned)
+    q = attitude_for_thrust_direction(x_plan, np.array([1.0, 0.0, 0.0, 0.0]))
+    now = np.array([at])
+    ahead = prim.position(now)[0] + error * prim.velocity(now)[0] / np.linalg.norm(
+        prim.velocity(now)[0]
+    )
+    command = controller.command(prim, q, at=at, position=ahead, velocity=prim.velocity(now)[0])
+    x_cmd = to_rotation_matrix(command.quaternion)[:, 0]
+    tilt = np.degrees(np.arccos(np.clip(x_cmd @ x_plan, -1.0, 1.0)))
+    assert tilt <= np.degrees(params.max_correction_tilt) + 1e-9
+    reference = flat_reference(
+        planned, force_rate(prim, t, m, d)[0], force_acceleration(prim, t, m, d)[0], q
+    )
+    world_rate = to_rotation_matrix(reference.quaternion) @ reference.rates
+    expected = world_rate - (world_rate @ x_cmd) * x_cmd  # roll-free about the new axis
+    np.testing.assert_allclose(
+        to_rotation_matrix(command.quaternion) @ command.body_rates, expected, atol=1e-12
+    )
+    assert abs(command.body_rates[0]) < 1e-12
+    # the corrected force acts along the hull (here the commanded one: no compensation)
+    assert command.thrust == pytest.approx(float(command.force @ x_cmd), abs=0.05)
+    if error >= 0.4:  # the correction turns the hull as far as it may
+        assert tilt == pytest.approx(np.degrees(params.max_correction_tilt), abs=1e-6)
