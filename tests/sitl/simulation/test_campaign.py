@@ -134,11 +134,10 @@ def test_wilson_interval_and_classes():
 
 
 def test_a_small_campaign_on_a_local_dask_cluster():
-    """Twelve lock-step runs of seed 0 on two worker processes (the campaign is deterministic).
-
-    Asserts what the mission reliably reaches today (4 of 12 caught without contact, no false
-    catch); the issue's target (>= 95 %, no contact) is not reached yet — see the README.
-    """
+    """Twelve lock-step runs of seed 0 on two worker processes (the campaign is deterministic:
+    11 of 12 caught at this commit, one without a feasible plan). Asserts 10 of 12 and no false
+    catch or contact, so that a change of the mission that costs catches shows here before the
+    200-run campaign (README) is repeated."""
     seen = []
     results = run_cases(12, seed=0, max_time=20.0, workers=2, progress=lambda *a: seen.append(a))
     assert [r["row"]["index"] for r in results] == list(range(12)) and len(seen) == 12
@@ -148,5 +147,5 @@ def test_a_small_campaign_on_a_local_dask_cluster():
     table = breakdown(rows)
     caught = sum(r["class"] == "caught" for r in rows)
     assert table[0]["runs"] == 12 and table[0]["caught"] == caught
-    assert caught >= 4
-    assert not [r for r in rows if r["class"] == "false catch"]
+    assert caught >= 10
+    assert not [r for r in rows if r["class"] in ("false catch", "contact")]
