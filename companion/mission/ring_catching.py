@@ -255,7 +255,14 @@ class RingCatchingMission:
             return self._nose_into_ring(now, vehicle, q, record, offset, ring_now)
         if previous is not None and previous < 0.0 <= offset.side:
             return self._crossed(now, vehicle, q, record, offset, ring_now)
-        if self._last_plan is not None and self._in_terminal_zone(offset):
+        closing = float((np.asarray(vehicle.velocity) - ring_now.velocities[0]) @ normal)
+        if (
+            self._last_plan is not None
+            and self._in_terminal_zone(offset)
+            # only on the way in: from rest (a stop short of the ring) it would thrust along
+            # no checked path; then the planner, or the brake and the turn, decide
+            and closing >= 0.5 * self.params.min_pass_speed
+        ):
             if not self._room_to_stop(vehicle):
                 self._begin_stop(now, MissionPhase.ABORTED, "no room to stop ahead of the ring")
                 return self._stop(now, vehicle, q, record)

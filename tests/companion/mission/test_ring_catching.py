@@ -295,3 +295,26 @@ def test_a_post_behind_the_ring_keeps_the_hull_from_being_carried_through_into_i
     assert mission.carried_through is False and "passing" not in sources_of(results)
     gap = math.hypot(vehicle.p[0] - 1.0, vehicle.p[1] - 3.3) - 0.1 - HIPPO3.bounding_radius
     assert gap > 0.05
+
+
+def test_terminal_guidance_never_starts_from_rest():
+    """Close in front of the ring, where terminal guidance flew the nose in, a vehicle that
+    has come to rest (e.g. braked short of the ring) gets no terminal thrust: it plans, or
+    brakes and turns, like anywhere else."""
+    mission = make_mission()
+    vehicle = PointMass([1.0, 0.7, 0.7])
+    ring = np.array([1.0, 2.7, 0.7])
+    for k in range(round(20.0 / DT)):
+        t = k * DT
+        if k % 3 == 0:
+            see_ring(mission, t, ring, seq=k)
+        result = mission.step(t, vehicle.snapshot())
+        if result.record.get("source") == "terminal":
+            break
+        vehicle.apply(result.command, DT)
+    else:
+        pytest.fail("terminal guidance never engaged")
+    vehicle.v = np.zeros(3)  # stopped dead where terminal guidance had begun
+    t += DT
+    result = mission.step(t, vehicle.snapshot())
+    assert result.record.get("source") != "terminal"
