@@ -536,7 +536,11 @@ def test_malformed_unknown_wrong_target_and_a_flood_leave_it_running(udpin_stand
     assert stand_in.vehicle.running and status.error is None
     assert status.counters.handler_errors == 0, status.last_handler_error
     assert status.counters.malformed >= 7
-    assert status.counters.ignored >= 1000  # the wrong-target commands (some UDP may drop)
+    # the wrong-target commands (a quarter of the flood) were ignored, none executed; the
+    # kernel drops part of a 10,000-datagram burst, more on a loaded machine (2,887 of them
+    # arrived once), so the count is taken against what arrived
+    assert status.counters.received >= 1000
+    assert status.counters.ignored >= 0.2 * status.counters.received
     assert not status.armed
     assert stand_in.vehicle.params.value("UUV_PITCH_P") == pytest.approx(8.0)
     # the physics kept real time through the flood (vehicle time vs wall time)
