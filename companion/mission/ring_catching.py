@@ -21,10 +21,12 @@ setpoint (:data:`~companion.mission.phases.TRANSITIONS`, diagram in docs/design.
   ring with zero collective thrust: it never thrusts along a path no check has proven clear.
   After ``max_no_plan_time`` without a plan (``first_plan_timeout`` before the first) it aborts.
 * ``PASSING`` (:meth:`_pass`) — the nose crossed the ring plane inside the opening (the catch,
-  :mod:`companion.mission.catch_test`) and there is water behind the ring for the hull and the
-  stop (:meth:`~companion.planning.planner.Planner.through_point`): the hull is carried through
-  on the ring's axis until the tail is ``pass_clearance`` past the plane. Without that room the
-  vehicle brakes at once, its nose in the ring.
+  :mod:`companion.mission.catch_test`; claimed only if it holds with the test's margins, see
+  :meth:`_crossed`) and the straight path of the hull's carry-through and its stop is clear of
+  walls and obstacles (:meth:`~companion.planning.planner.Planner.path_clear`): the hull is
+  carried through on the ring's axis until the tail is ``pass_clearance`` past the plane.
+  Without that room the nose goes on into the ring until it is surely through (or the brake
+  must begin), then the vehicle brakes with its nose in the ring (:meth:`_nose_into_ring`).
 * ``STOPPING`` (:meth:`_stop`) — after a catch or an abort: brake to rest with reverse thrust
   (:mod:`companion.planning.braking`), then ``CAUGHT`` or ``ABORTED`` with neutral setpoints.
 
