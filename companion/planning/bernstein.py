@@ -158,6 +158,76 @@ def scaled_coefficients(coeffs: list[FloatArray], duration: FloatArray) -> Float
     return out
 
 
+# ---------------------------------------------------------------------------------------------
+# Written-out arithmetic: no matrix product, so that no BLAS kernel takes part
+# ---------------------------------------------------------------------------------------------
+# Every sum below runs over its terms in ascending order, one rounding per operation, so that
+# the compiled kernels (companion.planning.fused, which write the same loops without fused
+# multiply-adds) compute the same numbers bit for bit, on any CPU.
+
+
+@cache
+def binomials(degree: int) -> FloatArray:
+    """C(n, 0) … C(n, n) as floats (exact below 2⁵³)."""
+    return _frozen(np.array([comb(degree, k) for k in range(degree + 1)], dtype=np.float64))
+
+
+def apply_rows(matrix: FloatArray, x: FloatArray) -> FloatArray:
+    """``y_k = Σ_j A_kj x_j`` for A (K, n+1) and x (..., n+1, M): (..., K, M), written out.
+
+    The sum of each output starts with its j = 0 term and adds the others in ascending j
+    (zero entries included).
+    """
+    y = matrix[:, 0, None] * x[..., 0:1, :]
+    for j in range(1, matrix.shape[1]):
+        y = y + matrix[:, j, None] * x[..., j : j + 1, :]
+    return y
+
+
+def bernstein_product(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Bernstein coefficients of the product of two polynomials on the same sections.
+
+    ``a`` (..., m+1, M) and ``b`` (..., n+1, M) (leading axes broadcast) give (..., m+n+1, M):
+    ``c_k = Σ_{i+j=k} (C(m,i) a_i)(C(n,j) b_j) / C(m+n,k)``, the sum from 0 in ascending i.
+    All weights are positive, so the rounding of c_k is relative to Σ|a_i||b_j| (no
+    conversion matrix to amplify it).
+    """
+    m = a.shape[-2] - 1
+    n = b.shape[-2] - 1
+    sa = a * binomials(m)[:, None]
+    sb = b * binomials(n)[:, None]
+    shape = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])
+    out = np.zeros((*shape, m + n + 1, max(a.shape[-1], b.shape[-1])))
+    for i in range(m + 1):
+        out[..., i : i + n + 1, :] += sa[..., i : i + 1, :] * sb
+    out /= binomials(m + n)[:, None]
+    return out
+
+
+def elevate(a: FloatArray, by: int) -> FloatArray:
+    """The same polynomial in degree n + ``by``: (..., n+by+1, M) (the product with 1)."""
+    return bernstein_product(a, np.ones((by + 1, 1)))
+
+
+def casteljau_halves(b: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """De Casteljau's halving at s = ½ by averages: (left, right) coefficients, each like b.
+
+    ``d⁽ʳ⁾_j = ½ (d⁽ʳ⁻¹⁾_j + d⁽ʳ⁻¹⁾_{j+1})``; the left half takes the first of each level,
+    the right half the last. Each value is a convex combination of b (stable at any degree).
+    """
+    n = b.shape[-2] - 1
+    left = np.empty_like(b)
+    right = np.empty_like(b)
+    left[..., 0, :] = b[..., 0, :]
+    right[..., n, :] = b[..., n, :]
+    d = b
+    for r in range(1, n + 1):
+        d = 0.5 * (d[..., :-1, :] + d[..., 1:, :])
+        left[..., r, :] = d[..., 0, :]
+        right[..., n - r, :] = d[..., -1, :]
+    return left, right
+
+
 ClassifyFn = Callable[[FloatArray, FloatArray | None], tuple[CodeArray, CodeArray, FloatArray]]
 """``classify(B, values) -> (verdict, reason, witness_s)`` for section coefficients ``B``.
 
@@ -170,12 +240,17 @@ the local time s ∈ [0, 1] of the violating point (ignored unless violated).
 """
 
 
+HalveFn = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
+"""``halve(B) -> (left, right)``: the halves' coefficients of sections ``B`` (..., n+1, M)."""
+
+
 def bisect_sections(
     coeffs: FloatArray,
     duration: FloatArray,
     min_section_time: float,
     classify: ClassifyFn,
     node_values: FloatArray | None = None,
+    halve: HalveFn | None = None,
 ) -> tuple[CodeArray, FloatArray]:
     """Decide every candidate by recursive halving of its undecided sections.
 
@@ -187,7 +262,9 @@ def bisect_sections(
     otherwise (or when the candidate would exceed :data:`SECTION_BUDGET` live sections) their
     reason code is recorded. Codes combine by maximum, so the numbering must
     rank rejections above indeterminable above feasible (0). ``node_values`` (same shape as
-    ``coeffs``), if given, are the polynomials' values at the nodes on [0, T].
+    ``coeffs``), if given, are the polynomials' values at the nodes on [0, T]. ``halve``
+    splits sections (default: the :func:`halving_matrices`; :func:`casteljau_halves` needs no
+    matrix product).
 
     Returns ``(codes (N,) int8, witness_time (N,) [s], NaN where no violation was found)``.
     """
@@ -238,5 +315,8 @@ def bisect_sections(
         t0 = np.concatenate([t0[split], t0[split] + half])
         h = np.concatenate([half, half])
         Bs = np.take(B, split, axis=-1)  # (contiguous, unlike B[..., split])
-        B = np.concatenate([left_t @ Bs, right_t @ Bs], axis=-1)
+        if halve is None:
+            B = np.concatenate([left_t @ Bs, right_t @ Bs], axis=-1)
+        else:
+            B = np.concatenate(halve(Bs), axis=-1)
     return codes, witness

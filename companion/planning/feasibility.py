@@ -54,10 +54,15 @@ from companion.planning.bernstein import (
     ClassifyFn,
     CodeArray,
     FloatArray,
+    apply_rows,
     bernstein_at_nodes,
+    bernstein_product,
     bisect_sections,
+    casteljau_halves,
+    elevate,
     interpolation_nodes,
     monomial_at_nodes,
+    monomial_to_bernstein,
     scaled_coefficients,
     values_to_bernstein,
 )
@@ -90,6 +95,11 @@ class Outcome(IntEnum):
 
 
 _FIRST_INFEASIBLE = int(Outcome.INFEASIBLE_RATES)
+
+RATE_CHECKS = ("exact", "bound", "exact_only")
+"""Values of ``rate_check``: ``"exact"`` — the bound first, the exact roll-free rate where the
+bound is not proven (the default); ``"bound"`` — the bound ‖Ḟ‖ ≤ ω‖F‖ alone; ``"exact_only"`` —
+the exact rate alone (kept for the benchmark that chose between them)."""
 
 
 def combine(*codes: CodeArray) -> CodeArray:
@@ -162,9 +172,14 @@ class FeasibilityConfig:
     """Largest allowed thrust ‖F‖ [N]. Default: 80 % of the max total thrust (≈ 41 N for
     hippo3), leaving thrust differential for the attitude torques."""
     omega_max: float = 3.0
-    """Largest allowed body rate (bound ‖Ḟ‖/‖F‖) [rad/s], ≈ 170 °/s. PX4's attitude law can
+    """Largest allowed body rate of the thrust axis [rad/s], ≈ 170 °/s: the roll-free rate
+    ‖F × Ḟ‖/‖F‖², or the bound ‖Ḟ‖/‖F‖ with ``rate_check = "bound"``. PX4's attitude law can
     be made to fly at most P/D: 4 rad/s with the shipped UUV_PITCH_P/YAW_P = 8 (2 rad/s at PX4's
     defaults; docs/design.md §7.1); the service refuses a limit beyond 85 % of it."""
+    rate_check: str = "bound"
+    """How ``omega_max`` is checked (:data:`RATE_CHECKS`): ``"exact"`` proves the roll-free
+    rate (the bound first, which implies it; the exact polynomial where the bound fails),
+    ``"bound"`` only ‖Ḟ‖ ≤ ω‖F‖, which counts a change of thrust magnitude as rotation."""
     min_section_time: float = 0.02
     """Shortest section the recursive tests split down to [s] (one 50 Hz control step)."""
     vehicle_radius: float | None = None
@@ -191,6 +206,7 @@ class FeasibilityConfig:
         if self.f_max is not None:
             require_positive("feasibility.f_max", self.f_max)
         require_positive("feasibility.omega_max", self.omega_max)
+        _require_rate_check(self.rate_check)
         require_positive("feasibility.min_section_time", self.min_section_time)
         require_nonnegative("feasibility.wall_margin", self.wall_margin)
         require_nonnegative("feasibility.obstacle_margin", self.obstacle_margin)
@@ -225,6 +241,7 @@ class FeasibilityConfig:
             clearance_tolerance=self.clearance_tolerance,
             clearance_relative_tolerance=self.clearance_relative_tolerance,
             force_offset=vehicle.planning_force_offset,
+            rate_check=self.rate_check,
         )
 
 
@@ -263,8 +280,11 @@ class FeasibilityLimits:
     force_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Constant world force f_b [N, NED] of the planning model F = m̃ a + d v + f_b (net
     buoyancy, :attr:`VehicleParams.planning_force_offset`)."""
+    rate_check: str = "bound"
+    """:data:`RATE_CHECKS`"""
 
     def __post_init__(self) -> None:
+        _require_rate_check(self.rate_check)
         require_positive("feasibility.mass", self.mass)
         require_finite("feasibility.force_offset", self.force_offset)
         require_nonnegative("feasibility.damping", self.damping)
@@ -297,6 +317,13 @@ class FeasibilityLimits:
     def wall_distance(self) -> float:
         """Distance [m] the CoG keeps from walls: vehicle_radius + wall_margin."""
         return self.vehicle_radius + self.wall_margin
+
+
+def _require_rate_check(value: str) -> None:
+    if value not in RATE_CHECKS:
+        raise ConfigError(
+            f"feasibility.rate_check must be one of {', '.join(RATE_CHECKS)}, got {value!r}"
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -448,26 +475,38 @@ assert Outcome.INDETERMINABLE_RATES == Outcome.INDETERMINABLE_THRUST + 1
 assert SECTION_OK == 0 and SECTION_UNDECIDED == 2
 
 
-def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
-    fmax2 = limits.f_max**2
-    fmin2 = limits.f_min**2
-    w2 = limits.omega_max**2
+def _input_classifier(limits: FeasibilityLimits, exact: bool = False) -> ClassifyFn:
+    """The classifier of input sections ``B`` (2, n+1, M): ‖F‖² [N²] and a rate polynomial.
+
+    The rate polynomial is ω²‖F‖² − ‖Ḟ‖² [N²/s²] (degree 8), or with ``exact``
+    ω²‖F‖⁴ − ‖F × Ḟ‖² [N⁴/s²] (degree 16), whose node values are then always computed from
+    the coefficients, written out (:func:`~companion.planning.bernstein.apply_rows`).
+    """
+    fmax2 = limits.f_max * limits.f_max
+    fmin2 = limits.f_min * limits.f_min
+    w2 = limits.omega_max * limits.omega_max
     has_lower = limits.f_min > 0.0  # f_min = 0: no lower limit (rounding must not invent one)
-    at_nodes = bernstein_at_nodes(_DEG)  # (9, 9)
-    nodes = interpolation_nodes(_DEG)  # (9,)
+    degree = _EXACT_DEG if exact else _DEG
+    at_nodes = bernstein_at_nodes(degree)  # (n+1, n+1)
+    nodes = interpolation_nodes(degree)  # (n+1,)
+
+    def scale(p_abs: FloatArray) -> FloatArray:
+        """The magnitude of the rate polynomial's ω² term per ω² [N²] or [N⁴]."""
+        return p_abs * p_abs if exact else p_abs
 
     def classify(
         B: FloatArray, node_values: FloatArray | None
     ) -> tuple[CodeArray, CodeArray, FloatArray]:
-        P = B[0]  # (9, M) Bernstein coefficients of ‖F‖²
-        G = B[1]  # (9, M) of ω²‖F‖² − ‖Ḟ‖²
+        P = B[0]  # (n+1, M) Bernstein coefficients of ‖F‖²
+        G = B[1]  # (n+1, M) of the rate polynomial
         p_max = P.max(axis=0)
         p_min = P.min(axis=0)
         g_min = G.min(axis=0)
-        # rounding slack [N²] and [N²/s²] from the magnitudes involved (|Ḟ|² ≤ |G| + ω²|F|²)
+        # rounding slack from the magnitudes involved (‖Ḟ‖² ≤ |G| + ω²‖F‖², and
+        # ‖F × Ḟ‖² ≤ |G| + ω²‖F‖⁴)
         p_abs = np.maximum(p_max, -p_min)  # (M,)
         p_tol = REL_TOL * np.maximum(fmax2, p_abs)
-        g_tol = REL_TOL * (2.0 * w2 * p_abs + np.maximum(G.max(axis=0), -g_min))
+        g_tol = REL_TOL * (2.0 * w2 * scale(p_abs) + np.maximum(G.max(axis=0), -g_min))
         thrust_ok = p_max <= fmax2 - p_tol
         if has_lower:
             thrust_ok &= p_min >= fmin2 + p_tol
@@ -478,48 +517,135 @@ def _input_classifier(limits: FeasibilityLimits) -> ClassifyFn:
         idx = np.flatnonzero(open_)
         if idx.size == 0:
             return verdict, reason, wit
-        # exact values at the 9 nodes (ends included) of the open sections: witnesses
+        # values at the nodes (ends included) of the open sections: witnesses
         if node_values is not None:
             values = np.take(node_values, idx, axis=-1)
+        elif exact:
+            values = apply_rows(at_nodes, np.take(B, idx, axis=-1))
         else:
             values = at_nodes @ np.take(B, idx, axis=-1)  # (2, 9, K)
         Pv, Gv = values[0], values[1]
         # the slack of a violation from the node values' own magnitudes (the compiled kernels
-        # test the nodes before converting to Bernstein form; a proof and a violation
-        # exclude each other either way, the coefficients' hull containing the values)
+        # test the nodes before the hull; a proof and a violation exclude each other either
+        # way, the coefficients' hull containing the values)
         pv_abs = np.abs(Pv).max(axis=0)  # (K,)
         pv_tol = REL_TOL * np.maximum(fmax2, pv_abs)
-        gv_tol = REL_TOL * (2.0 * w2 * pv_abs + np.abs(Gv).max(axis=0))
+        gv_tol = REL_TOL * (2.0 * w2 * scale(pv_abs) + np.abs(Gv).max(axis=0))
         hi_bad = fmax2 + pv_tol  # (K,)
         lo_bad = fmin2 - pv_tol if has_lower else np.full(idx.size, -np.inf)
-        column = nodes[:, None]
-        # lowest precedence first so that the highest applies; the witness is the last
-        # violating node (any violating node will do)
-        for bad, code, node_bad in (
-            (
-                Gv.min(axis=0) < -gv_tol,
-                Outcome.INFEASIBLE_RATES,
-                lambda r: np.compress(r, Gv, axis=1) < -gv_tol[r],
-            ),
-            (
-                Pv.min(axis=0) < lo_bad,
-                Outcome.INFEASIBLE_THRUST_LOW,
-                lambda r: np.compress(r, Pv, axis=1) < lo_bad[r],
-            ),
-            (
-                Pv.max(axis=0) > hi_bad,
-                Outcome.INFEASIBLE_THRUST_HIGH,
-                lambda r: np.compress(r, Pv, axis=1) > hi_bad[r],
-            ),
-        ):
-            if bad.any():
-                rows = idx[bad]
-                verdict[rows] = SECTION_VIOLATED
-                reason[rows] = code
-                wit[rows] = (node_bad(bad) * column).max(axis=0)
+        _mark_violations(idx, Pv, Gv, -gv_tol, lo_bad, hi_bad, nodes, verdict, reason, wit)
         return verdict, reason, wit
 
     return classify
+
+
+def _mark_violations(
+    idx: NDArray[np.intp],
+    Pv: FloatArray,
+    Rv: FloatArray,
+    r_bad: FloatArray,
+    lo_bad: FloatArray,
+    hi_bad: FloatArray,
+    nodes: FloatArray,
+    verdict: CodeArray,
+    reason: CodeArray,
+    wit: FloatArray,
+) -> None:
+    """Mark the sections ``idx`` whose node values violate a limit, in place.
+
+    ``Pv`` (nodes, K): ‖F‖² at the nodes, violating above ``hi_bad`` (K,) or below
+    ``lo_bad``; ``Rv``: the rate polynomial, violating below ``r_bad``. The highest-precedence
+    violation applies (thrust high > thrust low > rates), its witness is the last violating node.
+    """
+    column = nodes[:, None]
+    # lowest precedence first so that the highest applies (any violating node will do)
+    for bad, code, node_bad in (
+        (
+            Rv.min(axis=0) < r_bad,
+            Outcome.INFEASIBLE_RATES,
+            lambda r: np.compress(r, Rv, axis=1) < r_bad[r],
+        ),
+        (
+            Pv.min(axis=0) < lo_bad,
+            Outcome.INFEASIBLE_THRUST_LOW,
+            lambda r: np.compress(r, Pv, axis=1) < lo_bad[r],
+        ),
+        (
+            Pv.max(axis=0) > hi_bad,
+            Outcome.INFEASIBLE_THRUST_HIGH,
+            lambda r: np.compress(r, Pv, axis=1) > hi_bad[r],
+        ),
+    ):
+        if bad.any():
+            rows = idx[bad]
+            verdict[rows] = SECTION_VIOLATED
+            reason[rows] = code
+            wit[rows] = (node_bad(bad) * column).max(axis=0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The exact roll-free rate
+# ---------------------------------------------------------------------------------------------
+# H = ω²‖F‖⁴ − ‖F × Ḟ‖² = ‖F‖² (ω²‖F‖² − ‖Ḟ‖²) + (F·Ḟ)²: where the bound holds, so does H ≥ 0.
+# Degrees in s: F 4, dF/ds 3, F × dF/ds 7 (6: its leading terms cancel), ‖F × Ḟ‖² 14 (12),
+# ‖F‖⁴ 16. Built in Bernstein form from F's coefficients by products (positive weights, no
+# conversion matrix: rounding stays relative to the magnitudes), written out so that the
+# compiled kernels compute the same numbers bit for bit (no BLAS, no fused multiply-add).
+
+_EXACT_DEG = 16  # degree of ω²‖F‖⁴ − ‖F × Ḟ‖², and of ‖F‖² elevated to share its sections
+
+
+def exact_rate_bernstein(primitive: Primitive, limits: FeasibilityLimits) -> FloatArray:
+    """‖F‖² [N²] and ω_max²‖F‖⁴ − ‖F × Ḟ‖² [N⁴/s²] on [0, T]: Bernstein coefficients
+    (2, 17, N), both of degree 16.
+
+    Roll-free, the thrust axis x_B = F/‖F‖ turns at ‖ẋ_B‖ = ‖F × Ḟ‖/‖F‖², so where ‖F‖ > 0 the
+    second polynomial is ≥ 0 exactly where that rate is ≤ ω_max.
+    """
+    T = primitive.duration
+    C = scaled_coefficients(
+        force_coefficients(primitive, limits.mass, limits.damping, limits.force_offset), T
+    )  # (5, 3, N): F in ascending powers of s = t/T
+    f = apply_rows(monomial_to_bernstein(4).T, C.transpose(1, 0, 2))  # (3, 5, N)
+    g = 4.0 * (f[:, 1:] - f[:, :-1])  # (3, 4, N): dF/ds (the hodograph)
+    fx, fy, fz = f
+    gx, gy, gz = g
+    cross = (
+        bernstein_product(fy, gz) - bernstein_product(fz, gy),
+        bernstein_product(fz, gx) - bernstein_product(fx, gz),
+        bernstein_product(fx, gy) - bernstein_product(fy, gx),
+    )  # F × dF/ds, (8, N) each
+    P = (bernstein_product(fx, fx) + bernstein_product(fy, fy)) + bernstein_product(fz, fz)
+    S = (
+        bernstein_product(cross[0], cross[0]) + bernstein_product(cross[1], cross[1])
+    ) + bernstein_product(cross[2], cross[2])  # (15, N): ‖F × dF/ds‖²
+    w2 = limits.omega_max * limits.omega_max
+    out = np.empty((2, _EXACT_DEG + 1, T.shape[0]))
+    out[0] = elevate(P, _EXACT_DEG - 8)
+    out[1] = w2 * bernstein_product(P, P) - elevate(S, _EXACT_DEG - 14) / (T * T)
+    return out
+
+
+def check_exact_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult:
+    """Thrust and the exact roll-free body rate ‖F × Ḟ‖/‖F‖² ≤ ω_max on [0, T], without the
+    bound: the second stage of ``rate_check = "exact"`` and all of ``"exact_only"``.
+
+    Codes and witnesses as :func:`check_inputs`; an INFEASIBLE_RATES witness is a time where
+    the roll-free rate itself exceeds ω_max.
+    """
+    validate_primitive(primitive)
+    codes, witness = bisect_sections(
+        exact_rate_bernstein(primitive, limits),
+        primitive.duration,
+        limits.min_section_time,
+        _input_classifier(limits, exact=True),
+        halve=casteljau_halves,
+    )
+    return CheckResult(outcome=codes, witness_time=witness)
+
+
+_RATES_OPEN = (int(Outcome.INDETERMINABLE_RATES), int(Outcome.INFEASIBLE_RATES))
+"""Verdicts of the bound that the exact rate can still overturn."""
 
 
 def check_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult:
@@ -529,8 +655,16 @@ def check_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult
     INFEASIBLE_THRUST_HIGH / _LOW / _RATES and the witness time of each violation.
     """
     validate_primitive(primitive)
+    if limits.rate_check == "exact_only":
+        return check_exact_inputs(primitive, limits)
     B, values = input_bernstein(primitive, limits)
     codes, witness = bisect_sections(
         B, primitive.duration, limits.min_section_time, _input_classifier(limits), values
     )
+    if limits.rate_check == "exact":
+        redo = np.flatnonzero((codes == _RATES_OPEN[0]) | (codes == _RATES_OPEN[1]))
+        if redo.size:
+            exact = check_exact_inputs(primitive.take(redo), limits)
+            codes[redo] = exact.outcome
+            witness[redo] = exact.witness_time
     return CheckResult(outcome=codes, witness_time=witness)
