@@ -184,13 +184,20 @@ def apply_rows(matrix: FloatArray, x: FloatArray) -> FloatArray:
     return y
 
 
+@cache
+def reciprocal_binomials(degree: int) -> FloatArray:
+    """1 / C(n, k) for k = 0 … n (each rounded once)."""
+    return _frozen(1.0 / binomials(degree))
+
+
 def bernstein_product(a: FloatArray, b: FloatArray) -> FloatArray:
     """Bernstein coefficients of the product of two polynomials on the same sections.
 
     ``a`` (..., m+1, M) and ``b`` (..., n+1, M) (leading axes broadcast) give (..., m+n+1, M):
-    ``c_k = Σ_{i+j=k} (C(m,i) a_i)(C(n,j) b_j) / C(m+n,k)``, the sum from 0 in ascending i.
-    All weights are positive, so the rounding of c_k is relative to Σ|a_i||b_j| (no
-    conversion matrix to amplify it).
+    ``c_k = Σ_{i+j=k} (C(m,i) a_i)(C(n,j) b_j) · (1 / C(m+n,k))``, the sum from 0 in ascending
+    i, times the rounded reciprocal (a multiplication: a division per coefficient would
+    dominate the compiled kernels' time). All weights are positive, so the rounding of c_k is
+    relative to Σ|a_i||b_j| (no conversion matrix to amplify it).
     """
     m = a.shape[-2] - 1
     n = b.shape[-2] - 1
@@ -200,7 +207,7 @@ def bernstein_product(a: FloatArray, b: FloatArray) -> FloatArray:
     out = np.zeros((*shape, m + n + 1, max(a.shape[-1], b.shape[-1])))
     for i in range(m + 1):
         out[..., i : i + n + 1, :] += sa[..., i : i + 1, :] * sb
-    out /= binomials(m + n)[:, None]
+    out *= reciprocal_binomials(m + n)[:, None]
     return out
 
 

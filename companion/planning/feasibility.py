@@ -479,16 +479,16 @@ def _input_classifier(limits: FeasibilityLimits, exact: bool = False) -> Classif
     """The classifier of input sections ``B`` (2, n+1, M): ‖F‖² [N²] and a rate polynomial.
 
     The rate polynomial is ω²‖F‖² − ‖Ḟ‖² [N²/s²] (degree 8), or with ``exact``
-    ω²‖F‖⁴ − ‖F × Ḟ‖² [N⁴/s²] (degree 16), whose node values are then always computed from
-    the coefficients, written out (:func:`~companion.planning.bernstein.apply_rows`).
+    ω²‖F‖⁴ − ‖F × Ḟ‖² [N⁴/s²] (both polynomials in degree 16). Either way the witnesses are
+    the 9 Chebyshev–Lobatto nodes of degree 8 (with ``exact``, values from coefficients are
+    written out, :func:`~companion.planning.bernstein.apply_rows`).
     """
     fmax2 = limits.f_max * limits.f_max
     fmin2 = limits.f_min * limits.f_min
     w2 = limits.omega_max * limits.omega_max
     has_lower = limits.f_min > 0.0  # f_min = 0: no lower limit (rounding must not invent one)
-    degree = _EXACT_DEG if exact else _DEG
-    at_nodes = bernstein_at_nodes(degree)  # (n+1, n+1)
-    nodes = interpolation_nodes(degree)  # (n+1,)
+    at_nodes = bernstein_at_nodes(_EXACT_DEG if exact else _DEG, _DEG)  # (9, n+1)
+    nodes = interpolation_nodes(_DEG)  # (9,)
 
     def scale(p_abs: FloatArray) -> FloatArray:
         """The magnitude of the rate polynomial's ω² term per ω² [N²] or [N⁴]."""
@@ -595,18 +595,35 @@ def _mark_violations(
 _EXACT_DEG = 16  # degree of ω²‖F‖⁴ − ‖F × Ḟ‖², and of ‖F‖² elevated to share its sections
 
 
-def exact_rate_bernstein(primitive: Primitive, limits: FeasibilityLimits) -> FloatArray:
-    """‖F‖² [N²] and ω_max²‖F‖⁴ − ‖F × Ḟ‖² [N⁴/s²] on [0, T]: Bernstein coefficients
-    (2, 17, N), both of degree 16.
+def exact_rate_bernstein(
+    primitive: Primitive, limits: FeasibilityLimits
+) -> tuple[FloatArray, FloatArray]:
+    """‖F‖² [N²] and ω_max²‖F‖⁴ − ‖F × Ḟ‖² [N⁴/s²] on [0, T]: (Bernstein coefficients
+    (2, 17, N), both of degree 16; values at the 9 degree-8 nodes (2, 9, N)).
 
     Roll-free, the thrust axis x_B = F/‖F‖ turns at ‖ẋ_B‖ = ‖F × Ḟ‖/‖F‖², so where ‖F‖ > 0 the
-    second polynomial is ≥ 0 exactly where that rate is ≤ ω_max.
+    second polynomial is ≥ 0 exactly where that rate is ≤ ω_max. The node values are exact
+    evaluations from F (witnesses, tested first: most candidates that reach this check have a
+    violating node); the deeper levels take theirs from the coefficients.
     """
     T = primitive.duration
     C = scaled_coefficients(
         force_coefficients(primitive, limits.mass, limits.damping, limits.force_offset), T
-    )  # (5, 3, N): F in ascending powers of s = t/T
-    f = apply_rows(monomial_to_bernstein(4).T, C.transpose(1, 0, 2))  # (3, 5, N)
+    ).transpose(1, 0, 2)  # (3, 5, N): F in ascending powers of s = t/T
+    w2 = limits.omega_max * limits.omega_max
+    inv_t2 = 1.0 / (T * T)  # 1/T² [1/s²]: Ḟ = (dF/ds)/T
+    # at the nodes: F, dF/ds, ‖F‖², F × dF/ds
+    Fx, Fy, Fz = apply_rows(monomial_at_nodes(4, _DEG), C)  # (9, N) each
+    Gx, Gy, Gz = apply_rows(monomial_at_nodes(4, _DEG, derivative=1), C)
+    Pv = (Fx * Fx + Fy * Fy) + Fz * Fz
+    cx = Fy * Gz - Fz * Gy
+    cy = Fz * Gx - Fx * Gz
+    cz = Fx * Gy - Fy * Gx
+    values = np.empty((2, _DEG + 1, T.shape[0]))
+    values[0] = Pv
+    values[1] = w2 * (Pv * Pv) - ((cx * cx + cy * cy) + cz * cz) * inv_t2
+    # in Bernstein form
+    f = apply_rows(monomial_to_bernstein(4).T, C)  # (3, 5, N)
     g = 4.0 * (f[:, 1:] - f[:, :-1])  # (3, 4, N): dF/ds (the hodograph)
     fx, fy, fz = f
     gx, gy, gz = g
@@ -619,11 +636,10 @@ def exact_rate_bernstein(primitive: Primitive, limits: FeasibilityLimits) -> Flo
     S = (
         bernstein_product(cross[0], cross[0]) + bernstein_product(cross[1], cross[1])
     ) + bernstein_product(cross[2], cross[2])  # (15, N): ‖F × dF/ds‖²
-    w2 = limits.omega_max * limits.omega_max
-    out = np.empty((2, _EXACT_DEG + 1, T.shape[0]))
-    out[0] = elevate(P, _EXACT_DEG - 8)
-    out[1] = w2 * bernstein_product(P, P) - elevate(S, _EXACT_DEG - 14) / (T * T)
-    return out
+    coeffs = np.empty((2, _EXACT_DEG + 1, T.shape[0]))
+    coeffs[0] = elevate(P, _EXACT_DEG - 8)
+    coeffs[1] = w2 * bernstein_product(P, P) - elevate(S, _EXACT_DEG - 14) * inv_t2
+    return coeffs, values
 
 
 def check_exact_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult:
@@ -634,12 +650,14 @@ def check_exact_inputs(primitive: Primitive, limits: FeasibilityLimits) -> Check
     the roll-free rate itself exceeds ω_max.
     """
     validate_primitive(primitive)
+    B, values = exact_rate_bernstein(primitive, limits)
     codes, witness = bisect_sections(
-        exact_rate_bernstein(primitive, limits),
+        B,
         primitive.duration,
         limits.min_section_time,
         _input_classifier(limits, exact=True),
-        halve=casteljau_halves,
+        values,
+        casteljau_halves,
     )
     return CheckResult(outcome=codes, witness_time=witness)
 

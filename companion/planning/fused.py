@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from math import comb
 from typing import Any
 
 import numpy as np
@@ -58,6 +59,7 @@ from companion.model.environment import (
 from companion.planning.bernstein import (
     SECTION_BUDGET,
     bernstein_at_nodes,
+    binomials,
     halving_matrices,
     interpolation_nodes,
     monomial_at_nodes,
@@ -66,6 +68,7 @@ from companion.planning.bernstein import (
 )
 from companion.planning.collision import ABS_TOL, axis_bounds, obstacle_set, wall_planes
 from companion.planning.feasibility import (
+    RATE_CHECKS,
     REL_TOL,
     FeasibilityLimits,
     Outcome,
@@ -78,7 +81,7 @@ FloatArray = NDArray[np.float64]
 _njit: Any = njit  # numba's stubs do not list the ``_nrt`` flag
 
 
-def _kernel(inline: bool = False, contract: bool = True) -> Any:
+def _kernel(inline: bool = False, contract: bool = True, cache: bool = True) -> Any:
     """The compile options of every kernel here.
 
     ``cache``: compiled once per machine, loaded from disk afterwards; ``nogil``: a planning
@@ -91,10 +94,11 @@ def _kernel(inline: bool = False, contract: bool = True) -> Any:
     multiply-adds may fuse in the checks (the only relaxation; bounds and clearances stay
     within 1e-14 relative of the reference, far inside the checks' 1e-9 rounding slack). The
     generation keeps strict IEEE order (``contract=False``): its coefficients and costs equal
-    the reference's bit for bit, cancellations included.
+    the reference's bit for bit, cancellations included. (``cache=False`` only for inline
+    kernels built from source, which are compiled into their callers.)
     """
     return _njit(
-        cache=True,
+        cache=cache,
         nogil=True,
         _nrt=False,
         fastmath={"contract"} if contract else False,
@@ -125,6 +129,12 @@ _P_AT_NODES10 = np.ascontiguousarray(monomial_at_nodes(5, 10).T)  # (6, 11)
 _W10 = np.ascontiguousarray(values_to_bernstein(10).T)
 _L10 = np.ascontiguousarray(halving_matrices(10)[0])
 _R10 = np.ascontiguousarray(halving_matrices(10)[1])
+# the exact rate (degree 16), [output, input] as written in the reference's sums
+_M4 = np.ascontiguousarray(monomial_to_bernstein(4).T)  # (5, 5): F's Bernstein coefficients
+_E16_8 = np.ascontiguousarray(bernstein_at_nodes(16, 8))  # (9, 17): values at the 9 nodes
+_BINOM = np.zeros((17, 17))  # _BINOM[n, k] = C(n, k)
+for _n in range(17):
+    _BINOM[_n, : _n + 1] = binomials(_n)
 
 _CAP = SECTION_BUDGET
 _REL = REL_TOL
@@ -156,13 +166,18 @@ LIMIT_FIELDS = (
     "obstacle_margin",
     "clearance_tolerance",
     "clearance_relative_tolerance",
+    "rate_check",
     "force_offset_x",
     "force_offset_y",
     "force_offset_z",
 )
 """Order of the scalars in the ``limits`` vector the kernels take (:func:`limit_vector`)."""
 
-_MASS, _DAMP, _FMIN, _FMAX, _WMAX, _MINSEC, _VRAD, _OMARGIN, _CTOL, _CRTOL, _FBX = range(11)
+_MASS, _DAMP, _FMIN, _FMAX, _WMAX, _MINSEC, _VRAD, _OMARGIN, _CTOL, _CRTOL, _RATES, _FBX = range(12)
+_RATE_MODE = {"bound": 0.0, "exact": 1.0, "exact_only": 2.0}
+"""``rate_check`` in the limit vector: the bound only, the bound then the exact rate, the exact
+rate only."""
+assert set(_RATE_MODE) == set(RATE_CHECKS)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -552,30 +567,33 @@ def _halve_span(tt, par, q, nxt, r, split):
 
 
 @_kernel(inline=True)
-def _input_hull(p_max, p_min, g_min, g_max, lim):
+def _input_hull(p_max, p_min, g_min, g_max, lim, exact):
     """From the hull of a section's coefficients: (proven, thrust proven).
 
     ``p_max``/``p_min``: extremes of ‖F‖²'s coefficients, ``g_min``/``g_max`` of
-    ω²‖F‖² − ‖Ḟ‖²'s; the slack against rounding scales with their magnitudes.
+    ω²‖F‖² − ‖Ḟ‖²'s (with ``exact``: of ω²‖F‖⁴ − ‖F × Ḟ‖²'s); the slack against rounding
+    scales with their magnitudes.
     """
     fmax2 = lim[_FMAX] * lim[_FMAX]
     fmin2 = lim[_FMIN] * lim[_FMIN]
     w2 = lim[_WMAX] * lim[_WMAX]
     p_abs = max(p_max, -p_min)
     p_tol = _REL * max(fmax2, p_abs)
-    g_tol = _REL * (2.0 * w2 * p_abs + max(g_max, -g_min))
+    g_tol = _REL * (2.0 * w2 * (p_abs * p_abs if exact else p_abs) + max(g_max, -g_min))
     # branch-free (``&``, ``|``), so that the block's loops over candidates vectorise
     thrust_ok = (p_max <= fmax2 - p_tol) & ((lim[_FMIN] <= 0.0) | (p_min >= fmin2 + p_tol))
     return thrust_ok & (g_min >= g_tol), thrust_ok
 
 
 @_kernel(inline=True)
-def _node_slack(pv_abs, gv_abs, lim):
-    """Slack (‖F‖² [N²], ω²‖F‖² − ‖Ḟ‖² [N²/s²]) of a violation from the node values' largest
-    magnitudes: a violation must exceed its limit by this much."""
+def _node_slack(pv_abs, gv_abs, lim, exact):
+    """Slack (‖F‖² [N²], ω²‖F‖² − ‖Ḟ‖² [N²/s²] or with ``exact`` ω²‖F‖⁴ − ‖F × Ḟ‖²
+    [N⁴/s²]) of a violation from the node values' largest magnitudes: a violation must exceed
+    its limit by this much."""
     fmax2 = lim[_FMAX] * lim[_FMAX]
     w2 = lim[_WMAX] * lim[_WMAX]
-    return _REL * max(fmax2, pv_abs), _REL * (2.0 * w2 * pv_abs + gv_abs)
+    scale = pv_abs * pv_abs if exact else pv_abs
+    return _REL * max(fmax2, pv_abs), _REL * (2.0 * w2 * scale + gv_abs)
 
 
 @_kernel(inline=True)
@@ -588,13 +606,14 @@ def _hull_verdict(pb, gb, lim):
         min(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
         max(gb[0], gb[1], gb[2], gb[3], gb[4], gb[5], gb[6], gb[7], gb[8]),
         lim,
+        False,
     )
 
 
 @_kernel(inline=True)
-def _node_violation(pv, gv, lim):
+def _node_violation(pv, gv, lim, exact):
     """The violation among a section's node values, 9 of ‖F‖² (pv) and 9 of
-    ω²‖F‖² − ‖Ḟ‖² (gv): (reason, node s), reason 0 if none.
+    ω²‖F‖² − ‖Ḟ‖² (gv; with ``exact`` ω²‖F‖⁴ − ‖F × Ḟ‖²): (reason, node s), reason 0 if none.
 
     The highest-precedence reason (thrust high > thrust low > rates) at its last violating
     node; the slack comes from the values' own magnitudes (:func:`_node_slack`).
@@ -606,7 +625,7 @@ def _node_violation(pv, gv, lim):
                  abs(pv[6]), abs(pv[7]), abs(pv[8]))  # fmt: skip
     gv_abs = max(abs(gv[0]), abs(gv[1]), abs(gv[2]), abs(gv[3]), abs(gv[4]), abs(gv[5]),
                  abs(gv[6]), abs(gv[7]), abs(gv[8]))  # fmt: skip
-    p_tol, g_tol = _node_slack(pv_abs, gv_abs, lim)
+    p_tol, g_tol = _node_slack(pv_abs, gv_abs, lim, exact)
     w_high = _last_above9(pv, fmax2 + p_tol)
     w_low = _last_below9(pv, low - p_tol)
     w_rates = _last_below9(gv, -g_tol)
@@ -639,12 +658,57 @@ def _input_section(B, par, q, vec, have_values, lim):
               vec[_PV, 5], vec[_PV, 6], vec[_PV, 7], vec[_PV, 8])  # fmt: skip
         gv = (vec[_GV, 0], vec[_GV, 1], vec[_GV, 2], vec[_GV, 3], vec[_GV, 4],
               vec[_GV, 5], vec[_GV, 6], vec[_GV, 7], vec[_GV, 8])  # fmt: skip
-        bad, wit = _node_violation(pv, gv, lim)
+        bad, wit = _node_violation(pv, gv, lim, False)
     else:
-        bad, wit = _node_violation(_product9(_E8, pb), _product9(_E8, gb), lim)
+        bad, wit = _node_violation(_product9(_E8, pb), _product9(_E8, gb), lim, False)
     if bad:
         return _VIOLATED, bad, wit
     return _UNDECIDED, _IND_RATES if thrust_ok else _IND_THRUST, 0.0
+
+
+@_kernel(inline=True)
+def _first_level(tt, T):
+    """A halving's first level, the one section [0, T] of parity 0: (parity, live sections,
+    code, witness)."""
+    tt[0, 0, 0] = 0.0
+    tt[0, 1, 0] = T
+    return 0, 1, 0, np.nan
+
+
+@_kernel(inline=True)
+def _next_level(live, par, code, tt, ints, wits, min_sec):
+    """The step between two levels of a halving, once the ``live`` sections of parity ``par``
+    are classified (``ints[0]`` verdict, ``ints[1]`` reason, ``wits`` witness s):
+    (code, witness time [s] or NaN, sections to split, listed in ``ints[2]``; 0 ends it).
+
+    A violation ends it with the highest reason at its last section's witness; an undecided
+    section shorter than twice the minimum, or a level beyond the section budget, records its
+    reason (the reference's rules, :func:`companion.planning.bernstein.bisect_sections`).
+    """
+    witness = np.nan
+    any_bad = False
+    for q in range(live):
+        if ints[0, q] == _VIOLATED:
+            any_bad = True
+            code = max(code, ints[1, q])
+    if any_bad:
+        for q in range(live):
+            if ints[0, q] == _VIOLATED and ints[1, q] == code:
+                witness = tt[par, 0, q] + wits[q] * tt[par, 1, q]
+        return code, witness, 0
+    split = 0
+    for q in range(live):
+        if ints[0, q] == _UNDECIDED:
+            if 0.5 * tt[par, 1, q] < min_sec:
+                code = max(code, ints[1, q])
+            else:
+                ints[2, split] = q
+                split += 1
+    if 2 * split > _CAP:
+        for r in range(split):
+            code = max(code, ints[1, ints[2, r]])
+        return code, witness, 0
+    return code, witness, split
 
 
 @_kernel(inline=True)
@@ -654,43 +718,18 @@ def _bisect_inputs(T, lim, vec, B, tt, ints, wits):
     Level 1 comes from :func:`_inputs_block`: its coefficients in ``B[0, 0]``, its node
     values in ``vec[_PV]``/``vec[_GV]``. Returns (code, witness time [s]).
     """
-    par = 0
-    tt[0, 0, 0] = 0.0
-    tt[0, 1, 0] = T
-    live = 1
-    code = 0
-    witness = np.nan
+    par, live, code, witness = _first_level(tt, T)
     have_values = True
     min_sec = lim[_MINSEC]
     while True:
-        any_bad = False
         for q in range(live):
             v, r, w = _input_section(B, par, q, vec, have_values, lim)
             ints[0, q] = v
             ints[1, q] = r
             wits[q] = w
-            if v == _VIOLATED:
-                any_bad = True
-                code = max(code, r)
         have_values = False
-        if any_bad:
-            for q in range(live):
-                if ints[0, q] == _VIOLATED and ints[1, q] == code:
-                    witness = tt[par, 0, q] + wits[q] * tt[par, 1, q]
-            break
-        split = 0
-        for q in range(live):
-            if ints[0, q] == _UNDECIDED:
-                if 0.5 * tt[par, 1, q] < min_sec:
-                    code = max(code, ints[1, q])
-                else:
-                    ints[2, split] = q
-                    split += 1
+        code, witness, split = _next_level(live, par, code, tt, ints, wits, min_sec)
         if split == 0:
-            break
-        if 2 * split > _CAP:
-            for r in range(split):
-                code = max(code, ints[1, ints[2, r]])
             break
         nxt = 1 - par
         for r in range(split):
@@ -1208,6 +1247,32 @@ def _split9(b):
     )
 
 
+@_kernel(inline=True)
+def _force_monomials(XR, u, lim, k):
+    """Axis k of F of lane u (start state, coefficients and duration in the rows _RAW_* of XR)
+    in s = t/T: its 5 monomial coefficients [N] (the reference's
+    ``scaled_coefficients(force_coefficients(…))``, in its order)."""
+    K = BLOCK
+    mass = lim[_MASS]
+    d = lim[_DAMP]
+    T = XR[_RAW_T * K + u]
+    T2 = T * T
+    T3 = T2 * T
+    T4 = T3 * T
+    v = XR[(_RAW_V + k) * K + u]
+    a = XR[(_RAW_A + k) * K + u]
+    g = XR[(_RAW_G + k) * K + u]
+    b = XR[(_RAW_B + k) * K + u]
+    al = XR[(_RAW_AL + k) * K + u]
+    return (
+        mass * a + d * v + lim[_FBX + k],
+        (mass * g + d * a) * T,
+        ((0.5 * mass) * b + (0.5 * d) * g) * T2,
+        ((mass / 6.0) * al + (d / 6.0) * b) * T3,
+        ((d / 24.0) * al) * T4,
+    )
+
+
 @_kernel()
 def _gather_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, RAW, FC):
     """Candidates ``order[base:base + m]`` into consecutive lanes: their start states,
@@ -1225,26 +1290,15 @@ def _gather_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim,
             RAW[(_RAW_B + k) * K + l] = beta[i, k]
             RAW[(_RAW_AL + k) * K + l] = alpha[i, k]
         RAW[_RAW_T * K + l] = duration[i]
-    mass = lim[_MASS]
-    d = lim[_DAMP]
     for k in range(3):
-        fb = lim[_FBX + k]
         r = 5 * k * K
         for l in range(m):
-            T = RAW[_RAW_T * K + l]
-            T2 = T * T
-            T3 = T2 * T
-            T4 = T3 * T
-            v = RAW[(_RAW_V + k) * K + l]
-            a = RAW[(_RAW_A + k) * K + l]
-            g = RAW[(_RAW_G + k) * K + l]
-            b = RAW[(_RAW_B + k) * K + l]
-            al = RAW[(_RAW_AL + k) * K + l]
-            FC[r + l] = mass * a + d * v + fb
-            FC[r + K + l] = (mass * g + d * a) * T
-            FC[r + 2 * K + l] = (0.5 * mass * b + 0.5 * d * g) * T2
-            FC[r + 3 * K + l] = (mass / 6.0 * al + d / 6.0 * b) * T3
-            FC[r + 4 * K + l] = (d / 24.0 * al) * T4
+            c = _force_monomials(RAW, l, lim, k)
+            FC[r + l] = c[0]
+            FC[r + K + l] = c[1]
+            FC[r + 2 * K + l] = c[2]
+            FC[r + 3 * K + l] = c[3]
+            FC[r + 4 * K + l] = c[4]
     for l in range(m):
         FC[_FC_T * K + l] = RAW[_RAW_T * K + l]
 
@@ -1319,7 +1373,7 @@ def _inputs_block(m, lim, FC, NV, NB, LI, LQ, LU, CB):
             NB[(_NV_G + j) * K + l] = _row9(_W8, j, gv)
     # violations at the nodes, else the hull (as _input_section on the first level)
     for l in range(m):
-        bad, wit = _node_violation(_lane9(NV, 0, l), _lane9(NV, _NV_G, l), lim)
+        bad, wit = _node_violation(_lane9(NV, 0, l), _lane9(NV, _NV_G, l), lim, False)
         proven, _ = _hull_verdict(_lane9(NB, 0, l), _lane9(NB, _NV_G, l), lim)
         state = _OK if proven else _UNDECIDED
         state = _VIOLATED if bad else state
@@ -1401,6 +1455,339 @@ def _walls_block(m, RAW, lower, upper, min_sec, LP, LW, LQ):
 
 
 # ---------------------------------------------------------------------------------------------
+# The exact roll-free rate
+# ---------------------------------------------------------------------------------------------
+# ‖F‖² and ω²‖F‖⁴ − ‖F × Ḟ‖² in degree-16 Bernstein form, built as the reference builds them
+# (feasibility.exact_rate_bernstein: products of F's Bernstein coefficients, every sum in
+# ascending order) and halved by de Casteljau's averages, all without contraction
+# (``contract=False``): the same numbers as the reference bit for bit, hence the same verdicts
+# and witnesses on any CPU (neither side has a matrix product). The first level runs for the
+# block's lanes that need it, the lanes innermost, as the other first levels; the halving then
+# per candidate. With ``rate_check = "exact"`` only candidates the bound leaves rejected or
+# undecided on their rate get here; their verdict is this one.
+
+_XD = 16  # degree of both polynomials
+_XN = _XD + 1  # coefficients of one
+# rows of the exact first level's work buffer XW (flat, row × BLOCK, as the block buffers)
+_XW_A = 0  # 15: F's monomial coefficients in s (5 per axis) of the block's exact lanes
+_XW_B = 15  # 34: the Bernstein form, ‖F‖² (elevated to 16) then ω²‖F‖⁴ − ‖F × Ḟ‖²
+_XW_ROWS = 49
+_C8 = tuple(float(c) for c in binomials(8))  # the coefficients of 1 in degree 8, scaled
+_C2 = tuple(float(c) for c in binomials(2))
+
+# Straight-line arithmetic on tuples of coefficients, register-resident: numba does not unroll a
+# loop over a tuple's index, and loops over coefficients with the lanes innermost were bound by
+# their own overhead at the few lanes that reach the Bernstein form (and by ~200 divisions). So
+# these inline kernels are built from source here, each sum written term by term in the
+# reference's order (one rounding per operation, no contraction: bit for bit the reference's).
+
+
+def _straight_line(name: str, params: str, body: Sequence[str], **names: Any) -> Any:
+    """The inline kernel ``name(params)`` with the source lines ``body`` (``names``: the
+    globals it reads)."""
+    source = f"def {name}({params}):\n" + "".join(f"    {line}\n" for line in body)
+    namespace: dict[str, Any] = dict(names)
+    exec(compile(source, f"<companion.planning.fused.{name}>", "exec"), namespace)
+    return _kernel(inline=True, contract=False, cache=False)(namespace[name])
+
+
+def _returning(items: Sequence[str]) -> list[str]:
+    """The body ``return (item, …,)``."""
+    return ["return (" + ", ".join(items) + ",)"]
+
+
+def _product(m: int, n: int) -> Any:
+    """``(a, b) ->`` the m + n + 1 Bernstein coefficients of a product from scaled degree-m and
+    degree-n coefficients (C(m, i) a_i, C(n, j) b_j): ``(0.0 + Σ_{i+j=k} a_i b_j) · (1/C(m+n, k))``
+    with i ascending (:func:`companion.planning.bernstein.bernstein_product`)."""
+    rows = []
+    for k in range(m + n + 1):
+        terms = " + ".join(f"a[{i}] * b[{k - i}]" for i in range(max(0, k - n), min(m, k) + 1))
+        rows.append(f"(0.0 + {terms}) * {1.0 / comb(m + n, k)!r}")
+    return _straight_line(f"product{m}_{n}", "a, b", _returning(rows))
+
+
+def _scaled(n: int) -> Any:
+    """``b ->`` b_j C(n, j) for the n + 1 coefficients of degree n."""
+    return _straight_line(
+        f"scaled{n}", "b", _returning([f"b[{j}] * {float(comb(n, j))!r}" for j in range(n + 1)])
+    )
+
+
+def _sum_scaled(n: int) -> Any:
+    """``(a, b, c) ->`` ((a_j + b_j) + c_j) C(n, j): x² + y² + z² of degree n, scaled."""
+    items = [f"(a[{j}] + b[{j}] + c[{j}]) * {float(comb(n, j))!r}" for j in range(n + 1)]
+    return _straight_line(f"sum_scaled{n}", "a, b, c", _returning(items))
+
+
+def _casteljau(n: int) -> Any:
+    """``b ->`` (left, right): de Casteljau's halving of n + 1 coefficients at s = ½ by averages
+    (:func:`companion.planning.bernstein.casteljau_halves`)."""
+    body = []
+    prev = [f"b[{j}]" for j in range(n + 1)]
+    for r in range(1, n + 1):
+        body += [f"d{r}_{j} = 0.5 * ({prev[j]} + {prev[j + 1]})" for j in range(n + 1 - r)]
+        prev = [f"d{r}_{j}" for j in range(n + 1 - r)]
+    left = ["b[0]"] + [f"d{r}_0" for r in range(1, n + 1)]
+    right = [f"d{n - j}_{j}" for j in range(n)] + [f"b[{n}]"]
+    body.append(f"return ({', '.join(left)}), ({', '.join(right)})")
+    return _straight_line(f"casteljau{n}", "b", body)
+
+
+_bprod4_3 = _product(4, 3)
+_bprod4_4 = _product(4, 4)
+_bprod7_7 = _product(7, 7)
+_bprod8_8 = _product(8, 8)
+_bprod14_2 = _product(14, 2)
+_scaled3 = _scaled(3)
+_scaled4 = _scaled(4)
+_sum_scaled8 = _sum_scaled(8)
+_sum_scaled14 = _sum_scaled(14)
+_split17 = _casteljau(16)
+"""De Casteljau's halving of 17 coefficients in registers."""
+_bernstein4 = _straight_line(
+    "bernstein4",
+    "c",
+    _returning([" + ".join(f"_M4[{j}, {i}] * c[{i}]" for i in range(5)) for j in range(5)]),
+    _M4=_M4,
+)
+"""F's 5 Bernstein coefficients on an axis from its monomial ones c in s (ascending sums)."""
+_hodograph4 = _straight_line(
+    "hodograph4", "f", _returning([f"4.0 * (f[{j + 1}] - f[{j}])" for j in range(4)])
+)
+"""dF/ds's 4 Bernstein coefficients from F's 5 (an axis): 4 (f_{j+1} − f_j)."""
+_cross_scaled = _straight_line(
+    "cross_scaled",
+    "a, b",
+    _returning([f"(a[{j}] - b[{j}]) * {float(comb(7, j))!r}" for j in range(8)]),
+)
+"""(a_j − b_j) C(7, j): an axis of F × dF/ds (degree 7) from its two products, scaled."""
+_rate17 = _straight_line(
+    "rate17", "q, s, w2, inv_t2", _returning([f"w2 * q[{j}] - s[{j}] * inv_t2" for j in range(17)])
+)
+"""ω² q_j − s_j / T²: ω²‖F‖⁴ − ‖F × Ḟ‖² from ‖F‖⁴ and ‖F × dF/ds‖² (Ḟ = dF/ds / T)."""
+_node17 = _straight_line(
+    "node17",
+    "b, j",
+    ["return " + " + ".join(f"_E16_8[j, {i}] * b[{i}]" for i in range(17))],
+    _E16_8=_E16_8,
+)
+"""The value at degree-8 node j of 17 degree-16 coefficients b (the ascending sum)."""
+_values17 = _straight_line(
+    "values17", "b", _returning([f"node17(b, {j})" for j in range(9)]), node17=_node17
+)
+"""The 9 node values of 17 degree-16 coefficients."""
+_load17 = _straight_line("load17", "B, o", _returning([f"B[o + {j}]" for j in range(17)]))
+"""B[o … o + 16] as a tuple."""
+_store17 = _straight_line("store17", "B, o, b", [f"B[o + {j}] = b[{j}]" for j in range(17)])
+"""B[o … o + 16] = b."""
+_lane17 = _straight_line(
+    "lane17", "A, r, l", _returning([f"A[(r + {j}) * {BLOCK} + l]" for j in range(17)])
+)
+"""Rows r … r + 16 of lane l of a flat block buffer."""
+_store_lane17 = _straight_line(
+    "store_lane17", "A, r, l, b", [f"A[(r + {j}) * {BLOCK} + l] = b[{j}]" for j in range(17)]
+)
+"""Rows r … r + 16 of lane l of a flat block buffer = b."""
+_lane5 = _straight_line(
+    "lane5", "A, r, l", _returning([f"A[(r + {j}) * {BLOCK} + l]" for j in range(5)])
+)
+"""Rows r … r + 4 of lane l of a flat block buffer."""
+_max17 = _straight_line("max17", "b", [f"return max({', '.join(f'b[{j}]' for j in range(17))})"])
+"""The largest of 17 values."""
+_min17 = _straight_line("min17", "b", [f"return min({', '.join(f'b[{j}]' for j in range(17))})"])
+"""The smallest of 17 values."""
+
+
+@_kernel(inline=True, contract=False)
+def _dot5(M, j, c):
+    """Σ_i M[i, j] c_i over 5 coefficients, in ascending i (a matrix stored [input, output])."""
+    return M[0, j] * c[0] + M[1, j] * c[1] + M[2, j] * c[2] + M[3, j] * c[3] + M[4, j] * c[4]
+
+
+@_kernel(inline=True, contract=False)
+def _exact_at_node(cx, cy, cz, inv_t2, w2, j):
+    """(‖F‖², ω²‖F‖⁴ − ‖F × Ḟ‖²) at degree-8 node j from F's coefficients in s per axis."""
+    fx = _dot5(_F_AT_NODES, j, cx)
+    fy = _dot5(_F_AT_NODES, j, cy)
+    fz = _dot5(_F_AT_NODES, j, cz)
+    gx = _dot5(_DF_AT_NODES, j, cx)
+    gy = _dot5(_DF_AT_NODES, j, cy)
+    gz = _dot5(_DF_AT_NODES, j, cz)
+    p = (fx * fx + fy * fy) + fz * fz
+    x = fy * gz - fz * gy
+    y = fz * gx - fx * gz
+    z = fx * gy - fy * gx
+    return p, w2 * (p * p) - ((x * x + y * y) + z * z) * inv_t2
+
+
+@_kernel(inline=True)
+def _hull17(pb, hb, lim):
+    """(proven, thrust proven) from the hull of a section's 17 coefficients of ‖F‖² (pb) and
+    17 of ω²‖F‖⁴ − ‖F × Ḟ‖² (hb) (:func:`_input_hull`)."""
+    return _input_hull(_max17(pb), _min17(pb), _min17(hb), _max17(hb), lim, True)
+
+
+@_kernel(inline=True, contract=False)
+def _exact_bernstein(cx, cy, cz, inv_t2, w2):
+    """The 17 Bernstein coefficients of ‖F‖² (elevated to degree 16) and of
+    ω²‖F‖⁴ − ‖F × Ḟ‖² on [0, T], from F's monomial coefficients in s per axis
+    (:func:`companion.planning.feasibility.exact_rate_bernstein`, operation for operation)."""
+    fx = _bernstein4(cx)
+    fy = _bernstein4(cy)
+    fz = _bernstein4(cz)
+    ax = _scaled4(fx)
+    ay = _scaled4(fy)
+    az = _scaled4(fz)
+    gx = _scaled3(_hodograph4(fx))
+    gy = _scaled3(_hodograph4(fy))
+    gz = _scaled3(_hodograph4(fz))
+    c0 = _cross_scaled(_bprod4_3(ay, gz), _bprod4_3(az, gy))
+    c1 = _cross_scaled(_bprod4_3(az, gx), _bprod4_3(ax, gz))
+    c2 = _cross_scaled(_bprod4_3(ax, gy), _bprod4_3(ay, gx))
+    p = _sum_scaled8(_bprod4_4(ax, ax), _bprod4_4(ay, ay), _bprod4_4(az, az))
+    s = _sum_scaled14(_bprod7_7(c0, c0), _bprod7_7(c1, c1), _bprod7_7(c2, c2))
+    return _bprod8_8(p, _C8), _rate17(_bprod8_8(p, p), _bprod14_2(s, _C2), w2, inv_t2)
+
+
+@_kernel(contract=False)
+def _exact_block(nx, lim, RAW, XI, XR, W, XS, XQ):
+    """The exact check's first level for the lanes ``XI[BLOCK:BLOCK + nx]`` of a block (after
+    :func:`_gather_block`), gathered into consecutive lanes u of XR.
+
+    ``XS[u]``: OK, VIOLATED or UNDECIDED; ``XS[BLOCK + u]`` the violation's reason, ``XQ[u]``
+    its node s. Node violations first (exact values from F, straight-line code over the
+    lanes); the lanes without one get the Bernstein form, whose hull proves them or leaves
+    them undecided (its coefficients in ``W[_XW_B …]``, lane u, for the halving). A proven
+    section cannot have a violating node, so the order of the two tests is the reference's in
+    effect.
+    """
+    K = BLOCK
+    for u in range(nx):
+        l = XI[K + u]
+        for r in range(19):
+            XR[r * K + u] = RAW[r * K + l]
+    w2 = lim[_WMAX] * lim[_WMAX]
+    for u in range(nx):
+        cx = _force_monomials(XR, u, lim, 0)
+        cy = _force_monomials(XR, u, lim, 1)
+        cz = _force_monomials(XR, u, lim, 2)
+        for a, c in ((0, cx), (5, cy), (10, cz)):
+            W[(_XW_A + a) * K + u] = c[0]
+            W[(_XW_A + a + 1) * K + u] = c[1]
+            W[(_XW_A + a + 2) * K + u] = c[2]
+            W[(_XW_A + a + 3) * K + u] = c[3]
+            W[(_XW_A + a + 4) * K + u] = c[4]
+        T = XR[_RAW_T * K + u]
+        inv_t2 = 1.0 / (T * T)
+        p0, h0 = _exact_at_node(cx, cy, cz, inv_t2, w2, 0)
+        p1, h1 = _exact_at_node(cx, cy, cz, inv_t2, w2, 1)
+        p2, h2 = _exact_at_node(cx, cy, cz, inv_t2, w2, 2)
+        p3, h3 = _exact_at_node(cx, cy, cz, inv_t2, w2, 3)
+        p4, h4 = _exact_at_node(cx, cy, cz, inv_t2, w2, 4)
+        p5, h5 = _exact_at_node(cx, cy, cz, inv_t2, w2, 5)
+        p6, h6 = _exact_at_node(cx, cy, cz, inv_t2, w2, 6)
+        p7, h7 = _exact_at_node(cx, cy, cz, inv_t2, w2, 7)
+        p8, h8 = _exact_at_node(cx, cy, cz, inv_t2, w2, 8)
+        bad, wit = _node_violation(
+            (p0, p1, p2, p3, p4, p5, p6, p7, p8), (h0, h1, h2, h3, h4, h5, h6, h7, h8), lim, True
+        )
+        XS[u] = _VIOLATED if bad else _UNDECIDED
+        XS[K + u] = bad
+        XQ[u] = wit
+    for u in range(nx):
+        if XS[K + u] == 0:
+            T = XR[_RAW_T * K + u]
+            pb, hb = _exact_bernstein(
+                _lane5(W, _XW_A, u),
+                _lane5(W, _XW_A + 5, u),
+                _lane5(W, _XW_A + 10, u),
+                1.0 / (T * T),
+                w2,
+            )
+            _store_lane17(W, _XW_B, u, pb)
+            _store_lane17(W, _XW_B + _XN, u, hb)
+            proven, _ = _hull17(pb, hb, lim)
+            XS[u] = _OK if proven else _UNDECIDED
+
+
+@_kernel(inline=True, contract=False)
+def _exact_section(BX, o, lim):
+    """Classify the exact check's section at ``BX[o …]`` (34 coefficients): (verdict, reason,
+    witness s), as :func:`_input_section` for the bound."""
+    pb = _load17(BX, o)
+    hb = _load17(BX, o + _XN)
+    proven, thrust_ok = _hull17(pb, hb, lim)
+    if proven:
+        return _OK, _IND_RATES, 0.0
+    bad, w = _node_violation(_values17(pb), _values17(hb), lim, True)
+    if bad:
+        return _VIOLATED, bad, w
+    return _UNDECIDED, _IND_RATES if thrust_ok else _IND_THRUST, 0.0
+
+
+@_kernel(inline=True, contract=False)
+def _halve_exact(BX, tt, ints, par, split):
+    """Halve the exact check's sections ``ints[2, :split]`` of parity ``par`` into the other
+    parity (lefts first, as every halving here); returns that parity."""
+    S = 2 * _XN
+    nxt = 1 - par
+    for r in range(split):
+        q = ints[2, r]
+        o = (par * _CAP + q) * S
+        left = (nxt * _CAP + r) * S
+        right = (nxt * _CAP + split + r) * S
+        pl, pr = _split17(_load17(BX, o))
+        hl, hr = _split17(_load17(BX, o + _XN))
+        _store17(BX, left, pl)
+        _store17(BX, left + _XN, hl)
+        _store17(BX, right, pr)
+        _store17(BX, right + _XN, hr)
+        _halve_span(tt, par, q, nxt, r, split)
+    return nxt
+
+
+@_kernel(contract=False)
+def _bisect_exact(T, lim, BX, tt, ints, wits):
+    """Recursive halving of the exact check's sections of one candidate of duration T [s]:
+    (code, witness time [s]).
+
+    Section q of parity ``par`` lives at ``BX[(par·CAP + q)·34 …]`` (17 coefficients of ‖F‖²,
+    then 17 of ω²‖F‖⁴ − ‖F × Ḟ‖²), level 1 at BX[0 … 33]; halves by de Casteljau's averages,
+    node values from the coefficients, as the reference's.
+    """
+    par, live, code, witness = _first_level(tt, T)
+    min_sec = lim[_MINSEC]
+    while True:
+        for q in range(live):
+            ints[0, q], ints[1, q], wits[q] = _exact_section(BX, (par * _CAP + q) * 2 * _XN, lim)
+        code, witness, split = _next_level(live, par, code, tt, ints, wits, min_sec)
+        if split == 0:
+            break
+        par = _halve_exact(BX, tt, ints, par, split)
+        live = 2 * split
+    return code, witness
+
+
+@_kernel()
+def _bound_verdict(l, i, duration, lim, LI, LQ, NV, NB, vec, B8, tt, ints, wits):
+    """The bound's input verdict of lane l (candidate i) after :func:`_inputs_block`:
+    (code, witness time [s]), by the halving where the block left it undecided."""
+    KB = BLOCK
+    state = LI[l]
+    if state == _VIOLATED:
+        return LI[KB + l], LQ[l] * duration[i]
+    if state == _OK:
+        return 0, np.nan
+    for j in range(9):
+        B8[0, 0, 0, j] = NB[j * KB + l]
+        B8[0, 0, 1, j] = NB[(_NV_G + j) * KB + l]
+        vec[_PV, j] = NV[j * KB + l]
+        vec[_GV, j] = NV[(_NV_G + j) * KB + l]
+    return _bisect_inputs(duration[i], lim, vec, B8, tt, ints, wits)
+
+
+# ---------------------------------------------------------------------------------------------
 # Driver
 # ---------------------------------------------------------------------------------------------
 
@@ -1445,34 +1832,64 @@ def check_into(
     shared = p0.shape[0] == 1
     K = radius.shape[0]
     vec, tt, ints, wits, B8, B5, X36, C63, X113, RB, ZB = scratch[:11]
-    RAW, FC, NV, NB, LI, LQ, LP, LW, LWQ, LU, CB = scratch[11:]
+    RAW, FC, NV, NB, LI, LQ, LP, LW, LWQ, LU, CB = scratch[11:22]
+    XR, XW, XS, XQ, XI, BX, XC, XT = scratch[22:]
     axis_only = g_norm.shape[0] == 0
     min_sec = lim[_MINSEC]
+    mode = lim[_RATES]  # 0 the bound, 1 the bound then the exact rate, 2 the exact rate
     KB = BLOCK
     for base in range(lo, hi, BLOCK):
         m = min(BLOCK, hi - base)
         _gather_block(order, base, m, p0, v0, a0, alpha, beta, gamma, duration, lim, RAW, FC)
-        _inputs_block(m, lim, FC, NV, NB, LI, LQ, LU, CB)
+        if mode != 2.0:
+            _inputs_block(m, lim, FC, NV, NB, LI, LQ, LU, CB)
+        if mode != 0.0:
+            # the lanes the exact rate decides: all, or those the bound leaves rejected or
+            # undecided on the rate (its halving first, for the block's undecided lanes)
+            nx = 0
+            for l in range(m):
+                if mode == 1.0:
+                    c1, w1 = _bound_verdict(
+                        l, order[base + l], duration, lim, LI, LQ, NV, NB, vec, B8, tt, ints, wits
+                    )
+                else:
+                    c1 = _IND_RATES
+                    w1 = np.nan
+                XC[l] = c1
+                XT[l] = w1
+                XI[l] = -1
+                if c1 == _IND_RATES or c1 == _BAD_RATES:
+                    XI[l] = nx
+                    XI[KB + nx] = l
+                    nx += 1
+            if nx > 0:
+                _exact_block(nx, lim, RAW, XI, XR, XW, XS, XQ)
         if exhaustive and axis_only:
             _walls_block(m, RAW, lower, upper, min_sec, LP, LW, LWQ)
         for l in range(m):
             pos = base + l
             i = order[pos]
             s = 0 if shared else i
-            state = LI[l]
-            if state == _VIOLATED:
-                code = LI[KB + l]
-                wit = LQ[l] * duration[i]
-            elif state == _OK:
-                code = 0
-                wit = np.nan
+            if mode == 0.0:
+                code, wit = _bound_verdict(
+                    l, i, duration, lim, LI, LQ, NV, NB, vec, B8, tt, ints, wits
+                )
             else:
-                for j in range(9):
-                    B8[0, 0, 0, j] = NB[j * KB + l]
-                    B8[0, 0, 1, j] = NB[(_NV_G + j) * KB + l]
-                    vec[_PV, j] = NV[j * KB + l]
-                    vec[_GV, j] = NV[(_NV_G + j) * KB + l]
-                code, wit = _bisect_inputs(duration[i], lim, vec, B8, tt, ints, wits)
+                code = XC[l]
+                wit = XT[l]
+            if mode != 0.0 and XI[l] >= 0:
+                u = XI[l]
+                state = XS[u]
+                if state == _VIOLATED:
+                    code = XS[KB + u]
+                    wit = XQ[u] * duration[i]
+                elif state == _OK:
+                    code = 0
+                    wit = np.nan
+                else:
+                    for j in range(2 * _XN):
+                        BX[j] = XW[(_XW_B + j) * KB + u]
+                    code, wit = _bisect_exact(duration[i], lim, BX, tt, ints, wits)
             if exhaustive or code == 0:
                 if exhaustive and axis_only and LW[l] == _OK:
                     c2 = 0
@@ -1561,14 +1978,26 @@ def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
         np.zeros(BLOCK),  # LWQ: its violation's witness time [s]
         np.zeros(2 * BLOCK, dtype=np.int64),  # LU: lanes gathered for the deeper levels, verdicts
         np.zeros(19 * BLOCK),  # CB: their coefficients and durations, in consecutive lanes
+        np.zeros(19 * BLOCK),  # XR: as RAW, the lanes of the exact rate in consecutive lanes
+        np.zeros(_XW_ROWS * BLOCK),  # XW: their polynomials (rows _XW_*)
+        np.zeros(2 * BLOCK, dtype=np.int64),  # XS: their first level's verdict, reason
+        np.zeros(BLOCK),  # XQ: its violation's node s
+        np.zeros(2 * BLOCK, dtype=np.int64),  # XI: lane -> exact lane (or -1), exact -> lane
+        np.zeros(2 * _CAP * 2 * _XN),  # BX: the exact sections of one candidate
+        np.zeros(BLOCK, dtype=np.int64),  # XC: the bound's verdict per lane ("exact" mode)
+        np.zeros(BLOCK),  # XT: its witness time [s]
     )
 
 
 def limit_vector(limits: FeasibilityLimits) -> FloatArray:
-    """The scalars of ``limits`` in :data:`LIMIT_FIELDS` order, as the kernels take them."""
+    """The scalars of ``limits`` in :data:`LIMIT_FIELDS` order, as the kernels take them
+    (``rate_check`` as 0 bound, 1 exact, 2 exact only)."""
     fb = limits.force_offset
-    values = [getattr(limits, name) for name in LIMIT_FIELDS[:-3]] + list(fb)
-    return np.array(values, dtype=np.float64)
+    values = [
+        _RATE_MODE[limits.rate_check] if name == "rate_check" else getattr(limits, name)
+        for name in LIMIT_FIELDS[:-3]
+    ]
+    return np.array(values + list(fb), dtype=np.float64)
 
 
 def plane_arrays(
