@@ -203,8 +203,9 @@ def bernstein_product(a: FloatArray, b: FloatArray) -> FloatArray:
     n = b.shape[-2] - 1
     sa = a * binomials(m)[:, None]
     sb = b * binomials(n)[:, None]
-    shape = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])
-    out = np.zeros((*shape, m + n + 1, max(a.shape[-1], b.shape[-1])))
+    lead = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])
+    sections = np.broadcast_shapes(a.shape[-1:], b.shape[-1:])
+    out = np.zeros((*lead, m + n + 1, *sections))
     for i in range(m + 1):
         out[..., i : i + n + 1, :] += sa[..., i : i + 1, :] * sb
     out *= reciprocal_binomials(m + n)[:, None]

@@ -9,18 +9,23 @@ Checks, per candidate, on all of [0, T]:
 
 * thrust: ``f_min ≤ ‖F(t)‖ ≤ f_max``, i.e. the degree-8 polynomials ``f_max² − ‖F‖²`` and
   ``‖F‖² − f_min²`` stay ≥ 0;
-* body rates: ``‖ω(t)‖ ≤ ‖Ḟ‖/‖F‖ ≤ ω_max`` (docs/design.md §5), checked pointwise as
-  ``ω_max² ‖F‖² − ‖Ḟ‖² ≥ 0`` (degree 8; tighter than bounding max‖Ḟ‖ / min‖F‖ per section).
-  The true smallest body rate, ``‖F × Ḟ‖/‖F‖²`` (no roll), never exceeds the bound, so a
-  candidate that passes can be flown; a rejection means the *bound* exceeds ω_max at a witness
-  time.
+* body rate, ``rate_check = "bound"`` (the default): the bound
+  ``‖F × Ḟ‖/‖F‖² ≤ ‖Ḟ‖/‖F‖ ≤ ω_max``, checked as ``ω_max² ‖F‖² − ‖Ḟ‖² ≥ 0`` (degree 8). It
+  counts a change of thrust magnitude as rotation, so it also limits the relative thrust rate;
+* or ``rate_check = "exact"``: the thrust axis x_B = F/‖F‖ turns, roll free, at
+  ``‖ẋ_B‖ = ‖F × Ḟ‖/‖F‖²``; it stays ≤ ω_max where ``ω_max²‖F‖⁴ − ‖F × Ḟ‖² ≥ 0`` (degree 16
+  in t; ``‖F × Ḟ‖²`` is degree 12), which is what is proven, with ‖F‖ ≥ f_min > 0 proven
+  beside it. It admits 7–8 % more realistic candidates (``hippo bench planner``), but the
+  campaign catches fewer rings with it (docs/design.md §5.3).
 
 The polynomials are bounded by their Bernstein coefficients on sections; undecided sections are
 halved (only those, only for the candidates that need it) down to ``min_section_time``
-(:func:`companion.planning.bernstein.bisect_sections`). FEASIBLE is therefore sound, every
-INFEASIBLE comes with a witness time where the limit is violated, and INDETERMINABLE is left
-when a section would get shorter than the minimum section time (or a pathological batch exceeds
-the section budget, :data:`companion.planning.bernstein.SECTION_BUDGET`).
+(:func:`companion.planning.bernstein.bisect_sections`). The exact rate's polynomials are built
+and halved with written-out sums (products of Bernstein coefficients, de Casteljau's averages:
+no matrix product), which the compiled kernels repeat operation for operation. FEASIBLE is
+therefore sound, every INFEASIBLE comes with a witness time where the limit is violated, and
+INDETERMINABLE is left when a section would get shorter than the minimum section time (or a
+pathological batch exceeds the section budget, :data:`companion.planning.bernstein.SECTION_BUDGET`).
 
 Callers should seed a0 with the thrust actually applied (docs/design.md §7): a start at rest with
 a0 = 0 has F(0) = 0 and is rejected as INFEASIBLE_THRUST_LOW (the attitude is undefined there).
@@ -96,10 +101,13 @@ class Outcome(IntEnum):
 
 _FIRST_INFEASIBLE = int(Outcome.INFEASIBLE_RATES)
 
-RATE_CHECKS = ("exact", "bound", "exact_only")
-"""Values of ``rate_check``: ``"exact"`` — the bound first, the exact roll-free rate where the
-bound is not proven (the default); ``"bound"`` — the bound ‖Ḟ‖ ≤ ω‖F‖ alone; ``"exact_only"`` —
-the exact rate alone (kept for the benchmark that chose between them)."""
+RATE_CHECKS = ("bound", "exact", "bound_then_exact")
+"""Values of ``rate_check``: ``"bound"`` — the bound ‖Ḟ‖/‖F‖, which counts a change of thrust
+magnitude as rotation and so also limits the relative thrust rate (the default: the campaign
+catches more with it, docs/design.md §5.3); ``"exact"`` — the exact roll-free rate
+‖F × Ḟ‖/‖F‖²; ``"bound_then_exact"`` — the bound first, the exact rate where the bound is not
+proven (the same verdicts as ``"exact"`` on realistic candidates but slower, kept for
+``hippo bench planner``'s comparison)."""
 
 
 def combine(*codes: CodeArray) -> CodeArray:
@@ -177,9 +185,10 @@ class FeasibilityConfig:
     be made to fly at most P/D: 4 rad/s with the shipped UUV_PITCH_P/YAW_P = 8 (2 rad/s at PX4's
     defaults; docs/design.md §7.1); the service refuses a limit beyond 85 % of it."""
     rate_check: str = "bound"
-    """How ``omega_max`` is checked (:data:`RATE_CHECKS`): ``"exact"`` proves the roll-free
-    rate (the bound first, which implies it; the exact polynomial where the bound fails),
-    ``"bound"`` only ‖Ḟ‖ ≤ ω‖F‖, which counts a change of thrust magnitude as rotation."""
+    """How ``omega_max`` is checked (:data:`RATE_CHECKS`): ``"bound"`` proves ‖Ḟ‖ ≤ ω‖F‖
+    (stricter than the rotation: it counts a change of thrust magnitude as rotation, which
+    keeps thrust ramps followable), ``"exact"`` the roll-free rate itself (7–8 % more realistic
+    candidates, but fewer catches in the campaign without a thrust-rate limit beside it)."""
     min_section_time: float = 0.02
     """Shortest section the recursive tests split down to [s] (one 50 Hz control step)."""
     vehicle_radius: float | None = None
@@ -643,8 +652,8 @@ def exact_rate_bernstein(
 
 
 def check_exact_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult:
-    """Thrust and the exact roll-free body rate ‖F × Ḟ‖/‖F‖² ≤ ω_max on [0, T], without the
-    bound: the second stage of ``rate_check = "exact"`` and all of ``"exact_only"``.
+    """Thrust and the exact roll-free body rate ‖F × Ḟ‖/‖F‖² ≤ ω_max on [0, T] (``rate_check =
+    "exact"``; the second stage of ``"bound_then_exact"``).
 
     Codes and witnesses as :func:`check_inputs`; an INFEASIBLE_RATES witness is a time where
     the roll-free rate itself exceeds ω_max.
@@ -673,13 +682,13 @@ def check_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult
     INFEASIBLE_THRUST_HIGH / _LOW / _RATES and the witness time of each violation.
     """
     validate_primitive(primitive)
-    if limits.rate_check == "exact_only":
+    if limits.rate_check == "exact":
         return check_exact_inputs(primitive, limits)
     B, values = input_bernstein(primitive, limits)
     codes, witness = bisect_sections(
         B, primitive.duration, limits.min_section_time, _input_classifier(limits), values
     )
-    if limits.rate_check == "exact":
+    if limits.rate_check == "bound_then_exact":
         redo = np.flatnonzero((codes == _RATES_OPEN[0]) | (codes == _RATES_OPEN[1]))
         if redo.size:
             exact = check_exact_inputs(primitive.take(redo), limits)

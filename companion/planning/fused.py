@@ -9,10 +9,11 @@ does not hold the GIL), without temporaries of the batch's size:
 * :func:`sample_into` — a step's whole candidate grid from its factors: end states, Mueller's
   closed form, cost, selection cost and the stop check, into arrays kept between steps;
 * :func:`generate_into` — the closed form for given end states (the committed goal);
-* :func:`check_into` — for the candidates ``order[lo:hi]``, in that order: thrust and body
-  rates (degree-8 Bernstein bounds), walls and half-spaces (degree 5), obstacles (degree 10
-  and 5, branch and bound on the clearance), each by the same recursive halving, the same
-  tolerances and the same per-candidate section budget as the reference, so that verdicts
+* :func:`check_into` — for the candidates ``order[lo:hi]``, in that order: thrust and the
+  roll-free body rate (degree 16; or the degree-8 bound, ``rate_check``), walls and
+  half-spaces (degree 5), obstacles (degree 10 and 5, branch and bound on the clearance),
+  each by the same recursive halving, the same tolerances and the same per-candidate section
+  budget as the reference, so that verdicts
   (reason codes included), witness times and clearances agree. The first levels run for
   blocks of candidates at once (vectorised over candidates; the input levels always, the wall
   levels in exhaustive mode without general half-spaces); the reference decides sections
@@ -174,9 +175,8 @@ LIMIT_FIELDS = (
 """Order of the scalars in the ``limits`` vector the kernels take (:func:`limit_vector`)."""
 
 _MASS, _DAMP, _FMIN, _FMAX, _WMAX, _MINSEC, _VRAD, _OMARGIN, _CTOL, _CRTOL, _RATES, _FBX = range(12)
-_RATE_MODE = {"bound": 0.0, "exact": 1.0, "exact_only": 2.0}
-"""``rate_check`` in the limit vector: the bound only, the bound then the exact rate, the exact
-rate only."""
+_RATE_MODE = {"bound": 0.0, "bound_then_exact": 1.0, "exact": 2.0}
+"""``rate_check`` in the limit vector: the bound, the bound then the exact rate, the exact rate."""
 assert set(_RATE_MODE) == set(RATE_CHECKS)
 
 
@@ -1463,8 +1463,9 @@ def _walls_block(m, RAW, lower, upper, min_sec, LP, LW, LQ):
 # (``contract=False``): the same numbers as the reference bit for bit, hence the same verdicts
 # and witnesses on any CPU (neither side has a matrix product). The first level runs for the
 # block's lanes that need it, the lanes innermost, as the other first levels; the halving then
-# per candidate. With ``rate_check = "exact"`` only candidates the bound leaves rejected or
-# undecided on their rate get here; their verdict is this one.
+# per candidate. With ``rate_check = "exact"`` every candidate gets here (the bound's levels do
+# not run); with ``"bound_then_exact"`` those the bound leaves rejected or undecided on their
+# rate, whose verdict is then this one.
 
 _XD = 16  # degree of both polynomials
 _XN = _XD + 1  # coefficients of one
@@ -1991,7 +1992,7 @@ def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
 
 def limit_vector(limits: FeasibilityLimits) -> FloatArray:
     """The scalars of ``limits`` in :data:`LIMIT_FIELDS` order, as the kernels take them
-    (``rate_check`` as 0 bound, 1 exact, 2 exact only)."""
+    (``rate_check`` as 0 bound, 1 bound then exact, 2 exact)."""
     fb = limits.force_offset
     values = [
         _RATE_MODE[limits.rate_check] if name == "rate_check" else getattr(limits, name)

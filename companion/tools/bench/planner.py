@@ -7,7 +7,16 @@ rate, the 6 walls) on every candidate of the batch; ``numpy_candidates_per_secon
 with the reference; ``numpy_cascade_candidates_per_second`` the reference checking walls only
 for candidates the input check did not reject (same verdicts). ``obstacle_ns`` and
 ``numpy_obstacle_ns`` are per obstacle and candidate, on the same batch. The verdicts of the
-two paths are compared and must be identical (``identical_verdicts``).
+two paths are compared and must be identical (``identical_verdicts``). ``--rate-check`` picks
+how the body rate is checked in these figures (default: the configuration's, the bound).
+
+The body-rate check itself: ``input_feasible_bound`` / ``input_feasible_exact`` count the
+candidates of a separate batch of ``--admission-n`` (100,000) that the thrust and body-rate
+check proves feasible with the bound ‖Ḟ‖ ≤ ω‖F‖ and with the exact roll-free rate, at ω_max and
+(``_fresh``) at the planner's ``rate_headroom`` share of it, the limit fresh candidates are
+checked against; ``exact_rate_gain_percent`` is how many more the exact check admits.
+``candidates_per_second_<rate_check>`` time the fused pipeline above with each way of checking
+the rate.
 
 The batch is a realistic candidate distribution (:func:`realistic_candidates`): hippo3 in the
 2 × 4 × 1.5 m tank, moving at up to 1 m/s with a thrust consistent with its start
@@ -19,6 +28,8 @@ along the approach), horizons 0.5–5 s.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import time
 from typing import Any
 
@@ -30,6 +41,7 @@ from companion.model.vehicle import HIPPO3, VehicleParams
 from companion.planning import fused
 from companion.planning.collision import check_obstacles, check_walls, wall_planes
 from companion.planning.feasibility import (
+    RATE_CHECKS,
     FeasibilityLimits,
     check_inputs,
     combine,
@@ -38,6 +50,7 @@ from companion.planning.feasibility import (
     is_indeterminable,
     is_infeasible,
 )
+from companion.planning.planner import PlannerParams
 from companion.planning.primitive import FloatArray, generate
 from companion.tools.bench.timing import best_time, machine_info
 
@@ -144,6 +157,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--repeats", type=int, default=20, help="timed repetitions")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--rate-check",
+        choices=RATE_CHECKS,
+        default=None,
+        help="how the body rate is checked in the pipeline figures (default: the configuration's)",
+    )
+    parser.add_argument(
+        "--admission-n",
+        type=int,
+        default=100_000,
+        help="candidates on which the bound and the exact rate check are compared (100000)",
+    )
+
+
+def rate_admission(
+    rng: np.random.Generator, n: int, limits: FeasibilityLimits, headroom: float
+) -> dict[str, Any]:
+    """Input-feasible candidates of ``n`` realistic ones with the bound and the exact rate
+    check, at ``limits.omega_max`` and at ``headroom`` times it (numpy reference)."""
+    prim = generate(**realistic_candidates(rng, n, limits))
+    figures: dict[str, Any] = {"admission_batch": n}
+    for suffix, omega in (("", limits.omega_max), ("_fresh", headroom * limits.omega_max)):
+        feasible = {}
+        for mode in ("bound", "exact"):
+            lim = dataclasses.replace(limits, omega_max=omega, rate_check=mode)
+            feasible[mode] = int(np.count_nonzero(is_feasible(check_inputs(prim, lim).outcome)))
+            figures[f"input_feasible_{mode}{suffix}"] = feasible[mode]
+        gain = 100.0 * (feasible["exact"] / feasible["bound"] - 1.0) if feasible["bound"] else None
+        figures[f"exact_rate_gain{suffix}_percent"] = gain
+        figures[f"omega{suffix}"] = omega
+    return figures
 
 
 def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, Any]:
@@ -155,12 +199,16 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
         raise ValueError("--obstacles must be >= 0")
     if args.repeats < 1:
         raise ValueError("--repeats must be >= 1")
+    if args.admission_n < 1:
+        raise ValueError("--admission-n must be >= 1")
     threadpool_limits(limits=1, user_api="blas")  # the figures are meant for one core
     blas_threads = max(
         (p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"), default=None
     )
     rng = np.random.default_rng(args.seed)
     limits = FeasibilityLimits.from_vehicle(vehicle)
+    if args.rate_check is not None:
+        limits = dataclasses.replace(limits, rate_check=args.rate_check)
     batch = realistic_candidates(rng, n, limits)
     env = benchmark_obstacles(rng, args.obstacles)
     normals, offsets = wall_planes(env, limits.wall_distance)
@@ -208,7 +256,7 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
             cost,
         )
 
-    def fused_pipeline(obstacles: tuple[np.ndarray, ...]) -> np.ndarray:
+    def fused_pipeline(obstacles: tuple[np.ndarray, ...], lim: FloatArray = lim) -> np.ndarray:
         fused_generate()
         fused.check_into(
             order,
@@ -238,6 +286,11 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
     t_fused = best_time(lambda: fused_pipeline(none), args.repeats)
     t_fused_generate = best_time(fused_generate, args.repeats)
     fused_codes = fused_pipeline(none)
+    per_rate_check = {}
+    for mode in RATE_CHECKS:  # the same pipeline with each way of checking the rate
+        mode_lim = fused.limit_vector(dataclasses.replace(limits, rate_check=mode))
+        t_mode = best_time(functools.partial(fused_pipeline, none, mode_lim), args.repeats)
+        per_rate_check[f"candidates_per_second_{mode}"] = n / t_mode
 
     t_generate = best_time(lambda: generate(**batch), args.repeats)
     t_inputs = best_time(lambda: check_inputs(primitive, limits), args.repeats)
@@ -266,6 +319,8 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
         "identical_verdicts": identical,
         "compile_or_load_s": compile_s,
         "obstacles": args.obstacles,
+        "rate_check": limits.rate_check,
+        **per_rate_check,
     }
     if args.obstacles:
         t0 = time.perf_counter()
@@ -290,6 +345,14 @@ def run(args: argparse.Namespace, vehicle: VehicleParams = HIPPO3) -> dict[str, 
     figures["indeterminable_fraction"] = float(np.mean(is_indeterminable(codes)))
     figures["feasible_fraction"] = float(np.mean(codes == 0))
     figures["counts"] = count_by_reason(codes)
+    figures.update(
+        rate_admission(
+            np.random.default_rng(args.seed + 1),
+            args.admission_n,
+            limits,
+            PlannerParams().rate_headroom,
+        )
+    )
     figures["blas_threads"] = blas_threads
     figures.update(machine_info())
     return figures

@@ -7,7 +7,9 @@ and reports per step the wall time the planner took — all planner calls of the
 the service's control loop sees it — as p50/p95/p99/max in ms, with the candidates generated
 and checked per step and each scenario's outcome (caught, contacts), which must not depend on
 the number of threads or the backend's speed. The planning budget is off (lock step is
-deterministic); ``--backend numpy`` measures the reference on the same runs.
+deterministic); ``--backend numpy`` measures the reference on the same runs, ``--rate-check``
+another way of checking the body rate (default: the configuration's, the bound ‖Ḟ‖ ≤ ω‖F‖;
+``exact``: the roll-free rate itself).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from companion.planning.feasibility import RATE_CHECKS, FeasibilityConfig
 from companion.planning.goal_sampler import GoalSamplingParams
 from companion.tools.bench.timing import machine_info
 
@@ -32,6 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--max-time", type=float, default=20.0, help="simulated seconds per run")
     parser.add_argument("--no-large", action="store_true", help="skip the ~50,000-candidate runs")
+    parser.add_argument(
+        "--rate-check",
+        choices=RATE_CHECKS,
+        default=None,
+        help="how the body rate is checked (default: the configuration's)",
+    )
 
 
 def large_sampling(base: GoalSamplingParams) -> GoalSamplingParams:
@@ -54,7 +63,11 @@ def _percentiles(values: list[float]) -> dict[str, float | None]:
 
 
 def measure(
-    sampling: GoalSamplingParams, backend: str, scenarios: list[str], max_time: float
+    sampling: GoalSamplingParams,
+    backend: str,
+    scenarios: list[str],
+    max_time: float,
+    rate_check: str | None = None,
 ) -> dict[str, Any]:
     """Lock-step runs of ``scenarios``; plan time per step and outcomes."""
     from companion.planning.fused import warm_up
@@ -73,6 +86,9 @@ def measure(
         cfg = dataclasses.replace(
             cfg, sampling=sampling, planner=dataclasses.replace(cfg.planner, backend=backend)
         )
+        if rate_check is not None:
+            feasibility = dataclasses.replace(cfg.feasibility, rate_check=rate_check)
+            cfg = dataclasses.replace(cfg, feasibility=feasibility)
         result = run_closed_loop(scen, cfg, max_time=max_time)
         times += result.plan_times
         for record in result.records:
@@ -106,11 +122,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     """Both sampling sizes on the chosen scenarios, one BLAS thread."""
     threadpool_limits(limits=1, user_api="blas")
     base = GoalSamplingParams()
-    figures: dict[str, Any] = {"benchmark": "replan", "backend": args.backend}
-    default = measure(base, args.backend, args.scenarios, args.max_time)
+    rate_check = args.rate_check
+    figures: dict[str, Any] = {
+        "benchmark": "replan",
+        "backend": args.backend,
+        "rate_check": rate_check or FeasibilityConfig().rate_check,
+    }
+    default = measure(base, args.backend, args.scenarios, args.max_time, rate_check)
     figures.update(default)
     if not args.no_large:
-        large = measure(large_sampling(base), args.backend, args.scenarios, args.max_time)
+        large = measure(
+            large_sampling(base), args.backend, args.scenarios, args.max_time, rate_check
+        )
         figures["large"] = large
     figures.update(machine_info())
     return figures

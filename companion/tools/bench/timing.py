@@ -24,6 +24,20 @@ def best_time(fn: Callable[[], Any], repeats: int, min_total: float = 0.2) -> fl
     return best
 
 
+def cpu_model() -> str:
+    """The CPU's model name, as ``lscpu`` prints it (from /proc/cpuinfo; else the platform's
+    processor string)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            for line in info:
+                key, _, value = line.partition(":")
+                if key.strip() in ("model name", "Model name") and value.strip():
+                    return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def machine_info() -> dict[str, Any]:
     """What the figures were measured on."""
     return {
@@ -31,4 +45,5 @@ def machine_info() -> dict[str, Any]:
         "python": platform.python_version(),
         "machine": platform.machine(),
         "processor": platform.processor() or platform.machine(),
+        "cpu_model": cpu_model(),
     }

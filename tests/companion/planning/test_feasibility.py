@@ -14,6 +14,7 @@ from hypothesis.extra import numpy as hnp
 from companion.model.vehicle import DUECKER_HIPPOCAMPUS, HIPPO3
 from companion.params import ConfigError, load_toml
 from companion.planning.feasibility import (
+    RATE_CHECKS,
     CheckResult,
     FeasibilityConfig,
     FeasibilityLimits,
@@ -34,6 +35,7 @@ from companion.tools.bench.planner import realistic_candidates
 from tests.companion import reference_checks as ref
 
 LIMITS = FeasibilityLimits.from_vehicle(HIPPO3)
+EXACT = dataclasses.replace(LIMITS, rate_check="exact")
 REL = 1e-7  # tolerance of the reference comparisons (rounding of two different evaluations)
 
 
@@ -44,6 +46,7 @@ REL = 1e-7  # tolerance of the reference comparisons (rounding of two different 
 
 def test_defaults_are_derived_from_the_vehicle():
     lim = FeasibilityLimits.from_vehicle(HIPPO3)
+    assert lim.rate_check == "bound"  # the campaign catches more with it (docs/design.md §5.3)
     assert lim.mass == pytest.approx(2.31 + 1.11)
     assert lim.damping == pytest.approx(5.39)
     assert lim.f_max == pytest.approx(0.8 * HIPPO3.max_total_thrust)
@@ -69,6 +72,11 @@ def test_config_from_mapping_overrides_and_validates():
         FeasibilityConfig.from_mapping({"f_max": "big"})
     with pytest.raises(ConfigError, match=r"feasibility.f_max .* must exceed feasibility.f_min"):
         FeasibilityConfig(f_min=5.0, f_max=4.0).resolve(HIPPO3)
+    assert FeasibilityConfig.from_mapping({"rate_check": "exact"}).resolve(HIPPO3).rate_check == (
+        "exact"
+    )
+    with pytest.raises(ConfigError, match=r"feasibility.rate_check must be one of bound, exact"):
+        FeasibilityConfig.from_mapping({"rate_check": "roll"})
 
 
 def test_config_from_toml_file(tmp_path):
@@ -201,15 +209,67 @@ def test_start_at_rest_without_thrust_is_infeasible():
 # ---------------------------------------------------------------------------------------------
 
 
+def _force_and_rate(prim: Primitive, i: int, lim: FeasibilityLimits):
+    """F(t) and Ḟ(t) of candidate i as numpy.polynomial polynomials per axis (reference)."""
+    F = ref._force_polynomials(prim, i, lim.mass, lim.damping, lim.force_offset)
+    return F, [f.deriv() for f in F]
+
+
+def exact_rate_reference(prim: Primitive, i: int, lim: FeasibilityLimits):
+    """The roll-free rate of candidate i by dense sampling (test code, a loop per candidate):
+    (max of ‖F × Ḟ‖² − ω²‖F‖⁴ [N⁴/s²] over 2,001 samples and that polynomial's critical
+    points, its magnitude ω² max‖F‖⁴ + max‖F × Ḟ‖², the largest rate ‖F × Ḟ‖/‖F‖² [rad/s] over
+    the samples and its stationary points (inf if F vanishes), the largest bound ‖Ḟ‖/‖F‖)."""
+    T = float(prim.duration[i])
+    F, dF = _force_and_rate(prim, i, lim)
+    cross = (F[1] * dF[2] - F[2] * dF[1], F[2] * dF[0] - F[0] * dF[2], F[0] * dF[1] - F[1] * dF[0])
+    c2 = cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2
+    n2 = F[0] ** 2 + F[1] ** 2 + F[2] ** 2
+    q2 = dF[0] ** 2 + dF[1] ** 2 + dF[2] ** 2
+    w2 = lim.omega_max**2
+    excess = c2 - w2 * n2**2
+    samples = np.linspace(0.0, T, ref.SAMPLES)
+    times = np.concatenate([samples, ref.critical_times(excess, T)])
+    # stationary points of the rate², c2 / n2²: c2' n2 − 2 c2 n2' = 0
+    stationary = c2.deriv() * n2 - 2 * c2 * n2.deriv()
+    if np.any(stationary.coef != 0):
+        r = stationary.roots()
+        real = r[np.abs(r.imag) <= 1e-9 * (1 + np.abs(r.real))].real
+        times = np.concatenate([times, real[(real >= 0.0) & (real <= T)]])
+    nn = n2(times)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.where(nn > 0.0, np.sqrt(np.maximum(c2(times), 0.0)) / nn, np.inf)
+        bound = np.where(nn > 0.0, np.sqrt(q2(times) / nn), np.inf)
+    scale = w2 * float(nn.max()) ** 2 + float(c2(times).max())
+    return float(excess(times).max()), scale, float(rate.max()), float(bound.max())
+
+
+def _rate_at(prim: Primitive, i: int, t: float, lim: FeasibilityLimits) -> tuple[float, float]:
+    """(‖F × Ḟ‖, ‖F‖²) of candidate i at time t (reference polynomials)."""
+    F, dF = _force_and_rate(prim, i, lim)
+    f = np.array([p(t) for p in F])
+    df = np.array([p(t) for p in dF])
+    return float(np.linalg.norm(np.cross(f, df))), float(f @ f)
+
+
 def _assert_sound(prim: Primitive, res: CheckResult, lim: FeasibilityLimits) -> None:
+    """FEASIBLE holds under dense sampling (the bound's polynomial or, with an exact rate
+    check, the roll-free rate itself); every rejection has a real witness."""
     m, d, w = lim.mass, lim.damping, lim.omega_max
+    exact = lim.rate_check != "bound"
     for i, code in enumerate(res.outcome):
         fmax, fmin, rate = ref.force_extrema(prim, i, m, d, w, lim.force_offset)
         scale = fmax**2 * (1 + w**2)
         if code == Outcome.FEASIBLE:
             assert fmax <= lim.f_max * (1 + REL), (i, fmax)
             assert fmin >= lim.f_min * (1 - REL), (i, fmin)
-            assert rate <= REL * scale, (i, rate)
+            if exact:
+                excess, magnitude, roll_free, bound = exact_rate_reference(prim, i, lim)
+                assert excess <= REL * magnitude, (i, excess, magnitude)
+                # the sampled rate itself, to an absolute tolerance from the problem's rates
+                assert roll_free <= w + 1e-9 * (w + bound), (i, roll_free, w)
+            else:
+                assert rate <= REL * scale, (i, rate)
         elif code >= Outcome.INFEASIBLE_RATES:
             t = float(res.witness_time[i])
             assert 0.0 <= t <= prim.duration[i]
@@ -221,6 +281,9 @@ def _assert_sound(prim: Primitive, res: CheckResult, lim: FeasibilityLimits) -> 
             else:
                 assert code == Outcome.INFEASIBLE_RATES
                 assert df > w * f and rate > 0
+                if exact:  # the roll-free rate itself exceeds ω_max there
+                    cross, norm2 = _rate_at(prim, i, t, lim)
+                    assert cross > w * norm2, (i, t, cross, norm2)
         else:
             assert code in (Outcome.INDETERMINABLE_THRUST, Outcome.INDETERMINABLE_RATES)
 
@@ -241,6 +304,7 @@ def _states(n):
     )
 
 
+@pytest.mark.parametrize("rate_check", RATE_CHECKS)
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     data=st.integers(1, 6).flatmap(_states),
@@ -248,19 +312,23 @@ def _states(n):
     f_max=st.floats(3.0, 60.0),
     f_min=st.floats(0.0, 2.5),
 )
-def test_verdicts_agree_with_dense_sampling(data, omega, f_max, f_min):
+def test_verdicts_agree_with_dense_sampling(rate_check, data, omega, f_max, f_min):
+    """Soundness of every rate check: FEASIBLE holds under dense sampling (with the exact
+    check: the roll-free rate ‖F × Ḟ‖/‖F‖² never exceeds ω_max), rejections have witnesses."""
     p0, v0, a0, pf, vf, af, T, free_af = data
     af = np.where(free_af, np.nan, af)
     prim = generate(p0, v0, a0, pf, vf, af, T)
-    lim = FeasibilityConfig(f_min=f_min, f_max=f_max, omega_max=omega).resolve(HIPPO3)
+    config = FeasibilityConfig(f_min=f_min, f_max=f_max, omega_max=omega, rate_check=rate_check)
+    lim = config.resolve(HIPPO3)
     res = check_inputs(prim, lim)
     _assert_sound(prim, res, lim)
 
 
-def test_seeded_batch_is_sound_and_covers_every_outcome():
+@pytest.mark.parametrize("rate_check", ["exact", "bound"])
+def test_seeded_batch_is_sound_and_covers_every_outcome(rate_check):
     rng = np.random.default_rng(11)
     prim = _random_primitive(rng, 300, scale=0.7)
-    lim = FeasibilityConfig(omega_max=4.0, f_max=25.0).resolve(HIPPO3)
+    lim = FeasibilityConfig(omega_max=4.0, f_max=25.0, rate_check=rate_check).resolve(HIPPO3)
     res = check_inputs(prim, lim)
     _assert_sound(prim, res, lim)
     counts = res.counts()
@@ -268,15 +336,59 @@ def test_seeded_batch_is_sound_and_covers_every_outcome():
         assert counts[name] > 0, counts
 
 
-def test_indeterminable_is_rare_on_realistic_candidates():
+@pytest.mark.parametrize("limits", [LIMITS, EXACT], ids=["bound", "exact"])
+def test_indeterminable_is_rare_on_realistic_candidates(limits):
     rng = np.random.default_rng(5)
-    prim = generate(**realistic_candidates(rng, 4000, LIMITS))
-    res = check_inputs(prim, LIMITS)
+    prim = generate(**realistic_candidates(rng, 4000, limits))
+    res = check_inputs(prim, limits)
     assert is_indeterminable(res.outcome).mean() < 0.05
     assert is_feasible(res.outcome).sum() > 100  # the distribution is not all hopeless
     _assert_sound(
-        prim.take(np.arange(300)), CheckResult(res.outcome[:300], res.witness_time[:300]), LIMITS
+        prim.take(np.arange(300)), CheckResult(res.outcome[:300], res.witness_time[:300]), limits
     )
+
+
+def _ramp(thrust0: float, thrust1: float, T: float) -> Primitive:
+    """Straight along x from rest with a thrust ramp (no buoyancy in the model used with it):
+    F keeps its direction, so the roll-free rate is 0 while ‖Ḟ‖/‖F‖ is the ramp's rate."""
+    m, d = LIMITS.mass, LIMITS.damping
+    a0 = np.array([thrust0 / m, 0.0, 0.0])
+    af = np.array([np.nan, 0.0, 0.0])
+    vf = np.array([(thrust1 / d), 0.0, 0.0])  # F(T) = d vf along x when the acceleration ends 0
+    return generate([0.3, 2.0, 0.7], np.zeros(3), a0, [np.nan, 2.0, 0.7], vf, af, T)
+
+
+def test_the_exact_rate_admits_a_thrust_ramp_the_bound_rejects():
+    """A known case: along a straight line the thrust axis does not turn, whatever the thrust
+    does; the bound counts the ramp as rotation and rejects it, the exact check proves it."""
+    neutral = dataclasses.replace(EXACT, force_offset=(0.0, 0.0, 0.0))
+    prim = _ramp(1.0, 8.0, 1.0)
+    _, _, roll_free, bound = exact_rate_reference(prim, 0, neutral)
+    assert roll_free < 1e-9 and bound > 2.0 * neutral.omega_max  # the ramp is fast
+    old = check_inputs(prim, dataclasses.replace(neutral, rate_check="bound"))
+    assert old.outcome.tolist() == [Outcome.INFEASIBLE_RATES]
+    new = check_inputs(prim, neutral)
+    assert new.outcome.tolist() == [Outcome.FEASIBLE]
+    _assert_sound(prim, new, neutral)
+
+
+@pytest.mark.parametrize("omega", [LIMITS.omega_max, 0.85 * LIMITS.omega_max])
+def test_the_exact_rate_check_is_strictly_less_conservative_on_realistic_candidates(omega):
+    """Every candidate the bound proves, the exact check proves; it proves more, those it adds
+    are sound and the bound really exceeds ω_max on them (it does not just fail to prove)."""
+    prim = generate(**realistic_candidates(np.random.default_rng(17), 3000, LIMITS))
+    lim = dataclasses.replace(EXACT, omega_max=omega)
+    old = is_feasible(check_inputs(prim, dataclasses.replace(lim, rate_check="bound")).outcome)
+    res = check_inputs(prim, lim)
+    new = is_feasible(res.outcome)
+    assert np.all(new[old])
+    added = np.flatnonzero(new & ~old)
+    assert added.size > 0.03 * old.sum(), (added.size, old.sum())
+    sub = prim.take(added[:40])
+    _assert_sound(sub, CheckResult(res.outcome[added[:40]], res.witness_time[added[:40]]), lim)
+    for i in range(len(sub)):
+        _, _, roll_free, bound = exact_rate_reference(sub, i, lim)
+        assert roll_free <= omega < bound, (i, roll_free, bound)
 
 
 def test_short_sections_are_indeterminable_not_guessed():
@@ -358,12 +470,14 @@ def test_not_a_primitive_is_rejected():
         check_inputs(np.zeros((3, 3)), LIMITS)  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize("rate_check", ["exact", "bound"])
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     data=st.integers(1, 4).flatmap(_states), which=st.sampled_from(["f_max", "f_min", "omega_max"])
 )
-def test_limits_set_just_beside_the_true_extremum(data, which):
-    """A limit 0.1 % beyond the true extremum is never rejected, 0.1 % inside never accepted."""
+def test_limits_set_just_beside_the_true_extremum(rate_check, data, which):
+    """A limit 0.1 % beyond the true extremum is never rejected, 0.1 % inside never accepted
+    (the rate: the roll-free rate's maximum for the exact check, the bound's for the bound)."""
     p0, v0, a0, pf, vf, af, T, free_af = data
     prim = generate(p0, v0, a0, pf, vf, np.where(free_af, np.nan, af), T)
     m, d = LIMITS.mass, LIMITS.damping
@@ -372,7 +486,10 @@ def test_limits_set_just_beside_the_true_extremum(data, which):
     ]
     fmax = np.array([e[0] for e in ext])
     fmin = np.array([e[1] for e in ext])
-    wmax = np.array([e[2] for e in ext])
+    if rate_check == "exact":
+        wmax = np.array([exact_rate_reference(prim, i, EXACT)[2] for i in range(len(prim))])
+    else:
+        wmax = np.array([e[2] for e in ext])
     # keep candidates the reference itself resolves well (its rounding grows with |F|)
     ok_rows = np.isfinite(wmax) & (fmin > 1e-3 * fmax) & (wmax > 1e-3) & (fmax < 1e3)
     if not ok_rows.any():
@@ -391,7 +508,7 @@ def test_limits_set_just_beside_the_true_extremum(data, which):
                 loose["omega_max"] = 10 * wmax[i] + 1.0
             else:
                 loose["omega_max"] = wmax[i] * factor
-            lim = FeasibilityConfig(**loose).resolve(HIPPO3)
+            lim = FeasibilityConfig(**loose, rate_check=rate_check).resolve(HIPPO3)
             results.append(int(check_inputs(sub, lim).outcome[0]))
         codes = np.array(results)
         if accept:

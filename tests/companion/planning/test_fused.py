@@ -29,12 +29,17 @@ from companion.model.environment import Environment, HalfSpace, SphereObstacle
 from companion.model.vehicle import HIPPO3
 from companion.planning import fused
 from companion.planning.collision import check_candidates, wall_planes
-from companion.planning.feasibility import FeasibilityConfig, FeasibilityLimits, Outcome
+from companion.planning.feasibility import (
+    RATE_CHECKS,
+    FeasibilityConfig,
+    FeasibilityLimits,
+    Outcome,
+)
 from companion.planning.primitive import generate
 from companion.tools.bench.planner import benchmark_obstacles, realistic_candidates
 from tests.companion import reference_checks as ref
 from tests.companion.planning.test_collision import _paths, _random_obstacles
-from tests.companion.planning.test_feasibility import _states
+from tests.companion.planning.test_feasibility import _rate_at, _states, exact_rate_reference
 
 LIMITS = FeasibilityLimits.from_vehicle(HIPPO3)
 
@@ -115,16 +120,22 @@ def test_identical_verdicts_on_large_random_batches(seed, general_plane, min_sec
     offset=st.floats(0.5, 4.0),
     general_plane=st.booleans(),
     min_section=st.sampled_from([0.02, 0.2]),
+    rate_check=st.sampled_from(RATE_CHECKS),
 )
 def test_fast_path_verdicts_agree_with_dense_sampling(
-    data, seed, k, omega, f_max, f_min, normal, offset, general_plane, min_section
+    data, seed, k, omega, f_max, f_min, normal, offset, general_plane, min_section, rate_check
 ):
-    """Every check, combined: FEASIBLE holds everywhere, each rejection has a real witness
-    (with the tank's walls only, the block's first levels decide most wall verdicts)."""
+    """Every check, combined: FEASIBLE holds everywhere (the roll-free rate itself with an
+    exact rate check), each rejection has a real witness (with the tank's walls only, the
+    block's first levels decide most wall verdicts)."""
     p0, v0, a0, pf, vf, T = data
     prim = generate(p0, v0, a0, pf, vf, np.full_like(pf, np.nan), T)
     lim = FeasibilityConfig(
-        f_min=f_min, f_max=f_max, omega_max=omega, min_section_time=min_section
+        f_min=f_min,
+        f_max=f_max,
+        omega_max=omega,
+        min_section_time=min_section,
+        rate_check=rate_check,
     ).resolve(HIPPO3)
     spheres, cylinders = _random_obstacles(np.random.default_rng(seed), k)
     planes = (HalfSpace(normal, offset),) if general_plane else ()
@@ -140,7 +151,12 @@ def test_fast_path_verdicts_agree_with_dense_sampling(
         t = float(witness[i])
         if code == Outcome.FEASIBLE:
             assert fmax <= lim.f_max * (1 + 1e-9) and fmin >= lim.f_min * (1 - 1e-9)
-            assert rate <= 1e-9 * fmax**2 * (1 + w**2)
+            if rate_check == "bound":
+                assert rate <= 1e-9 * fmax**2 * (1 + w**2)
+            else:
+                excess, magnitude, roll_free, bound = exact_rate_reference(prim, i, lim)
+                assert excess <= 1e-9 * magnitude
+                assert roll_free <= w + 1e-9 * (w + bound)
             worst = max(ref.plane_maximum(prim, i, nv, ov) for nv, ov in zip(normals, offsets))
             assert worst <= 1e-9
             assert sampled[i] >= lim.obstacle_margin - 1e-9
@@ -162,6 +178,32 @@ def test_fast_path_verdicts_agree_with_dense_sampling(
                     assert f < lim.f_min
                 else:
                     assert df > w * f
+                    if rate_check != "bound":
+                        cross, norm2 = _rate_at(prim, i, t, lim)
+                        assert cross > w * norm2
+
+
+@pytest.mark.parametrize("rate_check", ["exact", "bound_then_exact"])
+def test_exact_rate_verdicts_and_witnesses_equal_the_reference_bit_for_bit(rate_check):
+    """20,000 realistic candidates at ω_max and at the fresh candidates' 0.85 ω_max: the same
+    verdicts as the reference and, where the exact rate check decides, the same witness times
+    to the bit (both sides compute the same sums in the same order, without a matrix product
+    or a fused multiply-add, so no CPU's kernels can tell them apart)."""
+    prim = generate(**realistic_candidates(np.random.default_rng(19), 20_000, LIMITS))
+    for omega in (LIMITS.omega_max, 0.85 * LIMITS.omega_max):
+        lim = dataclasses.replace(LIMITS, omega_max=omega, rate_check=rate_check)
+        reference = check_candidates(prim, Environment(), lim)
+        codes, witness, _ = fused.check_primitive(prim, Environment(), lim)
+        np.testing.assert_array_equal(codes, reference.outcome)
+        decided = (codes >= Outcome.INFEASIBLE_RATES) & (codes <= Outcome.INFEASIBLE_THRUST_HIGH)
+        decided &= reference.inputs.outcome == codes
+        if rate_check == "exact":  # the whole input verdict is the exact check's
+            np.testing.assert_array_equal(witness[decided], reference.inputs.witness_time[decided])
+        else:
+            np.testing.assert_allclose(
+                witness[decided], reference.inputs.witness_time[decided], rtol=0, atol=1e-12
+            )
+        assert {Outcome.FEASIBLE, Outcome.INFEASIBLE_RATES} <= set(codes.tolist())
 
 
 def test_pathological_candidate_stays_indeterminable_within_its_own_budget():
@@ -226,6 +268,13 @@ def test_obstacle_arrays_and_limit_vector_follow_the_declared_order():
     assert lim.shape == (len(fused.LIMIT_FIELDS),)
     assert lim[fused.LIMIT_FIELDS.index("omega_max")] == LIMITS.omega_max
     assert tuple(lim[-3:]) == LIMITS.force_offset
+    modes = {
+        fused.limit_vector(dataclasses.replace(LIMITS, rate_check=r))[
+            fused.LIMIT_FIELDS.index("rate_check")
+        ]
+        for r in RATE_CHECKS
+    }
+    assert modes == {0.0, 1.0, 2.0}
     center, velocity, radius, _, is_cyl = fused.obstacle_arrays(
         (SphereObstacle(center=(1.0, 2.0, 0.5), radius=0.2),), ()
     )

@@ -38,11 +38,19 @@ def at_rest(p=(1.0, 0.8, 0.7), thrust=1.0):
 
 
 def assert_flyable(prim, environment, limits=LIMITS):
+    """Thrust, body rate (the bound ‖Ḟ‖/‖F‖, or the roll-free rate ‖F × Ḟ‖/‖F‖², as the
+    planner checks it) and walls hold under dense sampling."""
     t = prim.sample_times(2001)
-    F = np.linalg.norm(force(prim, t, limits.mass, limits.damping), axis=-1)
+    Fv = force(prim, t, limits.mass, limits.damping, limits.force_offset)
+    dF = force_rate(prim, t, limits.mass, limits.damping)
+    F = np.linalg.norm(Fv, axis=-1)
     assert F.min() >= limits.f_min - 1e-9 and F.max() <= limits.f_max + 1e-9
-    rate = np.linalg.norm(force_rate(prim, t, limits.mass, limits.damping), axis=-1) / F
-    assert rate.max() <= limits.omega_max + 1e-9
+    bound = np.linalg.norm(dF, axis=-1) / F
+    if limits.rate_check == "bound":
+        assert bound.max() <= limits.omega_max + 1e-9
+    else:
+        rate = np.linalg.norm(np.cross(Fv, dF), axis=-1) / F**2
+        assert rate.max() <= limits.omega_max + 1e-9 * (1.0 + bound.max())
     p = prim.position(t)[0]
     lo = np.asarray(environment.tank.lower) + limits.wall_distance
     hi = np.asarray(environment.tank.upper) - limits.wall_distance
@@ -179,13 +187,16 @@ def test_the_random_problems_cover_plans_and_failures():
     assert statuses.count(PlanStatus.OK) >= 5 and statuses.count(PlanStatus.NO_FEASIBLE) >= 5
 
 
-@pytest.mark.parametrize("seed", range(16))
-def test_fused_and_numpy_backends_choose_the_same_candidate(seed):
+@pytest.mark.parametrize(
+    ("seed", "rate_check"), [(s, "bound") for s in range(16)] + [(s, "exact") for s in range(8)]
+)
+def test_fused_and_numpy_backends_choose_the_same_candidate(seed, rate_check):
     rng = np.random.default_rng(seed)
     start, positions, normals, T, velocities, env = _random_problem(rng)
+    limits = dataclasses.replace(LIMITS, rate_check=rate_check)
     plans = []
     for backend in ("numpy", "fused"):
-        planner = Planner(HIPPO3, LIMITS, environment=env, params=PlannerParams(backend=backend))
+        planner = Planner(HIPPO3, limits, environment=env, params=PlannerParams(backend=backend))
         first = planner.plan(start, positions, normals, T, 0.3, 0.0, velocities)
         # the next step offers the committed end state besides the sampled ones
         extra = planner.last_goals if first.status is PlanStatus.OK else None
@@ -245,3 +256,21 @@ def _cost_of(goals):
 def test_backend_is_validated():
     with pytest.raises(ConfigError, match=r"planner\.backend must be one of fused, numpy"):
         PlannerParams.from_mapping({"backend": "cuda"})
+
+
+@pytest.mark.parametrize("backend", ["fused", "numpy"])
+def test_fresh_candidates_keep_the_rate_headroom_with_the_exact_rate(backend):
+    """The headroom applies to the roll-free rate as to the bound: a fresh plan keeps
+    0.85 ω_max, the committed end state is re-checked against ω_max itself."""
+    exact = dataclasses.replace(LIMITS, rate_check="exact")
+    planner = Planner(HIPPO3, exact, params=PlannerParams(backend=backend))
+    fresh = planner.fresh_limits
+    assert fresh.rate_check == "exact"
+    assert fresh.omega_max == pytest.approx(planner.params.rate_headroom * LIMITS.omega_max)
+    positions, normals, T = ring_prediction()
+    plan = planner.plan(at_rest(), positions, normals, T)
+    assert plan.status is PlanStatus.OK and plan.primitive is not None
+    assert_flyable(plan.primitive, planner.environment, fresh)
+    again = planner.plan(at_rest(), positions, normals, T, 0.5, 0.0, None, planner.last_goals)
+    assert again.status is PlanStatus.OK and again.primitive is not None
+    assert_flyable(again.primitive, planner.environment, exact)
