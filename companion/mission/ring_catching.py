@@ -63,6 +63,8 @@ from companion.model.rotations import from_axis_angle, multiply, to_rotation_mat
 from companion.planning.goal_sampler import GoalSet
 from companion.planning.planner import Plan, Planner, PlanStatus, StartState
 from companion.planning.primitive import Primitive
+from companion.planning.two_segment import Detour
+from companion.planning.via_sampler import SIDE_NAMES
 
 FloatArray = NDArray[np.float64]
 
@@ -117,6 +119,18 @@ class StepResult:
     record: dict[str, Any]
 
 
+def detour_record(detour: Detour) -> dict[str, Any]:
+    """The log's view of a two-segment plan's via (world NED, SI)."""
+    return {
+        "position": detour.position,
+        "velocity": detour.velocity,
+        "time": detour.time,
+        "obstacle": detour.obstacle,
+        "side": SIDE_NAMES[detour.side],
+        "rate_jump": detour.rate_jump,
+    }
+
+
 def plan_ok(plan: Plan | None) -> bool:
     """Whether ``plan`` is a plan to fly."""
     return plan is not None and plan.status is PlanStatus.OK and plan.primitive is not None
@@ -151,6 +165,7 @@ class RingCatchingMission:
         self._stop_start: float | None = None
         self._applied_thrust = 0.0
         self._last_plan: Primitive | None = None
+        self._last_detour: Detour | None = None  # the last plan's via, if it had one
         self._last_plan_time = -math.inf
         self._last_ok_time: float | None = None
         self._previous_side: float | None = None
@@ -444,6 +459,8 @@ class RingCatchingMission:
                 "direction": plan.direction,
                 "min_clearance": plan.min_clearance,
                 "calculation_duration": plan.calculation_duration,
+                "detour_candidates": plan.detour_candidates,
+                "detour": None if plan.detour is None else detour_record(plan.detour),
             }
         if plan_ok(plan):
             assert plan is not None and plan.primitive is not None
@@ -463,6 +480,7 @@ class RingCatchingMission:
         """Remember the chosen plan and its end state, to offer it again next step."""
         assert plan.primitive is not None
         self._last_plan = plan.primitive
+        self._last_detour = plan.detour
         self._last_plan_time = now
         self._last_ok_time = now
         if self._deadline is None:
@@ -548,13 +566,14 @@ class RingCatchingMission:
         moving away). None when no useful horizon is left.
         """
         sampling = self.planner.sampling
-        upper = sampling.horizon_max
-        if self._deadline is not None:
-            upper = min(upper, self._deadline - now + slip)
+        cap = np.inf if self._deadline is None else self._deadline - now + slip
+        upper = min(sampling.horizon_max, cap)
         if upper < 1.0 / self.params.rate:
             return None
         lower = min(sampling.horizon_min, upper)
         horizons = np.linspace(lower, upper, sampling.horizon_count)
+        longer = self.planner.detour_horizons()  # for two-segment candidates only
+        horizons = np.concatenate([horizons, longer[longer <= cap]])
         prediction = self.estimator.predict(now + horizons)
         tank = self.planner.environment.tank
         room = self.planner.ring.outer_radius
@@ -563,8 +582,8 @@ class RingCatchingMission:
             & (prediction.positions < np.asarray(tank.upper) - room),
             axis=1,
         )
-        if not inside.any():
-            return None
+        if not (inside & (horizons <= sampling.horizon_max)).any():
+            return None  # the direct candidates need one
         return horizons[inside]
 
     def _without_plan(
@@ -585,10 +604,13 @@ class RingCatchingMission:
             return self._stop(now, vehicle, q, record)
         if self._last_plan is not None:
             age = now - self._last_plan_time
-            if age <= self.params.max_hold_time and age < float(self._last_plan.duration[0]):
+            held, at = self._last_plan, age
+            if self._last_detour is not None and age >= self._last_detour.time:
+                held, at = self._last_detour.second, age - self._last_detour.time
+            if age <= self.params.max_hold_time and at < float(held.duration[0]):
                 record["source"] = "previous_plan"
                 return self.controller.command(
-                    self._last_plan, q, at=age, position=vehicle.position, velocity=vehicle.velocity
+                    held, q, at=at, position=vehicle.position, velocity=vehicle.velocity
                 )
         if not self._at_rest(vehicle, q):
             record["source"] = "brake"

@@ -24,6 +24,7 @@ would get shorter than the minimum section time.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -304,16 +305,24 @@ def check_obstacles(
     spheres: Sequence[SphereObstacle],
     cylinders: Sequence[CylinderObstacle],
     limits: FeasibilityLimits,
+    start_time: float = 0.0,
 ) -> ObstacleResult:
     """Clearance of every candidate's CoG path to every obstacle over [0, T].
 
     Feasible iff the minimum clearance (module docstring) is ≥ ``limits.obstacle_margin``;
-    moving obstacles are taken where they are at each time. Codes FEASIBLE,
+    moving obstacles are taken where they are at each time, the candidates starting
+    ``start_time`` [s] after the obstacles' reference time (a second segment starts at its
+    via): centres are moved by ``velocity · start_time`` first (heights kept), the numbers the
+    compiled kernel uses. Codes FEASIBLE,
     INDETERMINABLE_OBSTACLES, INFEASIBLE_OBSTACLES (with witness time); ``min_clearance`` is
     resolved to ``limits.clearance_tolerance`` by branch and bound.
     """
     validate_primitive(primitive)
     obstacles = obstacle_set(spheres, cylinders)
+    if start_time != 0.0:
+        obstacles = dataclasses.replace(
+            obstacles, center=obstacles.center + obstacles.velocity * float(start_time)
+        )
     n = len(primitive)
     codes = np.zeros(n, dtype=np.int8)
     witness = np.full(n, np.nan)
@@ -435,16 +444,22 @@ class CandidateCheck:
 
 
 def check_candidates(
-    primitive: Primitive, environment: Environment, limits: FeasibilityLimits
+    primitive: Primitive,
+    environment: Environment,
+    limits: FeasibilityLimits,
+    start_time: float = 0.0,
 ) -> CandidateCheck:
     """Thrust, body rates, walls/half-spaces and obstacles for every candidate of the batch.
 
-    Obstacles move from where ``environment`` has them at the plan start (t = 0).
+    Obstacles move from where ``environment`` has them at the plan start (t = 0); the
+    candidates start ``start_time`` [s] after it.
     """
     inputs = check_inputs(primitive, limits)
     normals, offsets = wall_planes(environment, limits.wall_distance)
     walls = check_walls(primitive, normals, offsets, limits.min_section_time)
-    obstacles = check_obstacles(primitive, environment.spheres, environment.cylinders, limits)
+    obstacles = check_obstacles(
+        primitive, environment.spheres, environment.cylinders, limits, start_time
+    )
     return CandidateCheck(
         outcome=combine(inputs.outcome, walls.outcome, obstacles.outcome),
         inputs=inputs,

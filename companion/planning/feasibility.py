@@ -97,6 +97,9 @@ class Outcome(IntEnum):
     INFEASIBLE_OBSTACLES = 9
     INFEASIBLE_STOP = 10
     """The pass through the ring and the coast to rest after it would reach a wall."""
+    INFEASIBLE_RATE_JUMP = 11
+    """A two-segment candidate's planned body rate jumps at its via by more than the
+    attitude compensation follows (:mod:`companion.planning.two_segment`)."""
 
 
 _FIRST_INFEASIBLE = int(Outcome.INFEASIBLE_RATES)

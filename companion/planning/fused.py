@@ -971,6 +971,7 @@ def _check_obstacles_one(
     radius,
     height,
     is_cyl,
+    offset,
     vec,
     C,
     X,
@@ -980,7 +981,11 @@ def _check_obstacles_one(
     ints,
     wits,
 ):
-    """Obstacle verdict of candidate i: (code, witness time [s], min clearance [m])."""
+    """Obstacle verdict of candidate i: (code, witness time [s], min clearance [m]).
+
+    ``offset`` [s]: the candidate starts this long after the obstacles' reference time (a
+    second segment starts at its via); their centres are moved by ``velocity · offset``
+    first, as :func:`companion.planning.collision.check_obstacles` does."""
     T = duration[i]
     K = radius.shape[0]
     for k in range(3):
@@ -996,13 +1001,16 @@ def _check_obstacles_one(
             for k in range(3):
                 X[j, k] += w * C[c, k]
     for o in range(K):
+        cx = center[o, 0] + velocity[o, 0] * offset
+        cy = center[o, 1] + velocity[o, 1] * offset
+        cz = center[o, 2] + velocity[o, 2] * offset
         for j in range(11):
             tn = _N10[j] * T
-            dx = X[j, 0] - (center[o, 0] + velocity[o, 0] * tn)
-            dy = X[j, 1] - (center[o, 1] + velocity[o, 1] * tn)
+            dx = X[j, 0] - (cx + velocity[o, 0] * tn)
+            dy = X[j, 1] - (cy + velocity[o, 1] * tn)
             sq = dx * dx + dy * dy
             if not is_cyl[o]:
-                dz = X[j, 2] - (center[o, 2] + velocity[o, 2] * tn)
+                dz = X[j, 2] - (cz + velocity[o, 2] * tn)
                 sq += dz * dz
             vec[_SQ, j] = sq
         x = (
@@ -1025,7 +1033,7 @@ def _check_obstacles_one(
         for c in range(6):
             zc = C[c, 2]
             if c == 0:
-                zc -= center[o, 2]
+                zc -= cz
             elif c == 1:
                 zc -= velocity[o, 2] * T
             for j in range(6):
@@ -1815,6 +1823,7 @@ def check_into(
     radius,
     height,
     is_cyl,
+    start_time,
     exhaustive,
     codes,
     witness,
@@ -1827,10 +1836,13 @@ def check_into(
     Start states (1, 3) or (N, 3); coefficients (N, 3); ``duration`` (N,) [s]; ``lim`` from
     :func:`limit_vector`; walls as per-axis bounds ``lower``/``upper`` (3,) plus general planes
     ``g_norm`` (Hg, 3) · p ≤ ``g_off`` (Hg,); obstacles as in :func:`obstacle_arrays`
-    (K = 0: none). Writes ``codes`` (int8), ``witness`` [s] and ``clearance`` [m] (+inf
+    (K = 0: none), at their reference time; ``start_time`` (1,) or (N,) [s]: when each
+    candidate starts after it (0 for a plan's first segment; a second segment starts at its
+    via). Writes ``codes`` (int8), ``witness`` [s] and ``clearance`` [m] (+inf
     without obstacles) of the candidates it checks.
     """
     shared = p0.shape[0] == 1
+    shared_time = start_time.shape[0] == 1
     K = radius.shape[0]
     vec, tt, ints, wits, B8, B5, X36, C63, X113, RB, ZB = scratch[:11]
     RAW, FC, NV, NB, LI, LQ, LP, LW, LWQ, LU, CB = scratch[11:22]
@@ -1924,6 +1936,7 @@ def check_into(
                     radius,
                     height,
                     is_cyl,
+                    start_time[0 if shared_time else i],
                     vec,
                     C63,
                     X113,
@@ -2047,8 +2060,10 @@ def check_primitive(
     environment: Environment,
     limits: FeasibilityLimits,
     obstacles: bool = True,
+    start_time: float = 0.0,
 ) -> tuple[NDArray[np.int8], FloatArray, FloatArray]:
-    """Every check on every candidate of ``primitive`` (exhaustive mode).
+    """Every check on every candidate of ``primitive`` (exhaustive mode), the candidates
+    starting ``start_time`` [s] after the obstacles' reference time.
 
     The compiled counterpart of :func:`companion.planning.collision.check_candidates`:
     returns (combined codes (N,) int8, witness time of the highest code [s], minimum obstacle
@@ -2081,6 +2096,7 @@ def check_primitive(
         g_norm,
         g_off,
         *obs,
+        np.full(1, float(start_time)),
         True,
         codes,
         witness,

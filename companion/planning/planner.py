@@ -82,6 +82,15 @@ from companion.planning.goal_sampler import (
     goal_grid,
 )
 from companion.planning.primitive import Primitive, generate
+from companion.planning.two_segment import (
+    Detour,
+    FirstSegments,
+    combined_cost,
+    first_segments,
+    pair_goals,
+    rate_jump,
+)
+from companion.planning.via_sampler import DetourParams, ViaSet, sample_vias
 
 FloatArray = NDArray[np.float64]
 
@@ -204,6 +213,11 @@ class Plan:
     """Number of candidates checked per :class:`~companion.planning.feasibility.Outcome` name."""
     calculation_duration: float = 0.0
     """Wall time the plan took [s]."""
+    detour: Detour | None = None
+    """The via and both segments when the chosen candidate has two (``primitive`` is then
+    the first, start → via); None for a direct one."""
+    detour_candidates: int = 0
+    """Number of two-segment candidates generated (included in ``candidates``)."""
 
     @property
     def feasible(self) -> int:
@@ -224,9 +238,11 @@ class Planner:
         params: PlannerParams | None = None,
         clock: Callable[[], float] = time.perf_counter,
         braking: BrakingParams | None = None,
+        detours: DetourParams | None = None,
     ) -> None:
         """``braking``: the brake the vehicle stops with after a catch (the stop check's
-        model; default :class:`~companion.planning.braking.BrakingParams`)."""
+        model; default :class:`~companion.planning.braking.BrakingParams`); ``detours``: the
+        two-segment candidates around blocking obstacles (default on)."""
         self.vehicle = vehicle
         self.limits = limits
         self.environment = environment or Environment()
@@ -252,8 +268,13 @@ class Planner:
         self._codes: NDArray[np.int8] | None = None
         self._witness: FloatArray | None = None
         self._clearance: FloatArray | None = None
+        self.detours = detours or DetourParams()
         self.last_goals: GoalSet | None = None
         """The goal of the last chosen candidate (a set of one), for the next step's offer."""
+        self.last_detour: Detour | None = None
+        """The last chosen candidate's via, if it had one."""
+        self._committed_via: tuple[ViaSet, float] | None = None  # via, its environment time
+        self._kept_side: tuple[int, int] | None = None  # (obstacle, side) gone round
 
     @property
     def clock(self) -> Callable[[], float]:
@@ -315,6 +336,15 @@ class Planner:
             ok &= n[h, 0] * p[..., 0] + n[h, 1] * p[..., 1] + n[h, 2] * p[..., 2] <= o[h]
         return ok
 
+    def detour_horizons(self) -> FloatArray:
+        """The horizons [s] beyond ``sampling.horizon_max`` to ask ring predictions for:
+        :meth:`DetourParams.extra_horizons` where obstacles are configured and checked, else
+        none."""
+        env = self.environment
+        if not (self.params.check_obstacles and (env.spheres or env.cylinders)):
+            return np.zeros(0)
+        return self.detours.extra_horizons(self.sampling.horizon_max)
+
     def plan(
         self,
         start: StartState,
@@ -333,30 +363,243 @@ class Planner:
         those horizons; ``rotation`` turns the sampling patterns (vary it between steps); moving
         obstacles are taken ``environment_time`` seconds after their configured reference time;
         ``extra_goals`` are candidates offered besides the sampled ones (e.g. the end state
-        committed to by the previous step), checked first. ``deadline`` (in the planner's
-        ``clock``, None: no limit) ends the fused backend's search (module docstring).
+        committed to by the previous step), checked first; when the last plan went through a
+        via, that via is offered with them (module docstring). Horizons beyond
+        ``sampling.horizon_max`` (:meth:`detour_horizons`) serve two-segment candidates only.
+        ``deadline`` (in the planner's ``clock``, None: no limit) ends the fused backend's
+        search (module docstring).
         """
         t0 = self._clock()
-        grid = goal_grid(
-            ring_positions,
-            ring_normals,
-            horizons,
-            start.position,
-            self.sampling,
-            self.ring,
-            self.vehicle,
-            rotation,
-            ring_velocities,
-        )
+        horizons = np.asarray(horizons, dtype=np.float64)
+        direct = horizons <= self.sampling.horizon_max + 1e-9
+        if not direct.any():
+            raise ValueError(
+                f"no horizon within sampling.horizon_max ({self.sampling.horizon_max} s)"
+            )
+
+        def grid_of(rows: NDArray[np.bool_] | slice) -> GoalGrid:
+            return goal_grid(
+                ring_positions[rows],
+                ring_normals[rows],
+                horizons[rows],
+                start.position,
+                self.sampling,
+                self.ring,
+                self.vehicle,
+                rotation,
+                None if ring_velocities is None else ring_velocities[rows],
+            )
+
+        grid = grid_of(direct)
         extras = extra_goals if extra_goals is not None and len(extra_goals) else None
         env = self.environment.at(environment_time) if environment_time else self.environment
         with_obstacles = self.params.check_obstacles and bool(env.spheres or env.cylinders)
+        vias, committed = self._step_vias(
+            start, ring_positions[direct], env, environment_time, extras, with_obstacles
+        )
+        detour_grid = grid if bool(direct.all()) or not len(vias) else grid_of(slice(None))
+        step = _Step(start, grid, detour_grid, extras, env, with_obstacles, environment_time, t0)
         if self.params.backend == "numpy":
             goals = grid.expand(extras, self._goal_buffers)
-            return self._plan_numpy(
-                start, goals, len(grid), self.stop_safe(goals), env, with_obstacles, t0
+            return self._plan_numpy(step, goals, self.stop_safe(goals), vias, committed)
+        return self._plan_fused(step, deadline, vias, committed)
+
+    # ---- two-segment candidates (shared by both backends) ----
+    def _step_vias(
+        self,
+        start: StartState,
+        ring_positions: FloatArray,
+        env: Environment,
+        environment_time: float,
+        extras: GoalSet | None,
+        with_obstacles: bool,
+    ) -> tuple[ViaSet, int]:
+        """This step's vias, and the index of the committed one among them (−1: none)."""
+        if not (self.detours.enabled and with_obstacles):
+            self._kept_side = None
+            return ViaSet.empty(), -1
+        target = ring_positions[ring_positions.shape[0] // 2]
+        vias = sample_vias(
+            start.position,
+            target,
+            env,
+            self.limits.vehicle_radius + self.limits.obstacle_margin,
+            self.detours,
+            self.sampling.horizon_max,
+        )
+        if self._kept_side is not None and self._kept_side[0] not in set(vias.obstacle.tolist()):
+            self._kept_side = None  # that obstacle no longer blocks the way
+        committed = -1
+        if extras is not None and self._committed_via is not None:
+            via, at = self._committed_via
+            remaining = at - environment_time
+            if remaining >= self.detours.min_segment_time:
+                moved = dataclasses.replace(via, time=np.array([remaining]))
+                vias = ViaSet.concatenate(vias, moved)
+                committed = len(vias) - 1
+        return vias, committed
+
+    def _detour_batch(
+        self,
+        step: _Step,
+        vias: ViaSet,
+        committed: int,
+        first_codes: NDArray[np.int8],
+        first: FirstSegments,
+    ) -> _DetourBatch | None:
+        """Join every via whose first segment is feasible to its goals (module docstring);
+        None when there is none."""
+        grid, extras = step.detour_grid, step.extras
+        sampled = len(grid)
+        ok = np.flatnonzero(first_codes == Outcome.FEASIBLE)
+        fresh = ok[ok != committed]
+        per_horizon = sampled // grid.horizons.shape[0]
+        durations = np.repeat(grid.horizons, per_horizon)
+        via_rows, goal_rows = pair_goals(
+            vias.time[fresh], durations, self.detours.goals_per_via, self.detours.min_segment_time
+        )
+        via_rows = fresh[via_rows]
+        incumbent = np.zeros(via_rows.size, dtype=bool)
+        if committed >= 0 and bool(first_codes[committed] == Outcome.FEASIBLE):
+            # the committed via with the sampled goals, and with the committed goal(s)
+            _, g_rows = pair_goals(
+                vias.time[committed : committed + 1],
+                durations,
+                self.detours.goals_per_via,
+                self.detours.min_segment_time,
             )
-        return self._plan_fused(start, grid, extras, env, with_obstacles, t0, deadline)
+            via_rows = np.concatenate([via_rows, np.full(g_rows.size, committed)])
+            goal_rows = np.concatenate([goal_rows, g_rows])
+            incumbent = np.concatenate([incumbent, np.zeros(g_rows.size, dtype=bool)])
+            if extras is not None:
+                room = extras.duration - vias.time[committed] >= self.detours.min_segment_time
+                e_rows = np.flatnonzero(room) + sampled
+                via_rows = np.concatenate([via_rows, np.full(e_rows.size, committed)])
+                goal_rows = np.concatenate([goal_rows, e_rows])
+                incumbent = np.concatenate([incumbent, np.ones(e_rows.size, dtype=bool)])
+        if via_rows.size == 0:
+            return None
+        via_rows = via_rows.astype(np.intp)
+        goal_rows = goal_rows.astype(np.intp)
+        in_grid = goal_rows < sampled  # sampled goals first, then the committed ones
+        parts = [grid.goals(goal_rows[in_grid])]
+        if extras is not None and not bool(in_grid.all()):
+            parts.append(extras.take(goal_rows[~in_grid] - sampled))
+        goals = parts[0] if len(parts) == 1 else GoalSet.concatenate(*parts)
+        t1 = vias.time[via_rows]
+        allowed = np.ones(via_rows.size, dtype=bool)
+        if self._kept_side is not None:
+            obstacle, side = self._kept_side
+            allowed = ~((vias.obstacle[via_rows] == obstacle) & (vias.side[via_rows] != side))
+        return _DetourBatch(
+            first=first,
+            via=via_rows,
+            goals=goals,
+            p0=np.ascontiguousarray(vias.position[via_rows]),
+            v0=np.ascontiguousarray(vias.velocity[via_rows]),
+            a0=np.ascontiguousarray(first.acceleration[via_rows]),
+            duration=goals.duration - t1,
+            start_time=np.ascontiguousarray(t1),
+            incumbent=incumbent,
+            allowed=allowed,
+        )
+
+    def _detour_rates_and_cost(
+        self, batch: _DetourBatch, gamma: FloatArray, cost: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """(rate jump at the via [rad/s], selection cost) of every two-segment candidate."""
+        first = batch.first
+        jump = rate_jump(
+            self.limits.mass,
+            self.limits.damping,
+            np.asarray(self.limits.force_offset),
+            batch.v0,
+            batch.a0,
+            first.jerk[batch.via],
+            gamma,
+        )
+        mean = combined_cost(
+            first.primitive.cost[batch.via], batch.start_time, cost, batch.duration
+        )
+        return jump, self.selection_cost(mean, batch.goals)
+
+    def _first_codes_numpy(
+        self, first: FirstSegments, committed: int, step: _Step
+    ) -> NDArray[np.int8]:
+        """Verdicts (V,) of the first segments: inputs, walls, obstacles (cascade)."""
+        v = len(first)
+        codes = np.zeros(v, dtype=np.int8)
+        fresh = np.arange(v) != committed
+        for mask, limits in ((fresh, self.fresh_limits), (~fresh, self.limits)):
+            if mask.any():
+                codes[mask] = check_inputs(first.primitive.take(mask), limits).outcome
+        alive = np.flatnonzero(codes == Outcome.FEASIBLE)
+        if alive.size:
+            walls = check_walls(
+                first.primitive.take(alive),
+                self._normals,
+                self._offsets,
+                self.limits.min_section_time,
+            )
+            codes[alive] = walls.outcome
+            alive = alive[is_feasible(walls.outcome)]
+        if alive.size and step.with_obstacles:
+            result = check_obstacles(
+                first.primitive.take(alive), step.env.spheres, step.env.cylinders, self.limits
+            )
+            codes[alive] = result.outcome
+        return codes
+
+    def _first_codes_fused(
+        self, first: FirstSegments, committed: int, step: _Step, obstacles: tuple[Any, ...]
+    ) -> NDArray[np.int8]:
+        """The compiled counterpart of :meth:`_first_codes_numpy` (the same verdicts)."""
+        v = len(first)
+        prim = first.primitive
+        alpha, beta, gamma = (np.array(x) for x in (prim.alpha, prim.beta, prim.gamma))
+        duration = np.array(prim.duration)
+        codes = np.full(v, _UNCHECKED, dtype=np.int8)
+        witness = np.empty(v)
+        clearance = np.empty(v)
+        scratch = self._scratch_for(obstacles)
+        p0 = step.start.position.reshape(1, 3)
+        v0 = step.start.velocity.reshape(1, 3)
+        a0 = step.start.acceleration.reshape(1, 3)
+        for rows, limits in (
+            (np.flatnonzero(np.arange(v) != committed), self._limit_vector),
+            (np.flatnonzero(np.arange(v) == committed), self._incumbent_limit_vector),
+        ):
+            order = rows.astype(np.int64)
+            lo = 0
+            while lo < order.size:
+                pos = int(
+                    fused.check_into(
+                        order, lo, order.size, p0, v0, a0, alpha, beta, gamma, duration,
+                        limits, *self._plane_arrays, *obstacles, _NO_OFFSET,
+                        False, codes, witness, clearance, scratch,
+                    )
+                )  # fmt: skip
+                if pos < 0:
+                    break
+                lo = pos + 1
+        return codes
+
+    def _remember(self, step: _Step, detour: Detour | None) -> None:
+        """Keep the chosen via (and its side) for the next step's offer."""
+        if detour is None:
+            self._committed_via = None
+            return
+        self._committed_via = (
+            ViaSet(
+                detour.position.reshape(1, 3).copy(),
+                detour.velocity.reshape(1, 3).copy(),
+                np.array([detour.time]),
+                np.array([detour.obstacle], dtype=np.intp),
+                np.array([detour.side], dtype=np.intp),
+            ),
+            step.environment_time + detour.time,
+        )
+        self._kept_side = (detour.obstacle, detour.side)
 
     def stop_safe(self, goals: GoalSet) -> NDArray[np.bool_]:
         """Whether each goal's stop point is inside the walls (N,) (:meth:`inside_walls`: the
@@ -392,21 +635,25 @@ class Planner:
         if first.status is PlanStatus.OK:
             self.plan(start, ring, normal, horizons, 0.5, 1.0, np.zeros((k, 3)), self.last_goals)
         self.last_goals = None
+        self.last_detour = None
+        self._committed_via = None
+        self._kept_side = None
         return time.perf_counter() - t0
 
     # ---- the numpy reference: every check on every candidate ----
     def _plan_numpy(
         self,
-        start: StartState,
+        step: _Step,
         goals: GoalSet,
-        sampled: int,
         safe: NDArray[np.bool_],
-        env: Environment,
-        with_obstacles: bool,
-        t0: float,
+        vias: ViaSet,
+        committed: int,
     ) -> Plan:
-        """Every check on every candidate; the first ``sampled`` goals are fresh (checked
-        against :attr:`fresh_limits`), the rest the committed ones (against ``limits``)."""
+        """Every check on every candidate; the first ``len(step.grid)`` goals are fresh
+        (checked against :attr:`fresh_limits`), the rest the committed ones (against
+        ``limits``); then every two-segment candidate the same way."""
+        start, env, with_obstacles = step.start, step.env, step.with_obstacles
+        sampled = len(step.grid)
         n = len(goals)
         prim = generate(
             start.position,
@@ -420,13 +667,77 @@ class Planner:
         codes = np.full(n, Outcome.FEASIBLE, dtype=np.int8)
         clearance = np.full(n, np.inf)
         codes[~safe] = Outcome.INFEASIBLE_STOP
-        alive = np.flatnonzero(safe)
+        self._cascade_numpy(prim, np.flatnonzero(safe), np.arange(n) < sampled, env,
+                            with_obstacles, codes, clearance, 0.0)  # fmt: skip
+        selection = self.selection_cost(prim.cost, goals)
+        batch = None
+        if len(vias):
+            first = first_segments(start.position, start.velocity, start.acceleration, vias)
+            batch = self._detour_batch(
+                step, vias, committed, self._first_codes_numpy(first, committed, step), first
+            )
+        allowed = np.ones(n, dtype=bool)
+        second: Primitive | None = None
+        if batch is not None:
+            m = batch.via.size
+            second = generate(
+                batch.p0, batch.v0, batch.a0, batch.goals.position, batch.goals.velocity,
+                batch.goals.acceleration, batch.duration,
+            )  # fmt: skip
+            jump, d_selection = self._detour_rates_and_cost(batch, second.gamma, second.cost)
+            d_codes = np.full(m, Outcome.FEASIBLE, dtype=np.int8)
+            d_clearance = np.full(m, np.inf)
+            d_safe = self._detour_safe(batch, jump)
+            d_codes[~d_safe[0]] = Outcome.INFEASIBLE_STOP
+            d_codes[d_safe[0] & ~d_safe[1]] = Outcome.INFEASIBLE_RATE_JUMP
+            alive = np.flatnonzero(d_safe[0] & d_safe[1])
+            fresh_rows = ~batch.incumbent
+            for t1 in np.unique(batch.start_time[alive]):
+                rows = alive[batch.start_time[alive] == t1]
+                self._cascade_numpy(
+                    second, rows, fresh_rows, env, with_obstacles, d_codes, d_clearance, float(t1)
+                )
+            codes = np.concatenate([codes, d_codes])
+            clearance = np.concatenate([clearance, d_clearance])
+            selection = np.concatenate([selection, d_selection])
+            allowed = np.concatenate([allowed, batch.allowed])
+        feasible = is_feasible(codes)
+        pick = feasible & allowed
+        if not pick.any():
+            pick = feasible & ~allowed
+        alive_all = np.flatnonzero(pick)
+        best = int(alive_all[int(np.argmin(selection[alive_all]))]) if alive_all.size else -1
+        chosen, goal, detour = None, None, None
+        if 0 <= best < n:
+            chosen = prim.take([best])
+            goal = goals.take([best])
+        elif best >= n:
+            assert batch is not None and second is not None
+            goal, detour = self._detour_choice(batch, best - n, second.take([best - n]))
+            chosen = detour.first
+        return self._result(step, best, goal, chosen, selection, clearance, codes, False,
+                            detour, 0 if batch is None else batch.via.size)  # fmt: skip
+
+    def _cascade_numpy(
+        self,
+        prim: Primitive,
+        alive: NDArray[np.intp],
+        fresh_rows: NDArray[np.bool_],
+        env: Environment,
+        with_obstacles: bool,
+        codes: NDArray[np.int8],
+        clearance: FloatArray,
+        start_time: float,
+    ) -> None:
+        """Inputs → walls → obstacles on the candidates ``alive`` of ``prim``, writing their
+        codes and clearances; rows where ``fresh_rows`` are checked against the fresh limits,
+        the others against ``limits``; obstacles as ``start_time`` [s] after the plan's start."""
         for stage in ("inputs", "walls", "obstacles"):
             if alive.size == 0:
                 break
             sub = prim.take(alive)
             if stage == "inputs":
-                fresh = alive < sampled
+                fresh = fresh_rows[alive]
                 outcome = np.empty(alive.size, dtype=np.int8)
                 for mask, limits in ((fresh, self.fresh_limits), (~fresh, self.limits)):
                     if mask.any():
@@ -441,16 +752,43 @@ class Planner:
             else:
                 if not with_obstacles:
                     break
-                obstacle_result = check_obstacles(sub, env.spheres, env.cylinders, self.limits)
+                obstacle_result = check_obstacles(
+                    sub, env.spheres, env.cylinders, self.limits, start_time
+                )
                 clearance[alive] = obstacle_result.min_clearance
                 result = obstacle_result
             codes[alive] = result.outcome
             alive = alive[is_feasible(result.outcome)]
-        selection = self.selection_cost(prim.cost, goals)
-        best = int(alive[int(np.argmin(selection[alive]))]) if alive.size else -1
-        chosen = prim.take([best]) if best >= 0 else None
-        goal = goals.take([best]) if best >= 0 else None
-        return self._result(n, best, goal, chosen, selection, clearance, codes, False, t0)
+
+    def _detour_safe(
+        self, batch: _DetourBatch, jump: FloatArray
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """(stop check of each two-segment candidate's end, rate jump within the limit)."""
+        return self.stop_safe(batch.goals), jump <= self.detours.max_rate_jump
+
+    def _detour_choice(
+        self, batch: _DetourBatch, row: int, second: Primitive
+    ) -> tuple[GoalSet, Detour]:
+        """The goal (its whole horizon) and the :class:`Detour` of two-segment row ``row``."""
+        v = int(batch.via[row])
+        first = batch.first
+        vias = first.vias
+        jump = rate_jump(
+            self.limits.mass, self.limits.damping, np.asarray(self.limits.force_offset),
+            batch.v0[row : row + 1], batch.a0[row : row + 1], first.jerk[v : v + 1],
+            second.gamma,
+        )  # fmt: skip
+        detour = Detour(
+            position=vias.position[v].copy(),
+            velocity=vias.velocity[v].copy(),
+            time=float(vias.time[v]),
+            obstacle=int(vias.obstacle[v]),
+            side=int(vias.side[v]),
+            first=first.primitive.take([v]),
+            second=second,
+            rate_jump=float(jump[0]),
+        )
+        return batch.goals.take([row]), detour
 
     def selection_cost(self, cost: FloatArray, goals: GoalSet) -> FloatArray:
         """``J + duration_weight · T + angle_weight · θ²`` of every candidate (N,)."""
@@ -489,19 +827,31 @@ class Planner:
         assert self._witness is not None and self._clearance is not None
         return self._codes[:n], self._witness[:n], self._clearance[:n]
 
+    def _scratch_for(self, obstacles: tuple[Any, ...]) -> tuple[NDArray[Any], ...]:
+        k = obstacles[2].shape[0]
+        scratch = self._scratch.get(k)
+        if scratch is None:
+            scratch = self._scratch[k] = fused.make_scratch(k)
+        return scratch
+
     def _plan_fused(
-        self,
-        start: StartState,
-        grid: GoalGrid,
-        extras: GoalSet | None,
-        env: Environment,
-        with_obstacles: bool,
-        t0: float,
-        deadline: float | None,
+        self, step: _Step, deadline: float | None, vias: ViaSet, committed: int
     ) -> Plan:
+        start, grid, extras, env = step.start, step.grid, step.extras, step.env
         sampled = len(grid)
         n = sampled + (0 if extras is None else len(extras))
-        alpha, beta, gamma, duration, cost, selection, safe = self._buffers(n)
+        obstacles = fused.obstacle_arrays(
+            env.spheres if step.with_obstacles else (),
+            env.cylinders if step.with_obstacles else (),
+        )
+        batch = None
+        if len(vias):
+            first = first_segments(start.position, start.velocity, start.acceleration, vias)
+            codes_first = self._first_codes_fused(first, committed, step, obstacles)
+            batch = self._detour_batch(step, vias, committed, codes_first, first)
+        m = 0 if batch is None else batch.via.size
+        total = n + m
+        alpha, beta, gamma, duration, cost, selection, safe = self._buffers(total)
         p0 = start.position.reshape(1, 3)
         v0 = start.velocity.reshape(1, 3)
         a0 = start.acceleration.reshape(1, 3)
@@ -513,70 +863,76 @@ class Planner:
             safe[:sampled],
         )  # fmt: skip
         if extras is not None:
-            duration[sampled:] = extras.duration
+            duration[sampled:n] = extras.duration
             fused.generate_into(
                 p0, v0, a0, np.ascontiguousarray(extras.position, dtype=np.float64),
                 np.ascontiguousarray(extras.velocity, dtype=np.float64),
                 np.ascontiguousarray(extras.acceleration, dtype=np.float64),
-                duration[sampled:], alpha[sampled:], beta[sampled:], gamma[sampled:],
-                cost[sampled:],
+                duration[sampled:n], alpha[sampled:n], beta[sampled:n], gamma[sampled:n],
+                cost[sampled:n],
             )  # fmt: skip
-            selection[sampled:] = self.selection_cost(cost[sampled:], extras)
-            safe[sampled:] = self.stop_safe(extras)
-        codes, witness, clearance = self._verdict_buffers(n)
+            selection[sampled:n] = self.selection_cost(cost[sampled:n], extras)
+            safe[sampled:n] = self.stop_safe(extras)
+        codes, witness, clearance = self._verdict_buffers(total)
         codes[:] = _UNCHECKED
-        codes[~safe] = Outcome.INFEASIBLE_STOP
-        obstacles = fused.obstacle_arrays(
-            env.spheres if with_obstacles else (), env.cylinders if with_obstacles else ()
-        )
-        k = obstacles[2].shape[0]
-        scratch = self._scratch.get(k)
-        if scratch is None:
-            scratch = self._scratch[k] = fused.make_scratch(k)
+        starts: tuple[FloatArray, FloatArray, FloatArray] = (p0, v0, a0)
+        start_time = _NO_OFFSET
+        allowed = None
+        if batch is not None:
+            g = batch.goals
+            duration[n:] = batch.duration
+            fused.generate_into(
+                batch.p0, batch.v0, batch.a0, np.ascontiguousarray(g.position),
+                np.ascontiguousarray(g.velocity), np.ascontiguousarray(g.acceleration),
+                duration[n:], alpha[n:], beta[n:], gamma[n:], cost[n:],
+            )  # fmt: skip
+            jump, selection[n:] = self._detour_rates_and_cost(batch, gamma[n:], cost[n:])
+            stop_ok, jump_ok = self._detour_safe(batch, jump)
+            safe[n:] = stop_ok & jump_ok
+            codes[n:][stop_ok & ~jump_ok] = Outcome.INFEASIBLE_RATE_JUMP
+            starts = tuple(  # type: ignore[assignment]
+                np.concatenate([np.broadcast_to(s0, (n, 3)), s1])
+                for s0, s1 in ((p0, batch.p0), (v0, batch.v0), (a0, batch.a0))
+            )
+            start_time = np.concatenate([np.zeros(n), batch.start_time])
+            allowed = np.concatenate([np.ones(n, dtype=bool), batch.allowed])
+        codes[~safe & (codes == _UNCHECKED)] = Outcome.INFEASIBLE_STOP
+        scratch = self._scratch_for(obstacles)
 
         def check(order: NDArray[np.int64], lo: int, hi: int, limits: FloatArray) -> int:
             return int(
                 fused.check_into(
-                    order, lo, hi, p0, v0, a0, alpha, beta, gamma, duration,
-                    limits, *self._plane_arrays, *obstacles,
+                    order, lo, hi, *starts, alpha, beta, gamma, duration,
+                    limits, *self._plane_arrays, *obstacles, start_time,
                     False, codes, witness, clearance, scratch,
                 )
             )  # fmt: skip
 
         best = -1
-        offered = np.flatnonzero(safe[sampled:]).astype(np.int64) + sampled
+        offered = np.flatnonzero(safe[sampled:n]).astype(np.int64) + sampled
+        if batch is not None:
+            offered = np.concatenate(
+                [offered, n + np.flatnonzero(batch.incumbent & safe[n:]).astype(np.int64)]
+            )
         for j in range(offered.size):  # the committed end state(s) first: an incumbent
             if check(offered, j, j + 1, self._incumbent_limit_vector) >= 0 and (
                 best < 0 or selection[offered[j]] < selection[best]
             ):
                 best = int(offered[j])
-        bound = selection[best] if best >= 0 else np.inf
-        # sampled candidates that could beat it (ties go to the lower index, as in argmin)
-        cand = np.flatnonzero(safe[:sampled] & (selection[:sampled] <= bound))
-        values = selection[cand]
-        size = _FIRST_BUCKET
+        fresh = np.zeros(total, dtype=bool)
+        fresh[:sampled] = True
+        if batch is not None:
+            fresh[n:] = ~batch.incumbent
+        pool = fresh & safe
         exhausted = False
-        first = True
-        while cand.size:
-            if not first and deadline is not None and self._clock() > deadline:
-                exhausted = True
-                break
-            first = False
-            if cand.size > size:
-                take = values <= np.partition(values, size - 1)[size - 1]
-            else:
-                take = np.ones(cand.size, dtype=bool)
-            order = _cost_order(cand[take], values[take])
-            pos = check(order, 0, order.size, self._limit_vector)
-            if pos >= 0:
-                best = int(order[pos])
-                break
-            cand = cand[~take]
-            values = values[~take]
-            size *= _BUCKET_GROWTH
-        chosen = None
-        goal = None
-        if best >= 0:
+        if allowed is None:
+            best, exhausted = self._search(check, pool, selection, best, deadline)
+        else:
+            best, exhausted = self._search(check, pool & allowed, selection, best, deadline)
+            if best < 0 and not exhausted:  # the kept side is blocked: the other sides
+                best, exhausted = self._search(check, pool & ~allowed, selection, best, deadline)
+        chosen, goal, detour = None, None, None
+        if 0 <= best < n:
             if best < sampled:
                 goal = grid.goals(np.array([best]))
             else:
@@ -596,7 +952,57 @@ class Planner:
                 arr.setflags(write=False)
             for arr in (chosen.gamma, chosen.duration, chosen.cost):
                 arr.setflags(write=False)
-        return self._result(n, best, goal, chosen, selection, clearance, codes, exhausted, t0)
+        elif best >= n:
+            assert batch is not None
+            r = best - n
+            second = Primitive(
+                p0=batch.p0[r : r + 1].copy(),
+                v0=batch.v0[r : r + 1].copy(),
+                a0=batch.a0[r : r + 1].copy(),
+                alpha=alpha[best : best + 1].copy(),
+                beta=beta[best : best + 1].copy(),
+                gamma=gamma[best : best + 1].copy(),
+                duration=duration[best : best + 1].copy(),
+                cost=cost[best : best + 1].copy(),
+            )
+            goal, detour = self._detour_choice(batch, r, second)
+            chosen = detour.first
+        return self._result(step, best, goal, chosen, selection, clearance, codes, exhausted,
+                            detour, m)  # fmt: skip
+
+    def _search(
+        self,
+        check: Callable[[NDArray[np.int64], int, int, FloatArray], int],
+        pool: NDArray[np.bool_],
+        selection: FloatArray,
+        best: int,
+        deadline: float | None,
+    ) -> tuple[int, bool]:
+        """The cheapest proven-feasible candidate of ``pool`` that beats ``best`` (ties: the
+        lower index, as argmin), checked in cost buckets; (index or ``best``, deadline hit)."""
+        bound = selection[best] if best >= 0 else np.inf
+        index = np.flatnonzero(pool)
+        values = selection[index]
+        keep = (values < bound) | ((values == bound) & (index < best))
+        cand, values = index[keep], values[keep]
+        size = _FIRST_BUCKET
+        first = True
+        while cand.size:
+            if not first and deadline is not None and self._clock() > deadline:
+                return best, True
+            first = False
+            if cand.size > size:
+                take = values <= np.partition(values, size - 1)[size - 1]
+            else:
+                take = np.ones(cand.size, dtype=bool)
+            order = _cost_order(cand[take], values[take])
+            pos = check(order, 0, order.size, self._limit_vector)
+            if pos >= 0:
+                return int(order[pos]), False
+            cand = cand[~take]
+            values = values[~take]
+            size *= _BUCKET_GROWTH
+        return best, False
 
     def _grid_constants(self, grid: GoalGrid) -> FloatArray:
         """The scalars :func:`companion.planning.fused.sample_into` takes."""
@@ -615,7 +1021,7 @@ class Planner:
 
     def _result(
         self,
-        n: int,
+        step: _Step,
         best: int,
         goal: GoalSet | None,
         chosen: Primitive | None,
@@ -623,11 +1029,16 @@ class Planner:
         clearance: FloatArray,
         codes: NDArray[np.int8],
         exhausted: bool,
-        t0: float,
+        detour: Detour | None,
+        detour_candidates: int,
     ) -> Plan:
+        n = codes.shape[0]
+        t0 = step.t0
         checked = codes[codes >= 0]
         counts = count_by_reason(checked)
+        self.last_detour = detour
         if best < 0 or chosen is None or goal is None:
+            self._remember(step, None)
             nan3 = np.full(3, np.nan)
             return Plan(
                 status=PlanStatus.NO_FEASIBLE,
@@ -642,8 +1053,10 @@ class Planner:
                 evaluated=int(checked.size),
                 budget_exhausted=exhausted,
                 calculation_duration=self._clock() - t0,
+                detour_candidates=detour_candidates,
             )
         self.last_goals = goal
+        self._remember(step, detour)
         return Plan(
             status=PlanStatus.OK,
             primitive=chosen,
@@ -657,4 +1070,43 @@ class Planner:
             evaluated=int(checked.size),
             budget_exhausted=exhausted,
             calculation_duration=self._clock() - t0,
+            detour=detour,
+            detour_candidates=detour_candidates,
         )
+
+
+@dataclass(frozen=True)
+class _Step:
+    """What one :meth:`Planner.plan` call works on."""
+
+    start: StartState
+    grid: GoalGrid
+    """The direct candidates' goals (horizons up to ``sampling.horizon_max``)."""
+    detour_grid: GoalGrid
+    """The goals two-segment candidates are joined to (every horizon)."""
+    extras: GoalSet | None
+    env: Environment
+    with_obstacles: bool
+    environment_time: float
+    t0: float
+
+
+@dataclass(frozen=True)
+class _DetourBatch:
+    """One step's two-segment candidates: M (via, goal) pairs and their second segments'
+    start states (the vias), world NED, SI."""
+
+    first: FirstSegments
+    via: NDArray[np.intp]  # (M,) index into first.vias
+    goals: GoalSet  # (M) the end states, with their whole horizons T
+    p0: FloatArray  # (M, 3) second segment's start: the via position [m]
+    v0: FloatArray  # (M, 3) [m/s]
+    a0: FloatArray  # (M, 3) the first segment's end acceleration [m/s²]
+    duration: FloatArray  # (M,) T₂ = T − T₁ [s]
+    start_time: FloatArray  # (M,) T₁ [s]
+    incumbent: NDArray[np.bool_]  # (M,) the committed via with the committed end state
+    allowed: NDArray[np.bool_]  # (M,) on the side kept around its obstacle
+
+
+_NO_OFFSET = np.zeros(1)
+"""``start_time`` of candidates that start with the plan (the obstacles' reference time)."""

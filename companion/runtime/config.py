@@ -30,6 +30,7 @@ from companion.planning.braking import BrakingParams
 from companion.planning.feasibility import FeasibilityConfig
 from companion.planning.goal_sampler import GoalSamplingParams, RingGeometry
 from companion.planning.planner import PlannerParams
+from companion.planning.via_sampler import DetourParams
 from companion.runtime.detections import DetectionInputParams
 from companion.runtime.link import LinkParams
 from companion.runtime.preflight import PreflightParams
@@ -53,6 +54,8 @@ class CompanionConfig:
     """``[sampling]``: candidate end states around the predicted ring."""
     planner: PlannerParams = field(default_factory=PlannerParams)
     """``[planner]``: selection among the feasible candidates."""
+    detours: DetourParams = field(default_factory=DetourParams)
+    """``[detours]``: two-segment candidates through via states around blocking obstacles."""
     controller: ControllerParams = field(default_factory=ControllerParams)
     """``[controller]``: trajectory → attitude + thrust setpoints."""
     ring_estimator: RingEstimatorParams = field(default_factory=RingEstimatorParams)

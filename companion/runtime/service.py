@@ -171,6 +171,7 @@ def build_mission(
         params=config.planner,
         clock=planner_clock,
         braking=config.braking,
+        detours=config.detours,
     )
     return RingCatchingMission(
         planner,
