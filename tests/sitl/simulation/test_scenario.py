@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.params import ConfigError
@@ -19,12 +21,44 @@ from sitl.simulation.scenario import (
 
 def test_every_shipped_scenario_loads_and_starts_inside_the_tank() -> None:
     names = available_scenarios()
-    assert {"default", "static", "obstacles"} <= set(names)
+    assert {"default", "static", "obstacles", "blocked"} <= set(names)
     for name in names:
         scenario = load_scenario(name)
         assert scenario.name == name
         assert scenario.environment.tank.contains(scenario.start.position, margin=0.2)
         assert scenario.ring is not None
+
+
+def _straight_line_blocked(scenario: Scenario) -> bool:
+    """The campaign's test: start → 0.5 m in front of the ring at t = 0, the obstacles
+    inflated by the planner's CoG clearance."""
+    from sitl.simulation.campaign import APPROACH_OFFSET, BLOCKING_CLEARANCE, line_blocked
+
+    assert scenario.ring is not None
+    motion = scenario.ring.motion
+    end = np.asarray(motion.center_at(0.0)) - APPROACH_OFFSET * np.asarray(motion.normal)
+    return line_blocked(
+        np.asarray(scenario.start.position), end, scenario.environment, BLOCKING_CLEARANCE
+    )
+
+
+def test_the_blocked_scenario_has_a_post_right_on_the_straight_line_half_way() -> None:
+    s = load_scenario("blocked")
+    assert _straight_line_blocked(s)
+    assert s.ring is not None and s.ring.motion.kind == "static"
+    start, ring = np.asarray(s.start.position), np.asarray(s.ring.motion.center_at(0.0))
+    (post,) = s.environment.cylinders
+    assert post.z_range == (s.environment.tank.lower[2], s.environment.tank.upper[2])
+    # on the line itself (not just within the clearance), 40–60 % of the way to the ring
+    d = (ring - start)[:2]
+    rel = np.asarray(post.center) - start[:2]
+    along = float(rel @ d) / float(d @ d)
+    assert 0.4 <= along <= 0.6
+    assert abs(rel[0] * d[1] - rel[1] * d[0]) / np.linalg.norm(d) < post.radius
+    # the same post 0.4 m to the side leaves the line free (the clearance is 0.26 m)
+    aside = dataclasses.replace(post, center=(post.center[0] + 0.4, post.center[1]))
+    moved = dataclasses.replace(s.environment, cylinders=(aside,))
+    assert not _straight_line_blocked(dataclasses.replace(s, environment=moved))
 
 
 def test_default_scenario_is_a_slowly_moving_ring_and_a_vehicle_near_one_end() -> None:
