@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import functools
+import os
 import platform
+import shutil
+import subprocess
 import time
 from collections.abc import Callable
 from typing import Any
@@ -24,9 +28,32 @@ def best_time(fn: Callable[[], Any], repeats: int, min_total: float = 0.2) -> fl
     return best
 
 
+@functools.cache
 def cpu_model() -> str:
-    """The CPU's model name, as ``lscpu`` prints it (from /proc/cpuinfo; else the platform's
-    processor string)."""
+    """The CPU's model name as ``lscpu`` prints it ("Model name", one per core type joined
+    by " + "; on ARM boards, whose /proc/cpuinfo has none, ``lscpu`` names the core, e.g.
+    Cortex-A72); without ``lscpu``, /proc/cpuinfo's "model name"; else the platform's
+    processor string."""
+    lscpu = shutil.which("lscpu")
+    if lscpu is not None:
+        try:
+            out = subprocess.run(
+                [lscpu],
+                capture_output=True,
+                text=True,
+                timeout=5.0,
+                check=False,
+                env={**os.environ, "LC_ALL": "C"},
+            ).stdout
+        except (OSError, subprocess.SubprocessError):
+            out = ""
+        names: list[str] = []  # one per core type (big.LITTLE boards list two)
+        for line in out.splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "Model name" and value.strip() and value.strip() not in names:
+                names.append(value.strip())
+        if names:
+            return " + ".join(names)
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as info:
             for line in info:
