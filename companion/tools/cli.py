@@ -154,7 +154,12 @@ def _run_benchmark(name: str, argv: list[str]) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
     args.verbosity = _verbosity(args)
-    _print_figures(module.run(args), args.json)
+    figures = module.run(args)
+    render = getattr(module, "render_text", None)  # a table of its own, where it has one
+    if render is not None and not args.json:
+        print(render(figures))
+    else:
+        _print_figures(figures, args.json)
     return 0
 
 

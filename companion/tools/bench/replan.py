@@ -1,15 +1,20 @@
 """``hippo bench replan``: planning time per control step of the lock-step mission.
 
 Runs the companion's mission against the simulator in lock step (``sitl.simulation.lockstep``,
-simulated time, no sockets) on the shipped scenarios, once with the default sampling (5,760
-candidates a step) and once with about 50,000 (three times the tip points and approach directions),
-and reports per step the wall time the planner took — all planner calls of the step together, as
-the service's control loop sees it — as p50/p95/p99/max in ms, with the candidates generated
-and checked per step and each scenario's outcome (caught, contacts), which must not depend on
-the number of threads or the backend's speed. The planning budget is off (lock step is
-deterministic); ``--backend numpy`` measures the reference on the same runs, ``--rate-check``
-another way of checking the body rate (default: the configuration's, the bound ‖Ḟ‖ ≤ ω‖F‖;
-``exact``: the roll-free rate itself).
+simulated time, no sockets) on the shipped scenarios — ``blocked`` among them, whose straight
+line from the start to the ring a post cuts half way, so that only two-segment candidates
+through a via beside it reach the ring — once with the default sampling (5,760 candidates a
+step) and once with about 50,000 (three times the tip points and approach directions), and
+reports per scenario and per sampling size the wall time the planner took a step — all
+planner calls of the step together, as the service's control loop sees it — as
+p50/p95/p99/max in ms, the candidates generated and checked a step, the two-segment (detour)
+candidates among them (p50/max/mean a step, the share of steps with any, the steps whose plan
+goes through a via) and each scenario's outcome (caught, contacts), which must not depend on
+the number of threads or the backend's speed; then the same figures over all scenarios
+together, and the machine (CPU model as ``lscpu`` names it). The planning budget is off (lock
+step is deterministic); ``--backend numpy`` measures the reference on the same runs,
+``--rate-check`` another way of checking the body rate (default: the configuration's, the
+bound ‖Ḟ‖ ≤ ω‖F‖; ``exact``: the roll-free rate itself).
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from companion.planning.feasibility import RATE_CHECKS, FeasibilityConfig
 from companion.planning.goal_sampler import GoalSamplingParams
 from companion.tools.bench.timing import machine_info
 
-SCENARIOS = ("default", "static", "obstacles")
+SCENARIOS = ("default", "static", "obstacles", "blocked")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,6 +67,33 @@ def _percentiles(values: list[float]) -> dict[str, float | None]:
     }
 
 
+def step_figures(plan_times: list[float], records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Plan time, candidates and two-segment candidates a planning step, from a run's plan
+    times [s] and the mission's step records (those with a ``plan``: the step's last planner
+    call)."""
+    plans = [(r["plan"], int(r.get("planner_calls", 1))) for r in records if r.get("plan")]
+    candidates = [int(plan["candidates"]) for plan, _ in plans]
+    evaluated = [int(plan["evaluated"]) for plan, _ in plans]
+    calls = [n for _, n in plans]
+    detours = np.array([int(plan.get("detour_candidates", 0)) for plan, _ in plans])
+    p = _percentiles(plan_times)
+    return {
+        "plan_p50_ms": p["p50"],
+        "plan_p95_ms": p["p95"],
+        "plan_p99_ms": p["p99"],
+        "plan_max_ms": p["max"],
+        "planning_steps": len(plan_times),
+        "candidates_per_step": float(np.mean(candidates)) if candidates else 0.0,
+        "evaluated_per_step": float(np.mean(evaluated)) if evaluated else 0.0,
+        "planner_calls_per_step": float(np.mean(calls)) if calls else 0.0,
+        "detour_candidates_p50": float(np.percentile(detours, 50)) if detours.size else 0.0,
+        "detour_candidates_max": int(detours.max()) if detours.size else 0,
+        "detour_candidates_per_step": float(detours.mean()) if detours.size else 0.0,
+        "detour_step_share": float(np.mean(detours > 0)) if detours.size else 0.0,
+        "detour_plans": sum(plan.get("detour") is not None for plan, _ in plans),
+    }
+
+
 def measure(
     sampling: GoalSamplingParams,
     backend: str,
@@ -69,16 +101,16 @@ def measure(
     max_time: float,
     rate_check: str | None = None,
 ) -> dict[str, Any]:
-    """Lock-step runs of ``scenarios``; plan time per step and outcomes."""
+    """Lock-step runs of ``scenarios``: the figures over all of them (top level), per
+    scenario (``scenarios``: the figures and the outcome) and the outcomes alone."""
     from companion.planning.fused import warm_up
     from sitl.simulation.lockstep import companion_config_for, run_closed_loop
     from sitl.simulation.scenario import load_scenario
 
     compile_s = warm_up()
     times: list[float] = []
-    candidates: list[int] = []
-    evaluated: list[int] = []
-    calls: list[int] = []
+    records: list[dict[str, Any]] = []
+    per_scenario: dict[str, Any] = {}
     outcomes = {}
     for name in scenarios:
         scen = load_scenario(name)
@@ -91,29 +123,23 @@ def measure(
             cfg = dataclasses.replace(cfg, feasibility=feasibility)
         result = run_closed_loop(scen, cfg, max_time=max_time)
         times += result.plan_times
-        for record in result.records:
-            plan = record.get("plan")
-            if plan is not None:
-                candidates.append(int(plan["candidates"]))
-                evaluated.append(int(plan["evaluated"]))
-                calls.append(int(record.get("planner_calls", 1)))
+        records += result.records
         outcomes[name] = {
             "caught": result.caught,
             "phase": result.phase,
             "contacts": result.wall_collisions + result.obstacle_collisions + result.ring_contacts,
             "steps": result.steps,
         }
-    p = _percentiles(times)
+        per_scenario[name] = {
+            **step_figures(result.plan_times, result.records),
+            "outcome": result.verdict,
+            **outcomes[name],
+        }
     return {
-        "plan_p50_ms": p["p50"],
-        "plan_p95_ms": p["p95"],
-        "plan_p99_ms": p["p99"],
-        "plan_max_ms": p["max"],
-        "planning_steps": len(times),
-        "candidates_per_step": float(np.mean(candidates)) if candidates else 0.0,
-        "evaluated_per_step": float(np.mean(evaluated)) if evaluated else 0.0,
-        "planner_calls_per_step": float(np.mean(calls)) if calls else 0.0,
+        "sampled_candidates": sampling.candidate_count,
+        **step_figures(times, records),
         "warm_up_s": compile_s,
+        "scenarios": per_scenario,
         "outcomes": outcomes,
     }
 
@@ -137,3 +163,62 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         figures["large"] = large
     figures.update(machine_info())
     return figures
+
+
+_COLUMNS = (
+    # header, key, format (None: an int)
+    ("steps", "planning_steps", None),
+    ("p50", "plan_p50_ms", ".2f"),
+    ("p95", "plan_p95_ms", ".2f"),
+    ("p99", "plan_p99_ms", ".2f"),
+    ("max", "plan_max_ms", ".1f"),
+    ("cand.", "candidates_per_step", ",.0f"),
+    ("eval.", "evaluated_per_step", ",.0f"),
+    ("calls", "planner_calls_per_step", ".2f"),
+    ("2-seg p50", "detour_candidates_p50", ",.0f"),
+    ("2-seg max", "detour_candidates_max", ","),
+    ("2-seg mean", "detour_candidates_per_step", ",.0f"),
+    ("2-seg any", "detour_step_share", ".0%"),
+    ("via flown", "detour_plans", None),
+)
+
+
+def _cell(value: Any, fmt: str | None) -> str:
+    if value is None:
+        return "–"
+    return str(value) if fmt is None else format(value, fmt)
+
+
+def render_text(figures: dict[str, Any]) -> str:
+    """The printed table: one row per sampling size and scenario, then all scenarios."""
+    head = ["sampling", "scenario", "outcome", *(c[0] for c in _COLUMNS)]
+    rows = []
+    for sizes in (figures, figures.get("large")):
+        if sizes is None:
+            continue
+        label = f"{sizes['sampled_candidates']:,}"
+        for name, fig in sizes["scenarios"].items():
+            outcome = fig["outcome"] + (f", {fig['contacts']} contacts" if fig["contacts"] else "")
+            rows.append([label, name, outcome, *(_cell(fig[k], f) for _, k, f in _COLUMNS)])
+        rows.append([label, "all", "", *(_cell(sizes[k], f) for _, k, f in _COLUMNS)])
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+
+    def line(cells: list[str]) -> str:
+        left = "  ".join(c.ljust(w) for c, w in zip(cells[:3], widths[:3], strict=True))
+        right = "  ".join(c.rjust(w) for c, w in zip(cells[3:], widths[3:], strict=True))
+        return f"{left}  {right}"
+
+    warm = f"{figures['warm_up_s']:.1f} s"
+    text = [
+        f"hippo bench replan: backend {figures['backend']}, rate check {figures['rate_check']}, "
+        "lock step (no planning budget)",
+        f"CPU {figures['cpu_model']} ({figures['machine']}), numpy {figures['numpy']}, "
+        f"python {figures['python']}; kernels compiled or loaded in {warm}",
+        "plan time a step [ms], all planner calls of the step; candidates a step: generated",
+        "(cand.), checked (eval.), two-segment among them (2-seg p50/max/mean, the share of",
+        "steps with any); via flown: steps whose plan goes through a via",
+        "",
+        line(head),
+        *(line(r) for r in rows),
+    ]
+    return "\n".join(text)

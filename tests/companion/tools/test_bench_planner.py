@@ -12,6 +12,8 @@ from companion.model.vehicle import HIPPO3
 from companion.planning.feasibility import FeasibilityLimits
 from companion.planning.primitive import generate
 from companion.tools.bench.planner import add_arguments, realistic_candidates, run
+from companion.tools.bench.replan import SCENARIOS, render_text
+from companion.tools.bench.timing import cpu_model
 from companion.tools.cli import main
 
 
@@ -90,3 +92,55 @@ def test_replan_benchmark_reports_plan_times_per_step_and_the_outcomes(capsys):
     assert 0 < figures["evaluated_per_step"] <= figures["candidates_per_step"]
     assert set(figures["outcomes"]) == {"static"}
     assert "large" not in figures
+
+
+def test_replan_benchmark_reports_the_two_segment_candidates_per_scenario(capsys):
+    """The blocked scenario (a post on the straight line) needs two-segment candidates; the
+    static one (no obstacle) has none. Per scenario and overall, in the JSON and the table."""
+    argv = ["bench", "replan", "--scenarios", "blocked", "static", "--no-large"]
+    assert main([*argv, "--max-time", "8", "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["sampled_candidates"] == 5760
+    assert figures["cpu_model"] and figures["cpu_model"] == cpu_model()
+    blocked, static = figures["scenarios"]["blocked"], figures["scenarios"]["static"]
+    assert blocked["outcome"] == "caught" and blocked["contacts"] == 0
+    assert 0 < blocked["detour_step_share"] <= 1 and blocked["detour_plans"] > 0
+    assert blocked["detour_candidates_p50"] <= blocked["detour_candidates_max"]
+    assert 0 < blocked["detour_candidates_per_step"] <= blocked["detour_candidates_max"]
+    assert static["detour_candidates_max"] == 0 and static["detour_step_share"] == 0.0
+    assert static["candidates_per_step"] <= 5760 + 1
+    steps = blocked["planning_steps"] + static["planning_steps"]
+    assert figures["planning_steps"] == steps
+    share = blocked["detour_step_share"] * blocked["planning_steps"] / steps
+    assert figures["detour_step_share"] == pytest.approx(share)
+    assert figures["outcomes"]["blocked"]["caught"] is True
+
+    text = render_text(figures)
+    assert f"CPU {cpu_model()}" in text
+    rows = {line.split()[1]: line.split() for line in text.splitlines() if line[:5] == "5,760"}
+    assert set(rows) == {"blocked", "static", "all"}
+    assert rows["blocked"][2] == "caught" and rows["static"][-2:] == ["0%", "0"]
+
+
+def test_the_bench_scenarios_include_the_blocked_one():
+    assert "blocked" in SCENARIOS
+
+
+def test_the_cpu_model_is_lscpus_model_name(monkeypatch):
+    import shutil
+    import subprocess
+
+    lscpu = shutil.which("lscpu")
+    if lscpu is not None:
+        out = subprocess.run([lscpu], capture_output=True, text=True, check=True).stdout
+        fields = [line.partition(":") for line in out.splitlines()]
+        names = [value.strip() for key, _, value in fields if key.strip() == "Model name"]
+        if names:
+            assert cpu_model().split(" + ")[0] == names[0]
+    # without lscpu: /proc/cpuinfo's model name, else the platform's processor string
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    cpu_model.cache_clear()
+    try:
+        assert cpu_model()
+    finally:
+        cpu_model.cache_clear()
