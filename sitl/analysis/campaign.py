@@ -1,6 +1,7 @@
 """The randomized campaign: ring catching over N generated scenarios, in parallel with Dask.
 
-``hippo analyse campaign [--n 200] [--seed S] [--scheduler ADDRESS] [--workers W]`` draws N
+``hippo analyse campaign [--n 200] [--seed S] [--scheduler ADDRESS] [--workers W]
+[--planner-slowdown K]`` draws N
 cases from :mod:`sitl.simulation.campaign` (moving rings, tilt, depth difference, obstacles, camera
 latency/dropouts/outliers, model mismatch), runs each in lock step (:mod:`sitl.simulation.lockstep`:
 the companion's own mission code against the 6-DOF simulator, ground truth from the simulator) on a
@@ -12,7 +13,8 @@ writes the usual table/summary/figure:
   overall and broken down by motion kind, ring speed, obstacles, model mismatch and depth
   difference;
 * ``runs.csv``: one row per run (the drawn factors, outcome, failure class, contacts, times);
-* ``summary.json``: the overall figures, failure classes, planning time p50/p99 [ms];
+* ``summary.json``: the overall figures, failure classes, planning time p50/p99 [ms], the
+  planner slowdown and budget the runs had and the CPU model they ran on;
 * ``figure.png``: every run's path in equal-aspect top and side views of the tank, coloured
   by outcome, with time to catch and planning time against the control period
   (:func:`sitl.analysis.figures.draw_closed_loop`).
@@ -31,6 +33,14 @@ are no failure: they are counted apart, and the **clean-pass rate** is the share
 companion carried through (where there was water behind the ring) without touching the rim.
 Wall and obstacle contacts are broken down by the mission's phase (approach, pass, stop, abort,
 after), and the runs by whether the straight line to the ring was blocked by an obstacle.
+
+Lock step turns the mission's planning budget off, so that a campaign is the same on any
+machine. ``--planner-slowdown K`` models a vehicle computer K times slower instead: each run
+keeps the budget (``mission.planning_budget``, 10 ms) and the planner measures its time on a
+clock that counts K × the real time elapsed (:class:`sitl.simulation.lockstep.ScaledClock`),
+so searches end where they would on that computer and the plan times are its. Such a campaign
+depends on the machine it runs on and on its load: the summary records K, the budget, the
+steps the budget cut short and the workers' CPU model.
 """
 
 from __future__ import annotations
@@ -75,6 +85,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-time", type=float, default=25.0, help="simulated seconds per run (default 25)"
     )
+    parser.add_argument(
+        "--planner-slowdown",
+        type=_slowdown,
+        default=None,
+        metavar="K",
+        help="plan with the planning budget on and a planner clock that counts K × the real "
+        "elapsed time, as on a K× slower vehicle computer (default: lock step without budget, "
+        "the same on any machine)",
+    )
+
+
+def _slowdown(text: str) -> float:
+    """``--planner-slowdown``: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -113,22 +143,37 @@ CONTACT_PHASES = ("approach", "pass", "stop", "abort", "after")
 (:attr:`sitl.simulation.lockstep.LockstepResult.contacts`)."""
 
 
-def run_case(index: int, seed: int, max_time: float, params: CampaignParams | None = None) -> dict:
-    """Run campaign case ``index`` of ``seed`` in lock step; a plain dict (cheap to ship)."""
+def run_case(
+    index: int,
+    seed: int,
+    max_time: float,
+    params: CampaignParams | None = None,
+    planner_slowdown: float | None = None,
+) -> dict:
+    """Run campaign case ``index`` of ``seed`` in lock step; a plain dict (cheap to ship):
+    ``row`` (the runs table's), ``result`` (the run), ``planning_budget`` [s] (0: off) and
+    ``cpu_model`` (of the process that ran it). ``planner_slowdown`` K: the planning budget
+    on, against a :class:`~sitl.simulation.lockstep.ScaledClock` of K."""
     from threadpoolctl import threadpool_limits
 
-    from sitl.simulation.lockstep import run_closed_loop
+    from companion.tools.bench.timing import cpu_model
+    from sitl.simulation.lockstep import ScaledClock, companion_config_for, run_closed_loop
 
     threadpool_limits(limits=1, user_api="blas")  # one BLAS thread per worker process
     case = generate_case(index, seed, params)
+    config = companion_config_for(case.scenario)
+    clock = None if planner_slowdown is None else ScaledClock(planner_slowdown)
+    budget = 0.0 if clock is None else config.mission.planning_budget
     t0 = time.perf_counter()
     result = run_closed_loop(
         case.scenario,
+        config,
         sim_vehicle=case.sim_vehicle,
         camera=case.camera,
         seed=case.camera.seed,
         max_time=max_time,
         keep_records=False,
+        planner_clock=clock,
     )
     wall = time.perf_counter() - t0
     catch_time = result.true_catch_time
@@ -151,11 +196,13 @@ def run_case(index: int, seed: int, max_time: float, params: CampaignParams | No
         "rest_speed": round(result.rest_speed, 4) if result.rest_speed is not None else None,
         "passes": "+".join(result.passes),
         "steps": result.steps,
+        "planning_steps": len(result.plan_times),
+        "budget_exhausted_steps": result.budget_exhausted,
         "wall_time_s": round(wall, 3),
     }
     row["class"] = classify(row)
     assert row["class"] == result.verdict, (row["class"], result.verdict)
-    return {"row": row, "result": result}
+    return {"row": row, "result": result, "planning_budget": budget, "cpu_model": cpu_model()}
 
 
 def run_cases(
@@ -165,12 +212,18 @@ def run_cases(
     scheduler: str | None = None,
     workers: int = 2,
     progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+    planner_slowdown: float | None = None,
 ) -> list[dict[str, Any]]:
-    """Run cases 0..n-1 on a Dask cluster; results in case order."""
+    """Run cases 0..n-1 on a Dask cluster; results in case order (``planner_slowdown``: see
+    :func:`run_case`)."""
     from dask.distributed import Client, LocalCluster, as_completed
 
     if n < 1:
         raise ValueError(f"--n must be >= 1, got {n}")
+    if planner_slowdown is not None and not (
+        math.isfinite(planner_slowdown) and planner_slowdown > 0.0
+    ):
+        raise ValueError(f"--planner-slowdown must be a finite number > 0, got {planner_slowdown}")
     if scheduler is None and workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     cluster = None
@@ -187,7 +240,15 @@ def run_cases(
     else:
         client = Client(scheduler)
     try:
-        futures = client.map(run_case, range(n), seed=seed, max_time=max_time, pure=False, key=None)
+        futures = client.map(
+            run_case,
+            range(n),
+            seed=seed,
+            max_time=max_time,
+            planner_slowdown=planner_slowdown,
+            pure=False,
+            key=None,
+        )
         results: dict[int, dict[str, Any]] = {}
         for done, future in enumerate(as_completed(futures), start=1):
             out = future.result()
@@ -260,8 +321,16 @@ def breakdown(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return table
 
 
-def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
-    """The campaign's tables, summary and figure from the per-run results."""
+def report(
+    results: list[dict[str, Any]],
+    seed: int,
+    elapsed: float,
+    planner_slowdown: float | None = None,
+) -> Report:
+    """The campaign's tables, summary and figure from the per-run results (of
+    :func:`run_cases` with ``planner_slowdown``)."""
+    from companion.tools.bench.timing import machine_info
+
     rows = [r["row"] for r in results]
     plan_ms = np.concatenate([np.asarray(r["result"].plan_times, float) for r in results]) * 1e3
     n = len(rows)
@@ -304,8 +373,19 @@ def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
         "plan_p50_ms": float(np.percentile(plan_ms, 50)) if plan_ms.size else None,
         "plan_p99_ms": float(np.percentile(plan_ms, 99)) if plan_ms.size else None,
         "plan_max_ms": float(plan_ms.max()) if plan_ms.size else None,
+        # lock step (no budget, None) or the modelled slower computer; plan times are its
+        "planner_slowdown": planner_slowdown,
+        "planning_budget_ms": 1e3 * max([r.get("planning_budget", 0.0) for r in results] + [0.0]),
+        "planning_steps": sum(r["planning_steps"] for r in rows),
+        "budget_exhausted_steps": sum(r["budget_exhausted_steps"] for r in rows),
         "elapsed_s": elapsed,
+        # what the campaign ran on: the host's software and the workers' CPU model(s)
+        **machine_info(),
+        "cpu_model": ", ".join(sorted({str(r.get("cpu_model")) for r in results})),
     }
+    steps = summary["planning_steps"]
+    summary["budget_exhausted_share"] = summary["budget_exhausted_steps"] / steps if steps else 0.0
+    slower = "" if planner_slowdown is None else f", planner {planner_slowdown:g}× slower"
 
     def draw(fig: Any) -> None:
         from sitl.analysis.figures import draw_closed_loop
@@ -314,7 +394,7 @@ def report(results: list[dict[str, Any]], seed: int, elapsed: float) -> Report:
         draw_closed_loop(fig, [r["result"] for r in results], scenarios, max_views=1)
 
     return Report(
-        title=f"Randomized ring-catching campaign ({n} runs, seed {seed})",
+        title=f"Randomized ring-catching campaign ({n} runs, seed {seed}{slower})",
         rows=breakdown(rows),
         summary=summary,
         figure=draw,
@@ -346,5 +426,6 @@ def run(args: argparse.Namespace) -> Report:
         scheduler=args.scheduler,
         workers=args.workers,
         progress=lambda done, total, row: _progress_line(done, total, row, caught),
+        planner_slowdown=args.planner_slowdown,
     )
-    return report(results, args.seed, time.perf_counter() - t0)
+    return report(results, args.seed, time.perf_counter() - t0, args.planner_slowdown)

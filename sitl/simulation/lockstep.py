@@ -20,6 +20,8 @@ the simulation, independently of what the companion believes.
 from __future__ import annotations
 
 import dataclasses
+import math
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -64,6 +66,30 @@ def companion_config_for(
     return dataclasses.replace(config, **replace)
 
 
+class ScaledClock:
+    """The planner clock of a computer ``slowdown`` times slower than this one [s].
+
+    It counts ``slowdown ×`` the real time elapsed since it was made:
+    ``t0 + slowdown · (base() − t0)``, ``t0`` the ``base`` clock's reading then
+    (``time.perf_counter``: monotonic, so this clock is too). Planning that takes 3 ms here
+    takes 9 ms on it at ``slowdown = 3``, so the mission's planning budget ends searches as it
+    would on the slower computer. Only elapsed time is scaled, never the clock's origin.
+    """
+
+    def __init__(self, slowdown: float, base: Callable[[], float] = time.perf_counter) -> None:
+        if not (math.isfinite(slowdown) and slowdown > 0.0):
+            raise ValueError(f"the planner slowdown must be a finite number > 0, got {slowdown}")
+        self.slowdown = float(slowdown)
+        self._base = base
+        self.t0 = base()
+
+    def __call__(self) -> float:
+        return self.t0 + self.slowdown * (self._base() - self.t0)
+
+    def __repr__(self) -> str:
+        return f"ScaledClock({self.slowdown:g})"
+
+
 @dataclass
 class LockstepResult:
     """One closed-loop run."""
@@ -97,7 +123,11 @@ class LockstepResult:
     passes: list[str] = field(default_factory=list)
     """Outcome name of every crossing of the ring plane by the nose (CAUGHT, RIM, ...)."""
     plan_times: list[float] = field(default_factory=list)
-    """Wall time of every planning step [s]."""
+    """Wall time of every planning step [s] (on the planner's clock: with a
+    :class:`ScaledClock`, the slower computer's time)."""
+    budget_exhausted: int = 0
+    """Planning steps the planning budget ended before their search did (never without a
+    ``planner_clock``: the budget is off)."""
     time: list[float] = field(default_factory=list)
     """Simulated time of every control step [s]."""
     position: list[FloatArray] = field(default_factory=list)
@@ -155,6 +185,7 @@ class LockstepResult:
             "plan_time_median_ms": float(np.median(times) * 1e3),
             "plan_time_p95_ms": float(np.percentile(times, 95) * 1e3),
             "plan_time_max_ms": float(times.max() * 1e3),
+            "budget_exhausted_steps": self.budget_exhausted,
         }
 
 
@@ -179,7 +210,9 @@ def run_closed_loop(
     for ``coast_time`` seconds with the mission's neutral setpoints, so that a drift into a
     wall or the ring, and a pass the companion declared, are seen (or not) by the simulator.
     ``planner_clock``: the planner measures its time on this clock and
-    the mission's planning budget stays on (default: no budget, the run is deterministic).
+    the mission's planning budget stays on (default: no budget, the run is deterministic;
+    :class:`ScaledClock` models a slower computer — the run then depends on this machine's
+    speed and load).
     ``vision``: rendered frames through ``hippo detect``'s estimator instead of the simulated
     detections (the camera's rate, latency and mount from ``camera``; its noise, dropouts and
     outliers are the pixels').
@@ -236,6 +269,7 @@ def run_closed_loop(
             step = mission.step(sim.time, VehicleSnapshot.of(state))
             if step.plan is not None:
                 result.plan_times.append(step.plan.calculation_duration)
+                result.budget_exhausted += step.plan.budget_exhausted
             if keep_records:
                 result.records.append(step.record)
             _record_truth(result, sim, state.position)

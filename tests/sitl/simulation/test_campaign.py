@@ -2,18 +2,33 @@
 
 from __future__ import annotations
 
+import argparse
 import math
+import time
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.mission.phases import MissionParams
 from companion.model.rotations import from_axis_angle, to_rotation_matrix
 from companion.model.vehicle import HIPPO3
 from companion.params import ConfigError
-from sitl.analysis.campaign import FAILURE_CLASSES, breakdown, classify, run_cases, wilson_interval
+from companion.tools.bench.timing import cpu_model
+from sitl.analysis import campaign as analysis_campaign
+from sitl.analysis.campaign import (
+    FAILURE_CLASSES,
+    add_arguments,
+    breakdown,
+    classify,
+    run_case,
+    run_cases,
+    wilson_interval,
+)
+from sitl.simulation import lockstep
 from sitl.simulation.campaign import CampaignParams, generate_case, generate_cases
+from sitl.simulation.lockstep import LockstepResult, ScaledClock
 from sitl.vehicle.world import RingMotion, RingParams, World
 
 
@@ -149,3 +164,88 @@ def test_a_small_campaign_on_a_local_dask_cluster():
     assert table[0]["runs"] == 12 and table[0]["caught"] == caught
     assert caught >= 10
     assert not [r for r in rows if r["class"] in ("false catch", "contact")]
+
+
+def test_the_scaled_clock_counts_k_times_the_real_elapsed_time():
+    readings = iter([10.0, 10.5, 10.5, 12.0])
+    clock = ScaledClock(3.0, base=lambda: next(readings))
+    assert clock.t0 == 10.0
+    assert clock() == pytest.approx(11.5)  # 10 + 3 × 0.5: the origin is kept, not scaled
+    assert clock() == pytest.approx(11.5)
+    assert clock() == pytest.approx(16.0)
+    real = ScaledClock(3.0)  # on perf_counter: monotonic, 3 × what passed between readings
+    before = time.perf_counter()
+    values = [real() for _ in range(1000)]
+    after = time.perf_counter()
+    assert np.all(np.diff(values) >= 0.0)
+    assert 3.0 * (before - real.t0) <= values[0] - real.t0
+    assert values[-1] - real.t0 <= 3.0 * (after - real.t0)
+    for bad in (0.0, -2.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="slowdown"):
+            ScaledClock(bad)
+
+
+def test_the_planner_slowdown_option_parses_and_is_checked():
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.parse_args([]).planner_slowdown is None  # lock step, no budget
+    assert parser.parse_args(["--planner-slowdown", "3"]).planner_slowdown == 3.0
+    for bad in ("0", "-1", "nan", "inf", "three"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["--planner-slowdown", bad])
+    with pytest.raises(ValueError, match="--planner-slowdown"):
+        run_cases(1, seed=0, max_time=1.0, planner_slowdown=0.0)
+
+
+def _stub_result(**_: object) -> LockstepResult:
+    return LockstepResult("stub", "TIMEOUT", "no result", None, 0, None, 0, 0, steps=1)
+
+
+def test_the_slowdown_reaches_the_lock_step_with_the_budget_on(monkeypatch):
+    seen: list[dict] = []
+
+    def fake(scenario, config, **kwargs):
+        seen.append({"budget": config.mission.planning_budget, **kwargs})
+        return _stub_result()
+
+    monkeypatch.setattr(lockstep, "run_closed_loop", fake)
+    out = run_case(3, seed=0, max_time=1.0, planner_slowdown=3.0)
+    clock = seen[-1]["planner_clock"]
+    assert isinstance(clock, ScaledClock) and clock.slowdown == 3.0
+    assert seen[-1]["budget"] == out["planning_budget"] == MissionParams().planning_budget > 0
+    assert out["cpu_model"] == cpu_model() and out["row"]["budget_exhausted_steps"] == 0
+    out = run_case(3, seed=0, max_time=1.0)  # default: lock step, the budget off
+    assert seen[-1]["planner_clock"] is None and out["planning_budget"] == 0.0
+
+    # the CLI's run passes it to the cases and the report records it with the machine
+    calls: list[dict] = []
+
+    def fake_cases(n, seed, max_time, **kwargs):
+        calls.append(kwargs)
+        return [
+            run_case(i, seed, max_time, planner_slowdown=kwargs["planner_slowdown"])
+            for i in range(n)
+        ]
+
+    monkeypatch.setattr(analysis_campaign, "run_cases", fake_cases)
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--n", "2", "--planner-slowdown", "3"])
+    args.quick = False
+    result = analysis_campaign.run(args)
+    summary = result.summary
+    assert calls[-1]["planner_slowdown"] == 3.0
+    assert summary["planner_slowdown"] == 3.0 and summary["runs"] == 2
+    assert summary["planning_budget_ms"] == pytest.approx(1e3 * MissionParams().planning_budget)
+    assert summary["cpu_model"] == cpu_model() and summary["python"]
+    assert "3× slower" in result.title
+
+
+def test_a_slower_planner_clock_runs_out_of_budget_where_lock_step_never_does():
+    """Campaign case 2 of seed 0, its first 2.5 s: in lock step the budget is off (never cut);
+    on a clock 1000× the real time the 10 ms budget is 10 µs of real time, gone before the
+    first cost bucket is checked, so every step that needs a second bucket is cut."""
+    lock = run_case(2, seed=0, max_time=2.5)["row"]
+    slow = run_case(2, seed=0, max_time=2.5, planner_slowdown=1000.0)["row"]
+    assert lock["planning_steps"] > 0 and lock["budget_exhausted_steps"] == 0
+    assert slow["budget_exhausted_steps"] > 0
