@@ -345,6 +345,47 @@ class Planner:
             return np.zeros(0)
         return self.detours.extra_horizons(self.sampling.horizon_max)
 
+    def two_segment_candidates(
+        self,
+        start: StartState,
+        ring_positions: FloatArray,
+        ring_normals: FloatArray,
+        horizons: FloatArray,
+        rotation: float = 0.0,
+        environment_time: float = 0.0,
+        ring_velocities: FloatArray | None = None,
+    ) -> tuple[DetourBatch, NDArray[np.int8], Primitive] | None:
+        """The two-segment candidates :meth:`plan` would offer for these arguments (no
+        committed via), for tests and benches: (batch, the first segments' verdicts (V,),
+        the second segments (M) by the numpy reference), or None when there are none."""
+        horizons = np.asarray(horizons, dtype=np.float64)
+        direct = horizons <= self.sampling.horizon_max + 1e-9
+        env = self.environment.at(environment_time) if environment_time else self.environment
+        with_obstacles = self.params.check_obstacles and bool(env.spheres or env.cylinders)
+        kept = self._kept_side
+        vias, _ = self._step_vias(
+            start, ring_positions[direct], env, environment_time, None, with_obstacles,
+            float(horizons.max()),
+        )  # fmt: skip
+        self._kept_side = kept
+        if not len(vias):
+            return None
+        grid = goal_grid(
+            ring_positions, ring_normals, horizons, start.position, self.sampling, self.ring,
+            self.vehicle, rotation, ring_velocities,
+        )  # fmt: skip
+        step = _Step(start, grid, grid, None, env, with_obstacles, environment_time, 0.0)
+        first = first_segments(start.position, start.velocity, start.acceleration, vias)
+        codes = self._first_codes_numpy(first, -1, step)
+        batch = self._detour_batch(step, vias, -1, codes, first)
+        if batch is None:
+            return None
+        g = batch.goals
+        second = generate(
+            batch.p0, batch.v0, batch.a0, g.position, g.velocity, g.acceleration, batch.duration
+        )
+        return batch, codes, second
+
     def plan(
         self,
         start: StartState,
@@ -395,8 +436,9 @@ class Planner:
         env = self.environment.at(environment_time) if environment_time else self.environment
         with_obstacles = self.params.check_obstacles and bool(env.spheres or env.cylinders)
         vias, committed = self._step_vias(
-            start, ring_positions[direct], env, environment_time, extras, with_obstacles
-        )
+            start, ring_positions[direct], env, environment_time, extras, with_obstacles,
+            float(horizons.max()),
+        )  # fmt: skip
         detour_grid = grid if bool(direct.all()) or not len(vias) else grid_of(slice(None))
         step = _Step(start, grid, detour_grid, extras, env, with_obstacles, environment_time, t0)
         if self.params.backend == "numpy":
@@ -413,8 +455,10 @@ class Planner:
         environment_time: float,
         extras: GoalSet | None,
         with_obstacles: bool,
+        max_time: float,
     ) -> tuple[ViaSet, int]:
-        """This step's vias, and the index of the committed one among them (−1: none)."""
+        """This step's vias (reached within ``max_time`` [s], the longest horizon), and the
+        index of the committed one among them (−1: none)."""
         if not (self.detours.enabled and with_obstacles):
             self._kept_side = None
             return ViaSet.empty(), -1
@@ -425,7 +469,8 @@ class Planner:
             env,
             self.limits.vehicle_radius + self.limits.obstacle_margin,
             self.detours,
-            self.sampling.horizon_max,
+            max_time,
+            start.velocity,
         )
         if self._kept_side is not None and self._kept_side[0] not in set(vias.obstacle.tolist()):
             self._kept_side = None  # that obstacle no longer blocks the way
@@ -446,7 +491,7 @@ class Planner:
         committed: int,
         first_codes: NDArray[np.int8],
         first: FirstSegments,
-    ) -> _DetourBatch | None:
+    ) -> DetourBatch | None:
         """Join every via whose first segment is feasible to its goals (module docstring);
         None when there is none."""
         grid, extras = step.detour_grid, step.extras
@@ -491,7 +536,7 @@ class Planner:
         if self._kept_side is not None:
             obstacle, side = self._kept_side
             allowed = ~((vias.obstacle[via_rows] == obstacle) & (vias.side[via_rows] != side))
-        return _DetourBatch(
+        return DetourBatch(
             first=first,
             via=via_rows,
             goals=goals,
@@ -505,7 +550,7 @@ class Planner:
         )
 
     def _detour_rates_and_cost(
-        self, batch: _DetourBatch, gamma: FloatArray, cost: FloatArray
+        self, batch: DetourBatch, gamma: FloatArray, cost: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """(rate jump at the via [rad/s], selection cost) of every two-segment candidate."""
         first = batch.first
@@ -761,13 +806,13 @@ class Planner:
             alive = alive[is_feasible(result.outcome)]
 
     def _detour_safe(
-        self, batch: _DetourBatch, jump: FloatArray
+        self, batch: DetourBatch, jump: FloatArray
     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """(stop check of each two-segment candidate's end, rate jump within the limit)."""
         return self.stop_safe(batch.goals), jump <= self.detours.max_rate_jump
 
     def _detour_choice(
-        self, batch: _DetourBatch, row: int, second: Primitive
+        self, batch: DetourBatch, row: int, second: Primitive
     ) -> tuple[GoalSet, Detour]:
         """The goal (its whole horizon) and the :class:`Detour` of two-segment row ``row``."""
         v = int(batch.via[row])
@@ -1092,9 +1137,9 @@ class _Step:
 
 
 @dataclass(frozen=True)
-class _DetourBatch:
+class DetourBatch:
     """One step's two-segment candidates: M (via, goal) pairs and their second segments'
-    start states (the vias), world NED, SI."""
+    start states (the vias), world NED, SI (:meth:`Planner.two_segment_candidates`)."""
 
     first: FirstSegments
     via: NDArray[np.intp]  # (M,) index into first.vias

@@ -16,8 +16,10 @@ that pass through a via state sampled here. Vias are informed by the obstacles, 
   vehicle_radius + obstacle_margin + clearance`` from its centre (axis) for each sampled
   ``clearance``, with the obstacle where it will be when the vehicle gets there;
 * the via velocity is along the line to the ring at each sampled speed; the time to the via
-  is each of ``time_factors`` times the distance over ``nominal_speed`` (at least
-  ``min_segment_time``).
+  is each of ``time_factors`` times ‖via − start‖ over a mean speed, the larger of
+  ``nominal_speed`` and the mean of the vehicle's speed along the line and the via's, within
+  [``min_segment_time``, longest horizon − ``min_segment_time``]; a moving obstacle is placed
+  where it is after (distance along the line) / ``nominal_speed``.
 
 A via never guarantees anything by itself: both segments through it go through every sound
 check. Everything is world NED [m, s, m/s]; ``side`` labels (0 left, 1 right, 2 above,
@@ -60,12 +62,12 @@ class DetourParams:
     margin + this [m]."""
     clearances: tuple[float, ...] = (0.1, 0.25)
     """Distances [m] of the via beyond radius + vehicle radius + obstacle margin."""
-    speeds: tuple[float, ...] = (0.45, 0.8)
+    speeds: tuple[float, ...] = (0.3, 0.6)
     """Via speeds [m/s] along the line to the ring."""
-    nominal_speed: float = 0.6
-    """Mean speed [m/s] the time to the via is scaled from."""
-    time_factors: tuple[float, ...] = (0.8, 1.15, 1.6)
-    """Times to the via, as factors of distance / nominal_speed [-]."""
+    nominal_speed: float = 0.5
+    """Least mean speed [m/s] the time to the via is scaled from (module doc)."""
+    time_factors: tuple[float, ...] = (0.9, 1.3, 1.8)
+    """Times to the via, as factors of distance over the mean speed (module doc) [-]."""
     min_segment_time: float = 0.35
     """Shortest duration [s] of either segment; a committed via closer in time is dropped
     (the second segment alone, a direct candidate, takes over)."""
@@ -223,6 +225,7 @@ def sample_vias(
     obstacle_distance: float,
     params: DetourParams,
     max_time: float,
+    start_velocity: FloatArray | None = None,
 ) -> ViaSet:
     """Via states around every obstacle blocking ``start`` → ``target`` (3,) [m] (module doc).
 
@@ -239,6 +242,7 @@ def sample_vias(
     if length < 1e-6:
         return ViaSet.empty()
     d = line / length
+    u0 = 0.0 if start_velocity is None else max(float(np.asarray(start_velocity) @ d), 0.0)
     window = max_time
     blocking = blocking_obstacles(
         a, a + line, environment, obstacle_distance + params.block_margin, window
@@ -266,32 +270,34 @@ def sample_vias(
             motion = np.asarray(post.velocity, dtype=np.float64)
             radius = post.radius
         reach = max(_along(centre0 - a, d, is_sphere, length), 0.1 * length)
-        base_time = reach / params.nominal_speed
-        for factor in params.time_factors:
-            t_via = max(factor * base_time, params.min_segment_time)
-            if t_via > max_time - params.min_segment_time:
-                continue
-            centre = centre0 + motion * t_via
-            # abreast of the obstacle: its centre's foot on the line (the line's depth there)
-            foot = a + _along(centre - a, d, is_sphere, length) * d
-            if is_sphere:
-                axis_point = centre
-                options = [(LEFT, left), (RIGHT, -left), (ABOVE, up), (BELOW, -up)]
-            else:
-                axis_point = np.array([centre[0], centre[1], foot[2]])
-                options = [(LEFT, left), (RIGHT, -left)]  # left is horizontal
-            for clearance in params.clearances:
-                points = [
-                    (side, axis_point + (radius + obstacle_distance + clearance) * direction)
-                    for side, direction in options
-                ]
-                if not is_sphere:
-                    points += _over_under(
-                        foot, post.z_range, motion[2] * t_via, obstacle_distance + clearance,
-                        tank_top, tank_bottom,
-                    )  # fmt: skip
-                for side, point in points:
-                    for speed in params.speeds:
+        t_pass = min(reach / params.nominal_speed, max_time)
+        centre = centre0 + motion * t_pass
+        # abreast of the obstacle: its centre's foot on the line (the line's depth there)
+        foot = a + _along(centre - a, d, is_sphere, length) * d
+        if is_sphere:
+            axis_point = centre
+            options = [(LEFT, left), (RIGHT, -left), (ABOVE, up), (BELOW, -up)]
+        else:
+            axis_point = np.array([centre[0], centre[1], foot[2]])
+            options = [(LEFT, left), (RIGHT, -left)]  # left is horizontal
+        for clearance in params.clearances:
+            points = [
+                (side, axis_point + (radius + obstacle_distance + clearance) * direction)
+                for side, direction in options
+            ]
+            if not is_sphere:
+                points += _over_under(
+                    axis_point, post.z_range, motion[2] * t_pass,
+                    obstacle_distance + clearance, obstacle_distance, tank_top, tank_bottom,
+                )  # fmt: skip
+            for side, point in points:
+                distance = float(np.linalg.norm(point - a))
+                for speed in params.speeds:
+                    mean = max(params.nominal_speed, 0.5 * (u0 + speed))
+                    for factor in params.time_factors:
+                        t_via = max(factor * distance / mean, params.min_segment_time)
+                        if t_via > max_time - params.min_segment_time:
+                            continue
                         positions.append(point)
                         velocities.append(speed * d)
                         times.append(t_via)
@@ -321,22 +327,23 @@ def _along(offset: FloatArray, d: FloatArray, is_sphere: bool, length: float) ->
 
 
 def _over_under(
-    foot: FloatArray,
+    axis_point: FloatArray,
     z_range: tuple[float, float],
     drift: float,
-    distance: float,
+    reach: float,
+    room: float,
     tank_top: float,
     tank_bottom: float,
 ) -> list[tuple[int, FloatArray]]:
-    """(side, point) above and below a post's ends (at ``foot``'s x, y, z down) where the
-    water leaves room: ``distance`` [m] beyond the end, and as much from the surface or
+    """(side, point) above and below a post's ends (on its axis, ``axis_point``'s x, y; z
+    down): ``reach`` [m] beyond the end, where that leaves ``room`` [m] to the surface or the
     bottom (``tank_top`` < ``tank_bottom`` in NED)."""
     out: list[tuple[int, FloatArray]] = []
     top, bottom = z_range[0] + drift, z_range[1] + drift
-    if top - distance > tank_top + distance:
-        out.append((ABOVE, np.array([foot[0], foot[1], top - distance])))
-    if bottom + distance < tank_bottom - distance:
-        out.append((BELOW, np.array([foot[0], foot[1], bottom + distance])))
+    if top - reach >= tank_top + room:
+        out.append((ABOVE, np.array([axis_point[0], axis_point[1], top - reach])))
+    if bottom + reach <= tank_bottom - room:
+        out.append((BELOW, np.array([axis_point[0], axis_point[1], bottom + reach])))
     return out
 
 

@@ -64,8 +64,8 @@ def test_level_start_ring_0_6_m_deeper_is_caught():
 
 
 def test_a_much_slower_computer_still_catches_within_the_planning_budget():
-    """8 ms a bucket against the 10 ms budget: a step checks the committed goal and the 256
-    cheapest candidates, no more — the ring is still caught without contact."""
+    """8 ms a bucket against the 10 ms budget: a step checks the committed goal (and its via)
+    and the 256 cheapest candidates, no more — the ring is still caught without contact."""
     result = run_closed_loop("obstacles", planner_clock=TickingClock(0.008), max_time=25.0)
     assert result.caught and result.phase == "CAUGHT", result.reason
     contacts = result.wall_collisions + result.obstacle_collisions + result.ring_contacts
@@ -73,8 +73,10 @@ def test_a_much_slower_computer_still_catches_within_the_planning_budget():
     plans = [r["plan"] for r in result.records if "plan" in r]
     cut = [p for p in plans if p["budget_exhausted"]]
     assert cut, "the budget really ended searches"
-    for plan in cut:
-        assert plan["evaluated"] - plan["counts"]["INFEASIBLE_STOP"] <= 256 + 1
+    for plan in cut:  # the verdicts given before the search (stop check, rate jump at a via)
+        # are not checks; the committed goal, and with its via, are checked first
+        before = plan["counts"]["INFEASIBLE_STOP"] + plan["counts"]["INFEASIBLE_RATE_JUMP"]
+        assert plan["evaluated"] - before <= 256 + 2
 
 
 def test_the_detector_on_rendered_frames_catches_the_default_scenario():
