@@ -266,6 +266,7 @@ class Planner:
         self._scratch: dict[int, tuple[NDArray[Any], ...]] = {}
         self._goal_buffers = GoalBuffers()
         self._codes: NDArray[np.int8] | None = None
+        self._starts: FloatArray | None = None
         self._witness: FloatArray | None = None
         self._clearance: FloatArray | None = None
         self.detours = detours or DetourParams()
@@ -499,20 +500,18 @@ class Planner:
         ok = np.flatnonzero(first_codes == Outcome.FEASIBLE)
         fresh = ok[ok != committed]
         per_horizon = sampled // grid.horizons.shape[0]
-        durations = np.repeat(grid.horizons, per_horizon)
+        per_via, min_time = self.detours.goals_per_via, self.detours.min_segment_time
         via_rows, goal_rows = pair_goals(
-            vias.time[fresh], durations, self.detours.goals_per_via, self.detours.min_segment_time
+            vias.time[fresh], grid.horizons, per_horizon, per_via, min_time
         )
         via_rows = fresh[via_rows]
         incumbent = np.zeros(via_rows.size, dtype=bool)
         if committed >= 0 and bool(first_codes[committed] == Outcome.FEASIBLE):
             # the committed via with the sampled goals, and with the committed goal(s)
             _, g_rows = pair_goals(
-                vias.time[committed : committed + 1],
-                durations,
-                self.detours.goals_per_via,
-                self.detours.min_segment_time,
-            )
+                vias.time[committed : committed + 1], grid.horizons, per_horizon, per_via,
+                min_time,
+            )  # fmt: skip
             via_rows = np.concatenate([via_rows, np.full(g_rows.size, committed)])
             goal_rows = np.concatenate([goal_rows, g_rows])
             incumbent = np.concatenate([incumbent, np.zeros(g_rows.size, dtype=bool)])
@@ -872,6 +871,13 @@ class Planner:
         assert self._witness is not None and self._clearance is not None
         return self._codes[:n], self._witness[:n], self._clearance[:n]
 
+    def _start_buffers(self, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(p0, v0, a0) (n, 3) views of arrays kept between steps: a start state per candidate
+        (the plan's start for direct candidates, the via for second segments)."""
+        if self._starts is None or self._starts.shape[1] < n:
+            self._starts = np.empty((3, max(n, 1024), 3))
+        return self._starts[0, :n], self._starts[1, :n], self._starts[2, :n]
+
     def _scratch_for(self, obstacles: tuple[Any, ...]) -> tuple[NDArray[Any], ...]:
         k = obstacles[2].shape[0]
         scratch = self._scratch.get(k)
@@ -935,10 +941,10 @@ class Planner:
             stop_ok, jump_ok = self._detour_safe(batch, jump)
             safe[n:] = stop_ok & jump_ok
             codes[n:][stop_ok & ~jump_ok] = Outcome.INFEASIBLE_RATE_JUMP
-            starts = tuple(  # type: ignore[assignment]
-                np.concatenate([np.broadcast_to(s0, (n, 3)), s1])
-                for s0, s1 in ((p0, batch.p0), (v0, batch.v0), (a0, batch.a0))
-            )
+            starts = self._start_buffers(total)
+            for buffer, s0, s1 in zip(starts, (p0, v0, a0), (batch.p0, batch.v0, batch.a0)):
+                buffer[:n] = s0
+                buffer[n:] = s1
             start_time = np.concatenate([np.zeros(n), batch.start_time])
             allowed = np.concatenate([np.ones(n, dtype=bool), batch.allowed])
         codes[~safe & (codes == _UNCHECKED)] = Outcome.INFEASIBLE_STOP

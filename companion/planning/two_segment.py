@@ -65,25 +65,30 @@ def first_segments(
 
 def pair_goals(
     via_times: FloatArray,
-    goal_durations: FloatArray,
+    horizons: FloatArray,
+    per_horizon: int,
     per_via: int,
     min_segment_time: float,
 ) -> tuple[IntArray, IntArray]:
     """Which goals each via is joined to: (via index (M,), goal index (M,)).
 
-    A goal of horizon T is eligible for a via at T₁ when T − T₁ ≥ ``min_segment_time``;
-    of the eligible ones, at most ``per_via`` evenly spread over their indices (goal grids
-    are ordered horizon first, so the spread covers every eligible horizon), each via
-    starting at a different offset so that vias see different goals."""
-    t = np.asarray(goal_durations, dtype=np.float64)
+    The goals are a grid of ``per_horizon`` end states for each of ``horizons`` (K,) [s],
+    horizon first (goal ``k · per_horizon + r`` has horizon ``horizons[k]``). A goal of horizon
+    T is eligible for a via at T₁ when T − T₁ ≥ ``min_segment_time``; of the eligible ones, at
+    most ``per_via`` evenly spread over their indices (so over every eligible horizon), each
+    via starting at a different offset so that vias see different goals. Work per via is
+    that of the goals it gets, not of the grid."""
+    h = np.asarray(horizons, dtype=np.float64)
     vias: list[IntArray] = []
     goals: list[IntArray] = []
     for v, t1 in enumerate(np.asarray(via_times, dtype=np.float64)):
-        eligible = np.flatnonzero(t - t1 >= min_segment_time)
-        if eligible.size == 0:
+        blocks = np.flatnonzero(h - t1 >= min_segment_time)
+        count = blocks.size * per_horizon
+        if count == 0:
             continue
-        stride = -(-eligible.size // per_via)  # ceil
-        chosen = eligible[(v % stride) :: stride]
+        stride = -(-count // per_via)  # ceil
+        j = np.arange(v % stride, count, stride)
+        chosen = blocks[j // per_horizon] * per_horizon + j % per_horizon
         goals.append(chosen)
         vias.append(np.full(chosen.size, v, dtype=np.intp))
     if not goals:

@@ -106,9 +106,7 @@ def test_no_detour_where_the_line_is_free_and_nothing_extra_to_pay():
 
 def _blocked_problem(rng):
     """A start, a ring ahead, and a post or a (drifting) ball near the straight line."""
-    start = start_state(
-        tuple(rng.uniform([0.7, 0.4, 0.5], [1.3, 0.7, 1.0])), rng.uniform(0.0, 0.5)
-    )
+    start = start_state(tuple(rng.uniform([0.7, 0.4, 0.5], [1.3, 0.7, 1.0])), rng.uniform(0.0, 0.5))
     centre = start.position + np.array([rng.uniform(-0.3, 0.3), rng.uniform(2.0, 2.6),
                                         rng.uniform(-0.15, 0.15)])  # fmt: skip
     velocity = rng.uniform(-0.05, 0.05, 3) if rng.random() < 0.5 else np.zeros(3)

@@ -36,9 +36,10 @@ def test_the_first_segment_reaches_the_via_with_zero_jerk_there():
 
 
 def test_pairing_keeps_room_for_the_second_segment_and_spreads_over_the_goals():
-    durations = np.repeat(np.linspace(0.4, 6.0, 15), 100)  # horizon-major, as goal grids
+    horizons = np.linspace(0.4, 6.0, 15)
+    durations = np.repeat(horizons, 100)  # horizon-major, as goal grids
     via_times = np.array([1.0, 2.5, 5.8])
-    via, goal = pair_goals(via_times, durations, per_via=64, min_segment_time=0.35)
+    via, goal = pair_goals(via_times, horizons, 100, per_via=64, min_segment_time=0.35)
     for v, t1 in enumerate(via_times):
         mine = goal[via == v]
         eligible = np.flatnonzero(durations - t1 >= 0.35)
@@ -46,6 +47,10 @@ def test_pairing_keeps_room_for_the_second_segment_and_spreads_over_the_goals():
         if eligible.size:  # spread over every eligible horizon
             assert set(np.unique(durations[mine])) == set(np.unique(durations[eligible]))
     assert not np.any(via == 2)  # 5.8 s leaves less than 0.35 s of a 6 s horizon
+    # a few goals: all of them
+    via, goal = pair_goals(np.array([1.0]), horizons, 3, per_via=64, min_segment_time=0.35)
+    np.testing.assert_array_equal(goal, np.flatnonzero(np.repeat(horizons, 3) - 1.0 >= 0.35))
+    via, goal = pair_goals(via_times, horizons, 100, per_via=64, min_segment_time=0.35)
     # vias start at different offsets, so they see different goals
     a, b = goal[via == 0], goal[via == 1]
     assert not np.array_equal(a[: b.size], b)
