@@ -198,6 +198,7 @@ def run_case(
         "steps": result.steps,
         "planning_steps": len(result.plan_times),
         "budget_exhausted_steps": result.budget_exhausted,
+        "detour_steps": result.detour_steps,
         "wall_time_s": round(wall, 3),
     }
     row["class"] = classify(row)
@@ -368,6 +369,12 @@ def report(
         "claimed_catches": sum(
             r["class"] == "caught" and r["companion_phase"] == "CAUGHT" for r in rows
         ),
+        # of the catches, those that flew through a via (two segments round an obstacle) at
+        # least one step
+        "caught_with_detour": sum(
+            r["class"] == "caught" and r.get("detour_steps", 0) > 0 for r in rows
+        ),
+        "runs_with_detour": sum(r.get("detour_steps", 0) > 0 for r in rows),
         "classes": {c: classes.get(c, 0) for c in FAILURE_CLASSES},
         "catch_time_median_s": _median([r["catch_time_s"] for r in rows if r["caught"]]),
         "plan_p50_ms": float(np.percentile(plan_ms, 50)) if plan_ms.size else None,

@@ -128,6 +128,8 @@ class LockstepResult:
     budget_exhausted: int = 0
     """Planning steps the planning budget ended before their search did (never without a
     ``planner_clock``: the budget is off)."""
+    detour_steps: int = 0
+    """Planning steps whose chosen plan went through a via (two segments round an obstacle)."""
     time: list[float] = field(default_factory=list)
     """Simulated time of every control step [s]."""
     position: list[FloatArray] = field(default_factory=list)
@@ -270,6 +272,7 @@ def run_closed_loop(
             if step.plan is not None:
                 result.plan_times.append(step.plan.calculation_duration)
                 result.budget_exhausted += step.plan.budget_exhausted
+                result.detour_steps += step.plan.detour is not None
             if keep_records:
                 result.records.append(step.record)
             _record_truth(result, sim, state.position)

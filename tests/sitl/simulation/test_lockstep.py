@@ -90,3 +90,19 @@ def test_the_detector_on_rendered_frames_catches_the_default_scenario():
     assert not {"before_pose_history", "after_pose_history", "pose_gap", "no_pose"} & set(
         result.frames
     )
+
+
+def test_a_post_on_the_straight_line_is_passed_through_a_via():
+    """The `blocked` scenario: the catch rests on two-segment plans round the post; without
+    them the mission finds no plan and stops (a safe abort, no contact either way)."""
+    result = run_closed_loop("blocked", max_time=15.0, keep_records=False)
+    assert result.verdict == "caught", result.summary()
+    assert result.detour_steps > 0
+    assert result.wall_collisions == result.obstacle_collisions == 0
+    scenario = load_scenario("blocked")
+    config = companion_config_for(scenario)
+    off = dataclasses.replace(config, detours=dataclasses.replace(config.detours, enabled=False))
+    direct = run_closed_loop(scenario, off, max_time=15.0, keep_records=False)
+    assert not direct.caught and direct.detour_steps == 0
+    assert "no feasible plan" in direct.reason
+    assert direct.wall_collisions == direct.obstacle_collisions == 0
