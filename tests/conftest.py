@@ -8,9 +8,11 @@ on chance. Exploring further is a deliberate act: ``pytest --hypothesis-profile=
 here is one of them, or the only one:
 
 * the planner's numba kernels are compiled (or loaded from numba's on-disk cache) once per
-  process before its first test, under a file lock: one process compiles and writes the cache,
-  the others wait and then load it, instead of compiling the same kernels side by side (and
-  the subprocesses tests start, e.g. ``hippo demo``, find the cache warm);
+  process when its session starts, before any test and outside every test's timeout (a cold
+  compile of all of them takes a few minutes on a slow machine), under a file lock: one process
+  compiles and writes the cache, the others wait and then load it, instead of compiling the
+  same kernels side by side (and the subprocesses tests start, e.g. ``hippo demo``, find the
+  cache warm);
 * ports handed to someone else to bind come from :mod:`tests.ports` (a block per worker), and
   so do those ``hippo demo`` and the detection flood pick for themselves in-process;
 * the integration tests run one after the other on one worker (xdist group ``realtime``), the
@@ -36,8 +38,19 @@ settings.register_profile("explore", derandomize=False, database=None, print_blo
 settings.load_profile("deterministic")
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile or load the fused kernels when the session starts (see the module docstring)."""
+    _compile_kernels()
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _compiled_kernels() -> None:
+    """The same for a run whose conftest came too late for the session start (loaded already:
+    instant)."""
+    _compile_kernels()
+
+
+def _compile_kernels() -> None:
     """Compile or load the fused kernels, one process at a time (see the module docstring)."""
     from companion.model.vehicle import HIPPO3
     from companion.planning import fused

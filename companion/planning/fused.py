@@ -344,6 +344,113 @@ def sample_into(
                         i += 1
 
 
+@_kernel(contract=False)
+def pairs_into(
+    goal, horizons, tips, directions, speeds, thrusts, ring_v, angles, consts, p0, v0, a0,
+    t1, first_cost, first_jerk, normals, offsets, duration, alpha, beta, gamma, cost,
+    selection, safe, jump,
+):  # fmt: skip
+    """The second segments of two-segment candidates (docs/design.md §6.1), straight from the
+    grid's factors: pair i joins the via state (``p0``, ``v0``, ``a0`` (M, 3), reached at
+    ``t1`` (M,) [s] by a first segment of cost ``first_cost`` (M,) ending with jerk
+    ``first_jerk`` (M, 3)) to grid goal ``goal[i]`` (as :func:`sample_into` numbers them).
+
+    Writes per pair the second segment's duration T − T₁, jerk coefficients and cost, the
+    selection cost of the pair ((J₁T₁ + J₂T₂)/(T₁ + T₂) + w_T T + w_θ θ²), the stop check of
+    its end state and the rate jump at the via, m̃‖F × (j₂(0) − j₁(T₁))‖/‖F‖² (+inf where F =
+    0) — the numbers of :meth:`GoalGrid.goals`, :func:`generate_into`,
+    :func:`companion.planning.two_segment.combined_cost`, ``rate_jump`` and the planner's
+    stop check, in their order of operations. ``consts`` as :func:`sample_into`'s.
+    """
+    D = tips.shape[1]
+    R = directions.shape[1]
+    S = speeds.shape[0]
+    F = thrusts.shape[0]
+    L = consts[0]
+    mass = consts[1]
+    damp = consts[2]
+    w_t = consts[6]
+    w_a = consts[7]
+    t_r = consts[8]
+    m_w = consts[9]
+    d_w = consts[10]
+    k_b = consts[11]
+    f_b = consts[12]
+    H = normals.shape[0]
+    free_acc = math.isnan(thrusts[0])
+    for i in range(goal.shape[0]):
+        g = goal[i]
+        f = g % F
+        rest = g // F
+        sp = rest % S
+        rest = rest // S
+        r = rest % R
+        rest = rest // R
+        d = rest % D
+        k = rest // D
+        horizon = horizons[k]
+        first = t1[i]
+        t = horizon - first
+        inv = 1.0 / t
+        inv3 = inv * inv * inv
+        speed = speeds[sp]
+        theta = angles[r]
+        w0 = ring_v[k, 0] + speed * directions[k, r, 0]
+        w1 = ring_v[k, 1] + speed * directions[k, r, 1]
+        w2 = ring_v[k, 2] + speed * directions[k, r, 2]
+        u0 = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        travel = _stop_travel(u0, t_r, m_w, d_w, k_b, f_b)
+        total = 0.0
+        st0 = 0.0
+        st1 = 0.0
+        st2 = 0.0
+        for a in range(3):
+            u = directions[k, r, a]
+            pos = tips[k, d, a] - L * u
+            vel = ring_v[k, a] + speed * u
+            acc = (thrusts[f] * u - damp * vel - consts[3 + a]) / mass
+            if free_acc:
+                ca, cb, cg, term = _axis(p0[i, a], v0[i, a], a0[i, a], pos, vel, acc, t, inv, inv3)
+            else:
+                ca, cb, cg, term = _axis_fixed(
+                    p0[i, a], v0[i, a], a0[i, a], pos, vel, acc, t, inv, inv3
+                )
+            alpha[i, a] = ca
+            beta[i, a] = cb
+            gamma[i, a] = cg
+            total += term
+            stop = pos + vel * travel
+            if a == 0:
+                st0 = stop
+            elif a == 1:
+                st1 = stop
+            else:
+                st2 = stop
+        ok = True
+        for h in range(H):
+            if not (normals[h, 0] * st0 + normals[h, 1] * st1 + normals[h, 2] * st2 <= offsets[h]):
+                ok = False
+        c = total * (inv3 * inv3)
+        duration[i] = t
+        cost[i] = c
+        mean = (first_cost[i] * first + c * t) / (first + t)
+        selection[i] = mean + w_t * horizon + w_a * (theta * theta)
+        safe[i] = ok
+        # the rate jump at the via (F continuous there)
+        fx = mass * a0[i, 0] + damp * v0[i, 0] + consts[3]
+        fy = mass * a0[i, 1] + damp * v0[i, 1] + consts[4]
+        fz = mass * a0[i, 2] + damp * v0[i, 2] + consts[5]
+        jx = gamma[i, 0] - first_jerk[i, 0]
+        jy = gamma[i, 1] - first_jerk[i, 1]
+        jz = gamma[i, 2] - first_jerk[i, 2]
+        cx = fy * jz - fz * jy
+        cy = fz * jx - fx * jz
+        cz = fx * jy - fy * jx
+        f2 = fx * fx + fy * fy + fz * fz
+        cross = math.sqrt(cx * cx + cy * cy + cz * cz)
+        jump[i] = mass * cross / f2 if f2 > 0.0 else math.inf
+
+
 # ---------------------------------------------------------------------------------------------
 # Scratch layout
 # ---------------------------------------------------------------------------------------------

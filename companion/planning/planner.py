@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.model.environment import Environment
+from companion.model.environment import CylinderObstacle, Environment
 from companion.model.vehicle import VehicleParams
 from companion.params import ConfigError, require_nonnegative, section_from_mapping
 from companion.planning import fused
@@ -382,6 +382,7 @@ class Planner:
         if batch is None:
             return None
         g = batch.goals
+        assert g is not None
         second = generate(
             batch.p0, batch.v0, batch.a0, g.position, g.velocity, g.acceleration, batch.duration
         )
@@ -492,9 +493,11 @@ class Planner:
         committed: int,
         first_codes: NDArray[np.int8],
         first: FirstSegments,
+        build_goals: bool = True,
     ) -> DetourBatch | None:
         """Join every via whose first segment is feasible to its goals (module docstring);
-        None when there is none."""
+        None when there is none. ``build_goals``: the end states as a goal set too (the
+        compiled backend builds them from the grid's factors instead, :func:`fused.pairs_into`)."""
         grid, extras = step.detour_grid, step.extras
         sampled = len(grid)
         ok = np.flatnonzero(first_codes == Outcome.FEASIBLE)
@@ -526,10 +529,11 @@ class Planner:
         via_rows = via_rows.astype(np.intp)
         goal_rows = goal_rows.astype(np.intp)
         in_grid = goal_rows < sampled  # sampled goals first, then the committed ones
-        parts = [grid.goals(goal_rows[in_grid])]
-        if extras is not None and not bool(in_grid.all()):
-            parts.append(extras.take(goal_rows[~in_grid] - sampled))
-        goals = parts[0] if len(parts) == 1 else GoalSet.concatenate(*parts)
+        horizon = np.empty(goal_rows.size)
+        horizon[in_grid] = grid.horizons[goal_rows[in_grid] // per_horizon]
+        if extras is not None:
+            horizon[~in_grid] = extras.duration[goal_rows[~in_grid] - sampled]
+        goals = self._pair_goals(step, goal_rows) if build_goals else None
         t1 = vias.time[via_rows]
         allowed = np.ones(via_rows.size, dtype=bool)
         if self._kept_side is not None:
@@ -538,34 +542,55 @@ class Planner:
         return DetourBatch(
             first=first,
             via=via_rows,
+            goal_rows=goal_rows,
+            in_grid=in_grid,
             goals=goals,
             p0=np.ascontiguousarray(vias.position[via_rows]),
             v0=np.ascontiguousarray(vias.velocity[via_rows]),
             a0=np.ascontiguousarray(first.acceleration[via_rows]),
-            duration=goals.duration - t1,
+            duration=horizon - t1,
             start_time=np.ascontiguousarray(t1),
             incumbent=incumbent,
             allowed=allowed,
         )
 
+    @staticmethod
+    def _pair_goals(step: _Step, goal_rows: NDArray[np.intp]) -> GoalSet:
+        """The end states of two-segment candidates ``goal_rows`` (indices into the detour
+        grid, then into the committed goals; grid rows first)."""
+        grid, extras = step.detour_grid, step.extras
+        sampled = len(grid)
+        in_grid = goal_rows < sampled
+        parts = [grid.goals(goal_rows[in_grid])]
+        if extras is not None and not bool(in_grid.all()):
+            parts.append(extras.take(goal_rows[~in_grid] - sampled))
+        return parts[0] if len(parts) == 1 else GoalSet.concatenate(*parts)
+
     def _detour_rates_and_cost(
-        self, batch: DetourBatch, gamma: FloatArray, cost: FloatArray
+        self,
+        batch: DetourBatch,
+        gamma: FloatArray,
+        cost: FloatArray,
+        goals: GoalSet,
+        rows: NDArray[np.intp] | slice = slice(None),
     ) -> tuple[FloatArray, FloatArray]:
-        """(rate jump at the via [rad/s], selection cost) of every two-segment candidate."""
+        """(rate jump at the via [rad/s], selection cost) of the two-segment candidates
+        ``rows`` (their ``gamma``, ``cost`` and ``goals``)."""
         first = batch.first
+        via = batch.via[rows]
         jump = rate_jump(
             self.limits.mass,
             self.limits.damping,
             np.asarray(self.limits.force_offset),
-            batch.v0,
-            batch.a0,
-            first.jerk[batch.via],
+            batch.v0[rows],
+            batch.a0[rows],
+            first.jerk[via],
             gamma,
         )
         mean = combined_cost(
-            first.primitive.cost[batch.via], batch.start_time, cost, batch.duration
+            first.primitive.cost[via], batch.start_time[rows], cost, batch.duration[rows]
         )
-        return jump, self.selection_cost(mean, batch.goals)
+        return jump, self.selection_cost(mean, goals)
 
     def _first_codes_numpy(
         self, first: FirstSegments, committed: int, step: _Step
@@ -678,6 +703,21 @@ class Planner:
         first = self.plan(start, ring, normal, horizons, ring_velocities=np.zeros((k, 3)))
         if first.status is PlanStatus.OK:
             self.plan(start, ring, normal, horizons, 0.5, 1.0, np.zeros((k, 3)), self.last_goals)
+        if self.detours.enabled:  # and a step with two-segment candidates: a post half way
+            post = CylinderObstacle(
+                center=(float(centre[0]), float(centre[1])),
+                radius=0.05,
+                z_range=(float(lower[2]), float(upper[2])),
+            )
+            probe = Planner(
+                self.vehicle, self.limits, dataclasses.replace(self.environment, cylinders=(post,)),
+                self.sampling, self.ring, dataclasses.replace(self.params, check_obstacles=True),
+                self._clock, self.braking, self.detours,
+            )  # fmt: skip
+            longer = np.concatenate([horizons, probe.detour_horizons()])
+            j = longer.shape[0]
+            probe.plan(start, np.tile(centre + across, (j, 1)), np.tile([0.0, 1.0, 0.0], (j, 1)),
+                       longer, ring_velocities=np.zeros((j, 3)))  # fmt: skip
         self.last_goals = None
         self.last_detour = None
         self._committed_via = None
@@ -724,17 +764,22 @@ class Planner:
         second: Primitive | None = None
         if batch is not None:
             m = batch.via.size
+            goals_d = batch.goals
+            assert goals_d is not None
             second = generate(
-                batch.p0, batch.v0, batch.a0, batch.goals.position, batch.goals.velocity,
-                batch.goals.acceleration, batch.duration,
+                batch.p0, batch.v0, batch.a0, goals_d.position, goals_d.velocity,
+                goals_d.acceleration, batch.duration,
             )  # fmt: skip
-            jump, d_selection = self._detour_rates_and_cost(batch, second.gamma, second.cost)
+            jump, d_selection = self._detour_rates_and_cost(
+                batch, second.gamma, second.cost, goals_d
+            )
             d_codes = np.full(m, Outcome.FEASIBLE, dtype=np.int8)
             d_clearance = np.full(m, np.inf)
-            d_safe = self._detour_safe(batch, jump)
-            d_codes[~d_safe[0]] = Outcome.INFEASIBLE_STOP
-            d_codes[d_safe[0] & ~d_safe[1]] = Outcome.INFEASIBLE_RATE_JUMP
-            alive = np.flatnonzero(d_safe[0] & d_safe[1])
+            stop_ok = self.stop_safe(goals_d)
+            jump_ok = jump <= self.detours.max_rate_jump
+            d_codes[~stop_ok] = Outcome.INFEASIBLE_STOP
+            d_codes[stop_ok & ~jump_ok] = Outcome.INFEASIBLE_RATE_JUMP
+            alive = np.flatnonzero(stop_ok & jump_ok)
             fresh_rows = ~batch.incumbent
             for t1 in np.unique(batch.start_time[alive]):
                 rows = alive[batch.start_time[alive] == t1]
@@ -757,7 +802,7 @@ class Planner:
             goal = goals.take([best])
         elif best >= n:
             assert batch is not None and second is not None
-            goal, detour = self._detour_choice(batch, best - n, second.take([best - n]))
+            goal, detour = self._detour_choice(step, batch, best - n, second.take([best - n]))
             chosen = detour.first
         return self._result(step, best, goal, chosen, selection, clearance, codes, False,
                             detour, 0 if batch is None else batch.via.size)  # fmt: skip
@@ -804,14 +849,8 @@ class Planner:
             codes[alive] = result.outcome
             alive = alive[is_feasible(result.outcome)]
 
-    def _detour_safe(
-        self, batch: DetourBatch, jump: FloatArray
-    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-        """(stop check of each two-segment candidate's end, rate jump within the limit)."""
-        return self.stop_safe(batch.goals), jump <= self.detours.max_rate_jump
-
     def _detour_choice(
-        self, batch: DetourBatch, row: int, second: Primitive
+        self, step: _Step, batch: DetourBatch, row: int, second: Primitive
     ) -> tuple[GoalSet, Detour]:
         """The goal (its whole horizon) and the :class:`Detour` of two-segment row ``row``."""
         v = int(batch.via[row])
@@ -832,7 +871,8 @@ class Planner:
             second=second,
             rate_jump=float(jump[0]),
         )
-        return batch.goals.take([row]), detour
+        goal = self._pair_goals(step, batch.goal_rows[row : row + 1])
+        return goal, detour
 
     def selection_cost(self, cost: FloatArray, goals: GoalSet) -> FloatArray:
         """``J + duration_weight · T + angle_weight · θ²`` of every candidate (N,)."""
@@ -899,7 +939,7 @@ class Planner:
         if len(vias):
             first = first_segments(start.position, start.velocity, start.acceleration, vias)
             codes_first = self._first_codes_fused(first, committed, step, obstacles)
-            batch = self._detour_batch(step, vias, committed, codes_first, first)
+            batch = self._detour_batch(step, vias, committed, codes_first, first, False)
         m = 0 if batch is None else batch.via.size
         total = n + m
         alpha, beta, gamma, duration, cost, selection, safe = self._buffers(total)
@@ -930,17 +970,11 @@ class Planner:
         start_time = _NO_OFFSET
         allowed = None
         if batch is not None:
-            g = batch.goals
-            duration[n:] = batch.duration
-            fused.generate_into(
-                batch.p0, batch.v0, batch.a0, np.ascontiguousarray(g.position),
-                np.ascontiguousarray(g.velocity), np.ascontiguousarray(g.acceleration),
-                duration[n:], alpha[n:], beta[n:], gamma[n:], cost[n:],
-            )  # fmt: skip
-            jump, selection[n:] = self._detour_rates_and_cost(batch, gamma[n:], cost[n:])
-            stop_ok, jump_ok = self._detour_safe(batch, jump)
-            safe[n:] = stop_ok & jump_ok
-            codes[n:][stop_ok & ~jump_ok] = Outcome.INFEASIBLE_RATE_JUMP
+            jump = self._fused_pairs(step, batch, n, duration, alpha, beta, gamma, cost,
+                                     selection, safe)  # fmt: skip
+            jump_ok = jump <= self.detours.max_rate_jump
+            codes[n:][safe[n:] & ~jump_ok] = Outcome.INFEASIBLE_RATE_JUMP
+            safe[n:] &= jump_ok
             starts = self._start_buffers(total)
             for buffer, s0, s1 in zip(starts, (p0, v0, a0), (batch.p0, batch.v0, batch.a0)):
                 buffer[:n] = s0
@@ -1016,10 +1050,76 @@ class Planner:
                 duration=duration[best : best + 1].copy(),
                 cost=cost[best : best + 1].copy(),
             )
-            goal, detour = self._detour_choice(batch, r, second)
+            goal, detour = self._detour_choice(step, batch, r, second)
             chosen = detour.first
         return self._result(step, best, goal, chosen, selection, clearance, codes, exhausted,
                             detour, m)  # fmt: skip
+
+    def _fused_pairs(
+        self,
+        step: _Step,
+        batch: DetourBatch,
+        n: int,
+        duration: FloatArray,
+        alpha: FloatArray,
+        beta: FloatArray,
+        gamma: FloatArray,
+        cost: FloatArray,
+        selection: FloatArray,
+        safe: NDArray[np.bool_],
+    ) -> FloatArray:
+        """Second segments, selection costs and stop checks of the two-segment candidates
+        into rows ``n:`` of the step's arrays; returns their rate jumps (M,). Grid goals by
+        :func:`fused.pairs_into`, the committed ones by the reference's functions (the same
+        numbers either way)."""
+        m = batch.via.size
+        jump = np.empty(m)
+        grid = batch.in_grid
+        rows = np.flatnonzero(grid)
+        first = batch.first
+        if rows.size == m:  # every pair on the grid (no committed goal among them)
+            lo, hi = n, n + m
+            g = step.detour_grid
+            fused.pairs_into(
+                np.ascontiguousarray(batch.goal_rows, dtype=np.int64), g.horizons, g.tips,
+                g.directions, g.speeds, g.thrusts, g.ring_velocities, g.angles,
+                self._grid_constants(g), batch.p0, batch.v0, batch.a0, batch.start_time,
+                np.ascontiguousarray(first.primitive.cost[batch.via]),
+                np.ascontiguousarray(first.jerk[batch.via]), self._normals, self._offsets,
+                duration[lo:hi], alpha[lo:hi], beta[lo:hi], gamma[lo:hi], cost[lo:hi],
+                selection[lo:hi], safe[lo:hi], jump,
+            )  # fmt: skip
+            return jump
+        # grid rows come first (see _detour_batch): the rest are the committed goals
+        k = rows.size
+        if k:
+            part = dataclasses.replace(
+                batch,
+                via=batch.via[:k],
+                goal_rows=batch.goal_rows[:k],
+                in_grid=batch.in_grid[:k],
+                p0=batch.p0[:k],
+                v0=batch.v0[:k],
+                a0=batch.a0[:k],
+                duration=batch.duration[:k],
+                start_time=batch.start_time[:k],
+            )
+            jump[:k] = self._fused_pairs(step, part, n, duration, alpha, beta, gamma, cost,
+                                         selection, safe)  # fmt: skip
+        lo, hi = n + k, n + m
+        tail = np.arange(k, m)
+        goals = self._pair_goals(step, batch.goal_rows[k:])
+        duration[lo:hi] = batch.duration[k:]
+        fused.generate_into(
+            batch.p0[k:], batch.v0[k:], batch.a0[k:], np.ascontiguousarray(goals.position),
+            np.ascontiguousarray(goals.velocity), np.ascontiguousarray(goals.acceleration),
+            duration[lo:hi], alpha[lo:hi], beta[lo:hi], gamma[lo:hi], cost[lo:hi],
+        )  # fmt: skip
+        jump[k:], selection[lo:hi] = self._detour_rates_and_cost(
+            batch, gamma[lo:hi], cost[lo:hi], goals, tail
+        )
+        safe[lo:hi] = self.stop_safe(goals)
+        return jump
 
     def _search(
         self,
@@ -1149,7 +1249,9 @@ class DetourBatch:
 
     first: FirstSegments
     via: NDArray[np.intp]  # (M,) index into first.vias
-    goals: GoalSet  # (M) the end states, with their whole horizons T
+    goal_rows: NDArray[np.intp]  # (M,) into the detour grid, then the committed goals
+    in_grid: NDArray[np.bool_]  # (M,) a grid goal (these come first)
+    goals: GoalSet | None  # (M) the end states, with their whole horizons T (numpy only)
     p0: FloatArray  # (M, 3) second segment's start: the via position [m]
     v0: FloatArray  # (M, 3) [m/s]
     a0: FloatArray  # (M, 3) the first segment's end acceleration [m/s²]

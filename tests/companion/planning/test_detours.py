@@ -271,3 +271,21 @@ def test_two_segment_candidates_proven_feasible_are_feasible_under_dense_samplin
         proven = np.flatnonzero(codes == Outcome.FEASIBLE)
         for i in rng.permutation(proven)[:20]:
             assert_segment_flyable(sub.take([i]), env, float(t1), planner.fresh_limits, 1001)
+
+
+def test_after_the_warm_up_a_blocked_step_compiles_nothing():
+    """The service warms the planner up before arming; a step with two-segment candidates
+    (per-candidate starts and start times, the pairing kernel) must find every kernel
+    specialisation it needs already there (a compile would stall the loop for seconds)."""
+    env = Environment(cylinders=(post(),))
+    planner = Planner(HIPPO3, LIMITS, env)
+    planner.warm_up()
+    kernels = (fused.sample_into, fused.generate_into, fused.check_into, fused.pairs_into)
+    assert all(k.signatures for k in kernels)
+    before = {k: len(k.signatures) for k in kernels}
+    positions, normals, T, velocities = ring_at(planner=planner)
+    plan = planner.plan(start_state(speed=0.3), positions, normals, T, 0.0, 0.0, velocities)
+    later = planner.plan(start_state(speed=0.3), positions, normals, T, 1.0, 0.1, velocities,
+                         planner.last_goals)  # fmt: skip
+    assert plan.detour_candidates > 0 and later.detour_candidates > 0
+    assert {k: len(k.signatures) for k in kernels} == before

@@ -34,3 +34,4 @@ def test_warm_up_compiles_the_planner_before_arming():
     figures = warm_up(CompanionConfig(), steps=2)
     assert figures["seconds"] >= figures["kernel_seconds"] > 0.0
     assert fused.sample_into.signatures and fused.check_into.signatures
+    assert fused.pairs_into.signatures  # the two-segment candidates' kernel too
