@@ -415,10 +415,17 @@ class RingCatchingMission:
     def _plan_step(
         self, now: float, vehicle: VehicleSnapshot, q: FloatArray, record: dict[str, Any]
     ) -> tuple[AttitudeThrustCommand, Plan | None]:
-        """Up to three planner calls (deadline, slipped deadline, afresh); fly the plan."""
+        """Up to three planner calls (deadline, slipped deadline, afresh); fly the plan.
+
+        Each later call takes only the horizons beyond those the calls before it covered: a
+        call follows one that found nothing, whose horizons it would check again."""
         start = self._start_state(vehicle, q)
         plan = None
         attempts = 0
+        # the longest direct (≤ sampling.horizon_max) and longer (two-segment) horizon a call
+        # of this step has planned for [s]
+        covered = np.array([-np.inf, -np.inf])
+        longest = self.planner.sampling.horizon_max
         budget = self.params.planning_budget
         deadline = self.planner.clock() + budget if budget > 0 else None
         for attempt in ("deadline", "slip", "afresh"):
@@ -436,8 +443,15 @@ class RingCatchingMission:
                     self._release_commitment()  # nothing near the old arrival: start afresh
                     record["commitment_released"] = True
                 horizons = self._step_horizons(now, 0.0)
+            if horizons is not None:
+                longer = horizons > longest
+                horizons = horizons[horizons > np.where(longer, covered[1], covered[0]) + 1e-9]
+                if not bool(np.any(horizons <= longest)):
+                    horizons = None  # the direct candidates need one
             if horizons is None:
                 continue
+            direct, longer = horizons[horizons <= longest], horizons[horizons > longest]
+            covered = np.maximum(covered, [direct.max(), longer.max() if longer.size else -np.inf])
             elapsed = 0.0 if plan is None else plan.calculation_duration
             plan = self._plan(start, now, horizons, deadline)
             plan = dataclasses.replace(

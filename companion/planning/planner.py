@@ -49,6 +49,7 @@ import dataclasses
 import enum
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -93,6 +94,8 @@ from companion.planning.two_segment import (
 from companion.planning.via_sampler import DetourParams, ViaSet, sample_vias
 
 FloatArray = NDArray[np.float64]
+_Check = Callable[..., int]
+"""check(order, lo, hi, limits[, scratch]) → position of the first feasible in order[lo:hi]."""
 
 BACKENDS = ("fused", "numpy")
 
@@ -111,6 +114,8 @@ def _cost_order(index: NDArray[np.intp], values: FloatArray) -> NDArray[np.int64
 
 
 _FIRST_BUCKET = 256  # candidates of the cheapest cost bucket
+_PARALLEL_MIN = 2048  # a bucket at least this large is checked on ``threads`` threads
+_PARALLEL_CHUNK = 512  # candidates a helper thread checks between looks at the others
 _BUCKET_GROWTH = 4  # each later bucket this many times larger (few passes over the rest)
 _UNCHECKED = -1  # code of candidates the search did not need to check
 
@@ -142,8 +147,18 @@ class PlannerParams:
     """``"fused"``: compiled kernels, cheapest candidates first, stop at the first feasible
     (:mod:`companion.planning.fused`); ``"numpy"``: the reference, every check on every
     candidate. Both choose the same candidate."""
+    threads: int = 2
+    """Threads that check a large cost bucket (≥ 2,048 candidates) of the fused backend side by
+    side, each a contiguous part of it in cost order; the first part with a proven-feasible
+    candidate wins, so the choice is the one thread's (1: the calling thread alone)."""
 
     def __post_init__(self) -> None:
+        if (
+            not isinstance(self.threads, int)
+            or isinstance(self.threads, bool)
+            or not (1 <= self.threads <= 64)
+        ):
+            raise ConfigError(f"planner.threads must be an integer in 1..64, got {self.threads!r}")
         if self.backend not in BACKENDS:
             raise ConfigError(
                 f"planner.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}"
@@ -267,6 +282,9 @@ class Planner:
         self._goal_buffers = GoalBuffers()
         self._codes: NDArray[np.int8] | None = None
         self._starts: FloatArray | None = None
+        self._pool: ThreadPoolExecutor | None = None  # helper threads of large buckets
+        self._thread_scratches: dict[tuple[int, int], tuple[NDArray[Any], ...]] = {}
+        self._step_obstacles = 0
         self._witness: FloatArray | None = None
         self._clearance: FloatArray | None = None
         self.detours = detours or DetourParams()
@@ -984,14 +1002,22 @@ class Planner:
         codes[~safe & (codes == _UNCHECKED)] = Outcome.INFEASIBLE_STOP
         scratch = self._scratch_for(obstacles)
 
-        def check(order: NDArray[np.int64], lo: int, hi: int, limits: FloatArray) -> int:
+        def check(
+            order: NDArray[np.int64],
+            lo: int,
+            hi: int,
+            limits: FloatArray,
+            own: tuple[NDArray[Any], ...] | None = None,
+        ) -> int:
             return int(
                 fused.check_into(
                     order, lo, hi, *starts, alpha, beta, gamma, duration,
                     limits, *self._plane_arrays, *obstacles, start_time,
-                    False, codes, witness, clearance, scratch,
+                    False, codes, witness, clearance, scratch if own is None else own,
                 )
             )  # fmt: skip
+
+        self._step_obstacles = obstacles[2].shape[0]
 
         best = -1
         offered = np.flatnonzero(safe[sampled:n]).astype(np.int64) + sampled
@@ -1121,9 +1147,49 @@ class Planner:
         safe[lo:hi] = self.stop_safe(goals)
         return jump
 
+    def _check_bucket(self, check: _Check, order: NDArray[np.int64]) -> int:
+        """Position in ``order`` of its first proven-feasible candidate (−1: none), the same
+        as checking it in one go: large buckets are split into ``threads`` contiguous parts
+        checked side by side (the kernels release the GIL); a part gives up, a chunk at a
+        time, once a part before it has found one, and the first part that found one wins."""
+        threads = self.params.threads
+        n = order.size
+        if threads <= 1 or n < _PARALLEL_MIN:
+            return check(order, 0, n, self._limit_vector)
+        bounds = np.linspace(0, n, threads + 1).astype(np.int64)
+        found = [-1] * threads
+        limits = self._limit_vector
+
+        def part(j: int, own: tuple[NDArray[Any], ...]) -> None:
+            for lo in range(int(bounds[j]), int(bounds[j + 1]), _PARALLEL_CHUNK):
+                if any(f >= 0 for f in found[:j]):
+                    return  # a cheaper part has one
+                hi = min(lo + _PARALLEL_CHUNK, int(bounds[j + 1]))
+                pos = check(order, lo, hi, limits, own)
+                if pos >= 0:
+                    found[j] = pos
+                    return
+
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(threads - 1, thread_name_prefix="planner")
+        k = self._step_obstacles
+        jobs = [self._pool.submit(part, j, self._thread_scratch(j, k)) for j in range(1, threads)]
+        found[0] = check(order, 0, int(bounds[1]), limits)
+        for job in jobs:
+            job.result()
+        return next((f for f in found if f >= 0), -1)
+
+    def _thread_scratch(self, thread: int, obstacles: int) -> tuple[NDArray[Any], ...]:
+        """Scratch buffers of helper thread ``thread`` for ``obstacles`` obstacles."""
+        key = (thread, obstacles)
+        scratch = self._thread_scratches.get(key)
+        if scratch is None:
+            scratch = self._thread_scratches[key] = fused.make_scratch(obstacles)
+        return scratch
+
     def _search(
         self,
-        check: Callable[[NDArray[np.int64], int, int, FloatArray], int],
+        check: _Check,
         pool: NDArray[np.bool_],
         selection: FloatArray,
         best: int,
@@ -1147,7 +1213,7 @@ class Planner:
             else:
                 take = np.ones(cand.size, dtype=bool)
             order = _cost_order(cand[take], values[take])
-            pos = check(order, 0, order.size, self._limit_vector)
+            pos = self._check_bucket(check, order)
             if pos >= 0:
                 return int(order[pos]), False
             cand = cand[~take]

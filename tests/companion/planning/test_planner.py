@@ -274,3 +274,49 @@ def test_fresh_candidates_keep_the_rate_headroom_with_the_exact_rate(backend):
     again = planner.plan(at_rest(), positions, normals, T, 0.5, 0.0, None, planner.last_goals)
     assert again.status is PlanStatus.OK and again.primitive is not None
     assert_flyable(again.primitive, planner.environment, exact)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_large_buckets_on_several_threads_choose_what_one_thread_chooses(seed):
+    """Buckets of 4,096 candidates and more are split over threads; the first part with a
+    feasible candidate wins, which is the candidate one thread finds first."""
+    from companion.tools.bench.replan import large_sampling
+
+    sampling = large_sampling(SAMPLING)
+    start, positions, normals, T, velocities, env = _random_problem(np.random.default_rng(seed))
+    plans = {}
+    for threads in (1, 3):
+        planner = Planner(HIPPO3, LIMITS, environment=env, sampling=sampling,
+                          params=PlannerParams(threads=threads))  # fmt: skip
+        plans[threads] = planner.plan(start, positions, normals, T, 0.3, 0.0, velocities)
+    one, three = plans[1], plans[3]
+    assert three.status is one.status
+    if one.status is PlanStatus.OK:
+        assert three.cost == one.cost
+        np.testing.assert_array_equal(three.tip, one.tip)
+        np.testing.assert_array_equal(three.primitive.alpha, one.primitive.alpha)
+    else:  # nothing feasible: every candidate checked either way
+        assert three.evaluated == one.evaluated == one.candidates
+        assert three.counts == one.counts
+
+
+def test_the_parallel_buckets_are_met():
+    """The test above is only worth something if its problems reach the split buckets."""
+    from companion.tools.bench.replan import large_sampling
+
+    reached = 0
+    for seed in range(6):
+        start, positions, normals, T, velocities, env = _random_problem(
+            np.random.default_rng(seed)
+        )
+        planner = Planner(HIPPO3, LIMITS, env, sampling=large_sampling(SAMPLING))
+        reached += planner.plan(start, positions, normals, T, 0.3, 0.0, velocities).evaluated > (
+            256 + 1024 + 2048
+        )
+    assert reached >= 2
+
+
+def test_threads_are_validated():
+    for bad in (0, 65, 1.5, True):
+        with pytest.raises(ConfigError, match="planner.threads"):
+            PlannerParams(threads=bad)
