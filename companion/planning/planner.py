@@ -110,12 +110,13 @@ def _cost_order(index: NDArray[np.intp], values: FloatArray) -> NDArray[np.int64
     ranked = values[order]
     if ranked.size > 1 and bool(np.any(ranked[1:] == ranked[:-1])):
         order = np.lexsort((index, values))
-    return index[order].astype(np.int64)
+    return index[order].astype(np.int64, copy=False)
 
 
 _FIRST_BUCKET = 256  # candidates of the cheapest cost bucket
 _PARALLEL_MIN = 2048  # a bucket at least this large is checked on ``threads`` threads
 _PARALLEL_CHUNK = 512  # candidates a helper thread checks between looks at the others
+_PARALLEL_SAMPLE_MIN = 8192  # a grid at least this large is sampled on ``threads`` threads
 _BUCKET_GROWTH = 4  # each later bucket this many times larger (few passes over the rest)
 _UNCHECKED = -1  # code of candidates the search did not need to check
 
@@ -964,13 +965,7 @@ class Planner:
         p0 = start.position.reshape(1, 3)
         v0 = start.velocity.reshape(1, 3)
         a0 = start.acceleration.reshape(1, 3)
-        fused.sample_into(
-            grid.horizons, grid.tips, grid.directions, grid.speeds, grid.thrusts,
-            grid.ring_velocities, grid.angles, self._grid_constants(grid), p0, v0, a0,
-            self._normals, self._offsets, duration[:sampled], alpha[:sampled],
-            beta[:sampled], gamma[:sampled], cost[:sampled], selection[:sampled],
-            safe[:sampled],
-        )  # fmt: skip
+        self._sample(grid, p0, v0, a0, duration, alpha, beta, gamma, cost, selection, safe)
         if extras is not None:
             duration[sampled:n] = extras.duration
             fused.generate_into(
@@ -1081,6 +1076,48 @@ class Planner:
         return self._result(step, best, goal, chosen, selection, clearance, codes, exhausted,
                             detour, m)  # fmt: skip
 
+    def _sample(
+        self,
+        grid: GoalGrid,
+        p0: FloatArray,
+        v0: FloatArray,
+        a0: FloatArray,
+        *out: NDArray[Any],
+    ) -> None:
+        """The grid's candidates into rows ``:len(grid)`` of the step's arrays ``out``
+        (duration, alpha, beta, gamma, cost, selection, safe) by :func:`fused.sample_into`;
+        a large grid is split by horizon over ``threads`` threads (the same numbers: each
+        candidate is computed alone)."""
+        consts = self._grid_constants(grid)
+        horizons = grid.horizons.shape[0]
+        per_horizon = len(grid) // horizons
+        parts = min(self.params.threads, horizons)
+        if len(grid) < _PARALLEL_SAMPLE_MIN:
+            parts = 1
+        bounds = np.linspace(0, horizons, parts + 1).astype(np.int64)
+
+        def part(j: int) -> None:
+            k0, k1 = int(bounds[j]), int(bounds[j + 1])
+            i0, i1 = k0 * per_horizon, k1 * per_horizon
+            fused.sample_into(
+                grid.horizons[k0:k1], grid.tips[k0:k1], grid.directions[k0:k1], grid.speeds,
+                grid.thrusts, grid.ring_velocities[k0:k1], grid.angles, consts, p0, v0, a0,
+                self._normals, self._offsets, *(a[i0:i1] for a in out),
+            )  # fmt: skip
+
+        jobs = [self._helpers().submit(part, j) for j in range(1, parts)]
+        part(0)
+        for job in jobs:
+            job.result()
+
+    def _helpers(self) -> ThreadPoolExecutor:
+        """The pool of the planner's ``threads`` − 1 helper threads (made when first needed)."""
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(
+                max(self.params.threads - 1, 1), thread_name_prefix="planner"
+            )
+        return self._pool
+
     def _fused_pairs(
         self,
         step: _Step,
@@ -1147,34 +1184,33 @@ class Planner:
         safe[lo:hi] = self.stop_safe(goals)
         return jump
 
-    def _check_bucket(self, check: _Check, order: NDArray[np.int64]) -> int:
-        """Position in ``order`` of its first proven-feasible candidate (−1: none), the same
-        as checking it in one go: large buckets are split into ``threads`` contiguous parts
-        checked side by side (the kernels release the GIL); a part gives up, a chunk at a
-        time, once a part before it has found one, and the first part that found one wins."""
+    def _check_bucket(self, check: _Check, order: NDArray[np.int64], lo: int, hi: int) -> int:
+        """Position in ``order`` of the first proven-feasible candidate of ``order[lo:hi]``
+        (−1: none), the same as checking it in one go: large buckets are split into
+        ``threads`` contiguous parts checked side by side (the kernels release the GIL); a
+        part gives up, a chunk at a time, once a part before it has found one, and the first
+        part that found one wins."""
         threads = self.params.threads
-        n = order.size
-        if threads <= 1 or n < _PARALLEL_MIN:
-            return check(order, 0, n, self._limit_vector)
-        bounds = np.linspace(0, n, threads + 1).astype(np.int64)
+        if threads <= 1 or hi - lo < _PARALLEL_MIN:
+            return check(order, lo, hi, self._limit_vector)
+        bounds = np.linspace(lo, hi, threads + 1).astype(np.int64)
         found = [-1] * threads
         limits = self._limit_vector
 
         def part(j: int, own: tuple[NDArray[Any], ...]) -> None:
-            for lo in range(int(bounds[j]), int(bounds[j + 1]), _PARALLEL_CHUNK):
+            for a in range(int(bounds[j]), int(bounds[j + 1]), _PARALLEL_CHUNK):
                 if any(f >= 0 for f in found[:j]):
                     return  # a cheaper part has one
-                hi = min(lo + _PARALLEL_CHUNK, int(bounds[j + 1]))
-                pos = check(order, lo, hi, limits, own)
+                b = min(a + _PARALLEL_CHUNK, int(bounds[j + 1]))
+                pos = check(order, a, b, limits, own)
                 if pos >= 0:
                     found[j] = pos
                     return
 
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(threads - 1, thread_name_prefix="planner")
         k = self._step_obstacles
-        jobs = [self._pool.submit(part, j, self._thread_scratch(j, k)) for j in range(1, threads)]
-        found[0] = check(order, 0, int(bounds[1]), limits)
+        pool = self._helpers()
+        jobs = [pool.submit(part, j, self._thread_scratch(j, k)) for j in range(1, threads)]
+        found[0] = check(order, lo, int(bounds[1]), limits)
         for job in jobs:
             job.result()
         return next((f for f in found if f >= 0), -1)
@@ -1196,28 +1232,45 @@ class Planner:
         deadline: float | None,
     ) -> tuple[int, bool]:
         """The cheapest proven-feasible candidate of ``pool`` that beats ``best`` (ties: the
-        lower index, as argmin), checked in cost buckets; (index or ``best``, deadline hit)."""
+        lower index, as argmin), checked in cost buckets; (index or ``best``, deadline hit).
+
+        The cheapest ``_FIRST_BUCKET`` are found by a partition (most steps end there); the
+        rest are sorted once and checked in slices ``_BUCKET_GROWTH`` times larger each, the
+        deadline looked at between them. The candidates are checked in the same sequence as
+        one sort of the whole pool would give (ties by index), so the choice is that of
+        checking them one by one in cost order.
+        """
         bound = selection[best] if best >= 0 else np.inf
         index = np.flatnonzero(pool)
         values = selection[index]
         keep = (values < bound) | ((values == bound) & (index < best))
         cand, values = index[keep], values[keep]
-        size = _FIRST_BUCKET
-        first = True
-        while cand.size:
-            if not first and deadline is not None and self._clock() > deadline:
-                return best, True
-            first = False
-            if cand.size > size:
-                take = values <= np.partition(values, size - 1)[size - 1]
-            else:
-                take = np.ones(cand.size, dtype=bool)
+        if not cand.size:
+            return best, False
+        if cand.size > _FIRST_BUCKET:
+            take = values <= np.partition(values, _FIRST_BUCKET - 1)[_FIRST_BUCKET - 1]
             order = _cost_order(cand[take], values[take])
-            pos = self._check_bucket(check, order)
+            pos = self._check_bucket(check, order, 0, order.size)
             if pos >= 0:
                 return int(order[pos]), False
-            cand = cand[~take]
-            values = values[~take]
+            cand, values = cand[~take], values[~take]
+            if not cand.size:
+                return best, False
+            if deadline is not None and self._clock() > deadline:
+                return best, True
+            size = _FIRST_BUCKET * _BUCKET_GROWTH
+        else:
+            size = _FIRST_BUCKET
+        order = _cost_order(cand, values)
+        lo = 0
+        while lo < order.size:
+            if lo and deadline is not None and self._clock() > deadline:
+                return best, True
+            hi = min(lo + size, order.size)
+            pos = self._check_bucket(check, order, lo, hi)
+            if pos >= 0:
+                return int(order[pos]), False
+            lo = hi
             size *= _BUCKET_GROWTH
         return best, False
 

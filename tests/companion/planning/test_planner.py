@@ -300,15 +300,42 @@ def test_large_buckets_on_several_threads_choose_what_one_thread_chooses(seed):
         assert three.counts == one.counts
 
 
+@pytest.mark.parametrize("threads", [2, 3, 4])
+def test_a_large_grid_sampled_on_several_threads_is_the_grid_of_one_thread(threads):
+    """The grid is split by horizon over the threads: every number (end states, jerk
+    coefficients, costs, stop checks) is the one thread's, bit for bit, for any split."""
+    from companion.planning.goal_sampler import goal_grid
+    from companion.tools.bench.replan import large_sampling
+
+    sampling = large_sampling(SAMPLING)
+    start, positions, normals, T, velocities, env = _random_problem(np.random.default_rng(7))
+    out = {}
+    for n in (1, threads):
+        planner = Planner(HIPPO3, LIMITS, environment=env, sampling=sampling,
+                          params=PlannerParams(threads=n))  # fmt: skip
+        grid = goal_grid(positions, normals, T, start.position, sampling, planner.ring,
+                         planner.vehicle, 0.4, velocities)  # fmt: skip
+        assert len(grid) >= 8192  # large enough to be split
+        size = len(grid)
+        rows = [np.full((size, 3), np.nan) for _ in range(3)]
+        arrays = [np.full(size, np.nan), *rows, np.full(size, np.nan), np.full(size, np.nan),
+                  np.zeros(size, dtype=bool)]  # fmt: skip
+        p0, v0, a0 = (x.reshape(1, 3) for x in (start.position, start.velocity,
+                                                start.acceleration))  # fmt: skip
+        planner._sample(grid, p0, v0, a0, *arrays)
+        out[n] = arrays
+    assert not np.isnan(out[1][4]).any()  # every candidate written
+    for one, many in zip(out[1], out[threads], strict=True):
+        np.testing.assert_array_equal(many, one)
+
+
 def test_the_parallel_buckets_are_met():
     """The test above is only worth something if its problems reach the split buckets."""
     from companion.tools.bench.replan import large_sampling
 
     reached = 0
     for seed in range(6):
-        start, positions, normals, T, velocities, env = _random_problem(
-            np.random.default_rng(seed)
-        )
+        start, positions, normals, T, velocities, env = _random_problem(np.random.default_rng(seed))
         planner = Planner(HIPPO3, LIMITS, env, sampling=large_sampling(SAMPLING))
         reached += planner.plan(start, positions, normals, T, 0.3, 0.0, velocities).evaluated > (
             256 + 1024 + 2048
@@ -318,5 +345,5 @@ def test_the_parallel_buckets_are_met():
 
 def test_threads_are_validated():
     for bad in (0, 65, 1.5, True):
-        with pytest.raises(ConfigError, match="planner.threads"):
+        with pytest.raises(ConfigError, match=r"planner\.threads"):
             PlannerParams(threads=bad)
