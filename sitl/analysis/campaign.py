@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from collections import Counter
@@ -80,7 +81,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="address of a running Dask scheduler (default: a local cluster)",
     )
     parser.add_argument(
-        "--workers", type=int, default=2, help="worker processes of the local cluster (default 2)"
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes of the local cluster (default 2; with --planner-slowdown, as "
+        "many as the cores give each run's planner its threads: cores // planner.threads)",
     )
     parser.add_argument(
         "--max-time", type=float, default=25.0, help="simulated seconds per run (default 25)"
@@ -105,6 +110,21 @@ def _slowdown(text: str) -> float:
     if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return value
+
+
+def default_workers(planner_slowdown: float | None, cores: int | None = None) -> int:
+    """Worker processes of a local cluster: 2 in lock step (the outcome does not depend on
+    time); with a planner slowdown, ``cores // planner.threads`` (at least 1), so that every
+    run's planner threads have a core each as on the vehicle — threads that wait for a core
+    count as planning time on the scaled clock and would model a slower computer than K×."""
+    if planner_slowdown is None:
+        return 2
+    from companion.planning.planner import PlannerParams
+
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+        cores = cores or os.cpu_count() or 1
+    return max(1, cores // PlannerParams().threads)
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -211,7 +231,7 @@ def run_cases(
     seed: int,
     max_time: float,
     scheduler: str | None = None,
-    workers: int = 2,
+    workers: int | None = None,
     progress: Callable[[int, int, dict[str, Any]], None] | None = None,
     planner_slowdown: float | None = None,
 ) -> list[dict[str, Any]]:
@@ -225,6 +245,8 @@ def run_cases(
         math.isfinite(planner_slowdown) and planner_slowdown > 0.0
     ):
         raise ValueError(f"--planner-slowdown must be a finite number > 0, got {planner_slowdown}")
+    if workers is None:
+        workers = default_workers(planner_slowdown)
     if scheduler is None and workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     cluster = None
@@ -327,9 +349,11 @@ def report(
     seed: int,
     elapsed: float,
     planner_slowdown: float | None = None,
+    workers: int | None = None,
 ) -> Report:
     """The campaign's tables, summary and figure from the per-run results (of
-    :func:`run_cases` with ``planner_slowdown``)."""
+    :func:`run_cases` with ``planner_slowdown``, on ``workers`` local worker processes;
+    None: an existing cluster)."""
     from companion.tools.bench.timing import machine_info
 
     rows = [r["row"] for r in results]
@@ -386,6 +410,7 @@ def report(
         "planning_steps": sum(r["planning_steps"] for r in rows),
         "budget_exhausted_steps": sum(r["budget_exhausted_steps"] for r in rows),
         "elapsed_s": elapsed,
+        "workers": workers,
         # what the campaign ran on: the host's software and the workers' CPU model(s)
         **machine_info(),
         "cpu_model": ", ".join(sorted({str(r.get("cpu_model")) for r in results})),
@@ -425,14 +450,18 @@ def run(args: argparse.Namespace) -> Report:
     """The campaign as ``hippo analyse campaign`` runs it."""
     n = min(args.n, 12) if args.quick else args.n
     caught = [0]
+    workers = args.workers
+    if workers is None and args.scheduler is None:
+        workers = default_workers(args.planner_slowdown)
     t0 = time.perf_counter()
     results = run_cases(
         n,
         args.seed,
         args.max_time,
         scheduler=args.scheduler,
-        workers=args.workers,
+        workers=workers,
         progress=lambda done, total, row: _progress_line(done, total, row, caught),
         planner_slowdown=args.planner_slowdown,
     )
-    return report(results, args.seed, time.perf_counter() - t0, args.planner_slowdown)
+    elapsed = time.perf_counter() - t0
+    return report(results, args.seed, elapsed, args.planner_slowdown, workers)

@@ -15,6 +15,7 @@ from companion.mission.phases import MissionParams
 from companion.model.rotations import from_axis_angle, to_rotation_matrix
 from companion.model.vehicle import HIPPO3
 from companion.params import ConfigError
+from companion.planning.planner import PlannerParams
 from companion.tools.bench.timing import cpu_model
 from sitl.analysis import campaign as analysis_campaign
 from sitl.analysis.campaign import (
@@ -22,6 +23,7 @@ from sitl.analysis.campaign import (
     add_arguments,
     breakdown,
     classify,
+    default_workers,
     run_case,
     run_cases,
     wilson_interval,
@@ -197,6 +199,18 @@ def test_the_planner_slowdown_option_parses_and_is_checked():
         run_cases(1, seed=0, max_time=1.0, planner_slowdown=0.0)
 
 
+def test_a_slowdown_campaign_gives_each_run_s_planner_threads_their_cores():
+    """Lock step: 2 workers (time does not matter); with a slowdown, cores // planner.threads
+    workers (at least one), so the planner's threads do not wait for each other's cores."""
+    threads = PlannerParams().threads
+    assert default_workers(None) == 2
+    assert default_workers(None, cores=64) == 2
+    assert default_workers(3.0, cores=2 * threads) == 2
+    assert default_workers(3.0, cores=8 * threads + 1) == 8
+    assert default_workers(3.0, cores=1) == 1
+    assert default_workers(3.0) >= 1
+
+
 def _stub_result(**_: object) -> LockstepResult:
     return LockstepResult("stub", "TIMEOUT", "no result", None, 0, None, 0, 0, steps=1)
 
@@ -235,6 +249,7 @@ def test_the_slowdown_reaches_the_lock_step_with_the_budget_on(monkeypatch):
     result = analysis_campaign.run(args)
     summary = result.summary
     assert calls[-1]["planner_slowdown"] == 3.0
+    assert calls[-1]["workers"] == summary["workers"] == default_workers(3.0)
     assert summary["planner_slowdown"] == 3.0 and summary["runs"] == 2
     assert summary["planning_budget_ms"] == pytest.approx(1e3 * MissionParams().planning_budget)
     assert summary["cpu_model"] == cpu_model() and summary["python"]
