@@ -64,7 +64,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
 
 from companion.estimation.detection_format import FRAME_NED, RingDetection
-from companion.model.rotations import orthonormal_basis
+from companion.model.rotations import cross, orthonormal_basis
 from companion.params import (
     ConfigError,
     require_positive,
@@ -268,13 +268,6 @@ def _axis_blocks(model: MotionModel, dt: FloatArray, q: float) -> tuple[FloatArr
     return f, q * q * qm
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Cross product of two 3-vectors (cheaper than np.cross for single vectors)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def _kron_i3(blocks: FloatArray) -> FloatArray:
     """(K, m, m) per-axis blocks -> (K, 3m, 3m) for a state ordered [x0(3), x1(3), ...]."""
     k, m, _ = blocks.shape
@@ -407,7 +400,7 @@ def normal_flow(
     f[:, 3, 1] = -speed * sin
     f[:, 3, 3] = cos
     # frame coordinates (θa, θc, ua, uc) -> basis coordinates (θ1, θ2, u1, u2)
-    rot = np.stack([basis.T @ axis, basis.T @ _cross(n, axis)], axis=1)  # (2, 2)
+    rot = np.stack([basis.T @ axis, basis.T @ cross(n, axis)], axis=1)  # (2, 2)
     frame_to_basis = np.zeros((4, 4))
     frame_to_basis[0:2, 0:2] = rot
     frame_to_basis[2:4, 2:4] = rot
@@ -789,5 +782,5 @@ def _apply_normal_correction(
     rate = rate - float(np.dot(rate, normal)) * normal
     b1 = basis[:, 0] - float(np.dot(basis[:, 0], normal)) * normal
     b1 /= np.linalg.norm(b1)
-    basis = np.stack([b1, _cross(normal, b1)], axis=1)
+    basis = np.stack([b1, cross(normal, b1)], axis=1)
     return normal, rate, basis

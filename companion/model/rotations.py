@@ -188,6 +188,17 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> FloatArray:
     )
 
 
+def cross(a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """a × b over the last axis (3), broadcasting the others — np.cross's numbers (the same
+    products and differences), without its axis handling, which costs ~60 µs a call on small
+    arrays (the planner calls it a few times a step)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def orthonormal_basis(normal: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Unit e1, e2 (..., 3) with (e1, e2, n) right-handed, spanning the plane normal to ``n``.
 
@@ -197,6 +208,6 @@ def orthonormal_basis(normal: ArrayLike) -> tuple[FloatArray, FloatArray]:
     n = np.asarray(normal, dtype=np.float64)
     helper = np.zeros_like(n)
     np.put_along_axis(helper, np.argmin(np.abs(n), axis=-1)[..., None], 1.0, axis=-1)
-    e1 = np.cross(n, helper)
+    e1 = cross(n, helper)
     e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
-    return e1, np.cross(n, e1)
+    return e1, cross(n, e1)

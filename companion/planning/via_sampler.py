@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.model.environment import Environment
+from companion.model.rotations import cross
 from companion.params import (
     ConfigError,
     require_nonnegative,
@@ -171,11 +172,11 @@ def line_frame(direction: FloatArray) -> tuple[FloatArray, FloatArray]:
     ``left`` is horizontal, ``d × e_z`` normalised (for a vehicle heading north, west);
     ``up`` completes the frame towards −z. For a vertical line, left is −e_y."""
     d = _unit(np.asarray(direction, dtype=np.float64))
-    left = np.cross(d, np.array([0.0, 0.0, 1.0]))
+    left = cross(d, np.array([0.0, 0.0, 1.0]))
     if float(np.linalg.norm(left)) < 1e-6:
         left = np.array([0.0, -1.0, 0.0])
     left = _unit(left)
-    up = np.cross(left, d)
+    up = cross(left, d)
     if up[2] > 0.0:
         up = -up
     return left, _unit(up)

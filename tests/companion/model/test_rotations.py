@@ -89,3 +89,12 @@ def test_orthonormal_basis_has_no_singular_direction(normal):
     np.testing.assert_allclose(np.cross(e1[0], e2[0]), n[0], atol=1e-12)
     single = rotations.orthonormal_basis(n[0])
     np.testing.assert_allclose(single[0], e1[0])
+
+
+def test_cross_is_numpys_cross_bit_for_bit_with_broadcasting():
+    rng = np.random.default_rng(3)
+    for shape_a, shape_b in [((3,), (3,)), ((7, 3), (7, 3)), ((7, 3), (3,)), ((2, 5, 3), (5, 3))]:
+        a = rng.normal(size=shape_a) * 10.0 ** rng.integers(-8, 8)
+        b = rng.normal(size=shape_b)
+        np.testing.assert_array_equal(rotations.cross(a, b), np.cross(a, b))
+    assert rotations.cross([1, 0, 0], [0, 1, 0]).tolist() == [0.0, 0.0, 1.0]
