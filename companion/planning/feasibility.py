@@ -100,9 +100,20 @@ class Outcome(IntEnum):
     INFEASIBLE_RATE_JUMP = 11
     """A two-segment candidate's planned body rate jumps at its via by more than the
     attitude compensation follows (:mod:`companion.planning.two_segment`)."""
+    INFEASIBLE_END_RATE = 12
+    """The planned body rate at the candidate's end (t = T) exceeds ω_max: a pre-verdict
+    (:func:`end_rate_ok`) before the checks, which could never prove such a candidate."""
 
 
 _FIRST_INFEASIBLE = int(Outcome.INFEASIBLE_RATES)
+
+PRE_VERDICTS = (
+    Outcome.INFEASIBLE_STOP,
+    Outcome.INFEASIBLE_RATE_JUMP,
+    Outcome.INFEASIBLE_END_RATE,
+)
+"""The verdicts the planner gives before checking a candidate (from its end state or via
+alone): they count in ``Plan.evaluated`` but cost no check."""
 
 RATE_CHECKS = ("bound", "exact", "bound_then_exact")
 """Values of ``rate_check``: ``"bound"`` — the bound ‖Ḟ‖/‖F‖, which counts a change of thrust
@@ -676,6 +687,54 @@ def check_exact_inputs(primitive: Primitive, limits: FeasibilityLimits) -> Check
 
 _RATES_OPEN = (int(Outcome.INDETERMINABLE_RATES), int(Outcome.INFEASIBLE_RATES))
 """Verdicts of the bound that the exact rate can still overturn."""
+
+
+END_RATE_SLACK = 1e-9
+"""Relative margin of :func:`end_rate_ok`: far above the rounding of the end values
+(~1e-15), so a candidate it rejects has its end node beyond the limit for every check."""
+
+
+def end_rate_ok(primitive: Primitive, limits: FeasibilityLimits) -> NDArray[np.bool_]:
+    """Whether each candidate's planned body rate at its end, t = T, is within
+    ``limits.omega_max`` (N,) — by the measure the body-rate check proves over the whole
+    primitive: the bound ‖Ḟ‖ ≤ ω‖F‖ with ``rate_check = "bound"``, else the roll-free rate
+    ‖F × Ḟ‖ ≤ ω‖F‖² (which ``"bound_then_exact"`` falls back to), F = m̃a + dv + f_b [N] and
+    Ḟ = m̃j + da [N/s] at T (world NED).
+
+    False only where ω²‖F‖² − ‖Ḟ‖² (exact: ω²‖F‖⁴ − ‖F × Ḟ‖²) is below zero by more than
+    :data:`END_RATE_SLACK` of its terms' magnitudes: the check's polynomial has that value at
+    its last node, so its hull can never prove such a candidate. The planner rejects them
+    before the checks (:attr:`Outcome.INFEASIBLE_END_RATE`), which makes a step whose every
+    candidate ends turning too fast cheap; a NaN end state passes on to the checks. The
+    compiled :func:`companion.planning.fused.end_rates_into` computes the same numbers in the
+    same order of operations.
+    """
+    T = np.asarray(primitive.duration, dtype=np.float64)[:, None]
+    T2 = T * T
+    T3 = T2 * T
+    T4 = T3 * T
+    al, be, ga = primitive.alpha, primitive.beta, primitive.gamma
+    a0, v0 = primitive.a0, primitive.v0
+    jerk = al * T2 * 0.5 + be * T + ga
+    acc = a0 + ga * T + be * T2 * 0.5 + al * T3 / 6.0
+    vel = v0 + a0 * T + ga * T2 * 0.5 + be * T3 / 6.0 + al * T4 / 24.0
+    fb = np.asarray(limits.force_offset, dtype=np.float64)
+    f = limits.mass * acc + limits.damping * vel + fb
+    fd = limits.mass * jerk + limits.damping * acc
+    w2 = limits.omega_max * limits.omega_max
+    p = f[:, 0] * f[:, 0] + f[:, 1] * f[:, 1] + f[:, 2] * f[:, 2]
+    if limits.rate_check == "bound":
+        q = fd[:, 0] * fd[:, 0] + fd[:, 1] * fd[:, 1] + fd[:, 2] * fd[:, 2]
+        g = w2 * p - q
+        scale = 2.0 * w2 * p + q
+    else:
+        c0 = f[:, 1] * fd[:, 2] - f[:, 2] * fd[:, 1]
+        c1 = f[:, 2] * fd[:, 0] - f[:, 0] * fd[:, 2]
+        c2 = f[:, 0] * fd[:, 1] - f[:, 1] * fd[:, 0]
+        cc = c0 * c0 + c1 * c1 + c2 * c2
+        g = w2 * p * p - cc
+        scale = 2.0 * w2 * p * p + cc
+    return ~(g < -END_RATE_SLACK * scale)
 
 
 def check_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult:

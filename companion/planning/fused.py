@@ -69,6 +69,7 @@ from companion.planning.bernstein import (
 )
 from companion.planning.collision import ABS_TOL, axis_bounds, obstacle_set, wall_planes
 from companion.planning.feasibility import (
+    END_RATE_SLACK,
     RATE_CHECKS,
     REL_TOL,
     FeasibilityLimits,
@@ -2110,6 +2111,58 @@ def make_scratch(obstacles: int) -> tuple[np.ndarray, ...]:
     )
 
 
+@_kernel(contract=False)
+def end_rates_into(p0, v0, a0, alpha, beta, gamma, duration, lim, lo, hi, ok):  # fmt: skip
+    """:func:`companion.planning.feasibility.end_rate_ok` of candidates ``lo:hi`` into ``ok``
+    (bool (N,)): the body rate at each end within ``lim``'s ω (its rate mode's measure), the
+    reference's numbers in its order of operations. Start states (1, 3) or (N, 3)."""
+    shared = p0.shape[0] == 1
+    mass = lim[_MASS]
+    damp = lim[_DAMP]
+    w2 = lim[_WMAX] * lim[_WMAX]
+    bound = lim[_RATES] == 0.0
+    for i in range(lo, hi):
+        s = 0 if shared else i
+        T = duration[i]
+        T2 = T * T
+        T3 = T2 * T
+        T4 = T3 * T
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        d0 = 0.0
+        d1 = 0.0
+        d2 = 0.0
+        for a in range(3):
+            al = alpha[i, a]
+            be = beta[i, a]
+            ga = gamma[i, a]
+            jerk = al * T2 * 0.5 + be * T + ga
+            acc = a0[s, a] + ga * T + be * T2 * 0.5 + al * T3 / 6.0
+            vel = v0[s, a] + a0[s, a] * T + ga * T2 * 0.5 + be * T3 / 6.0 + al * T4 / 24.0
+            f = mass * acc + damp * vel + lim[_FBX + a]
+            fd = mass * jerk + damp * acc
+            if a == 0:
+                f0, d0 = f, fd
+            elif a == 1:
+                f1, d1 = f, fd
+            else:
+                f2, d2 = f, fd
+        p = f0 * f0 + f1 * f1 + f2 * f2
+        if bound:
+            q = d0 * d0 + d1 * d1 + d2 * d2
+            g = w2 * p - q
+            scale = 2.0 * w2 * p + q
+        else:
+            c0 = f1 * d2 - f2 * d1
+            c1 = f2 * d0 - f0 * d2
+            c2 = f0 * d1 - f1 * d0
+            cc = c0 * c0 + c1 * c1 + c2 * c2
+            g = w2 * p * p - cc
+            scale = 2.0 * w2 * p * p + cc
+        ok[i] = not (g < -END_RATE_SLACK * scale)
+
+
 def limit_vector(limits: FeasibilityLimits) -> FloatArray:
     """The scalars of ``limits`` in :data:`LIMIT_FIELDS` order, as the kernels take them
     (``rate_check`` as 0 bound, 1 bound then exact, 2 exact)."""
@@ -2276,4 +2329,8 @@ def warm_up() -> float:
         cost=cost,
     )
     check_primitive(prim, env, limits)
+    ok = np.empty(2, dtype=bool)
+    lim = limit_vector(limits)
+    for p0 in (start, prim.p0):  # a shared start, and one per candidate
+        end_rates_into(p0, p0 * 0.0, a0 + 0.0 * p0, alpha, beta, gamma, T, lim, 0, 2, ok)
     return time.perf_counter() - t0

@@ -72,6 +72,7 @@ from companion.planning.feasibility import (
     Outcome,
     check_inputs,
     count_by_reason,
+    end_rate_ok,
     is_feasible,
 )
 from companion.planning.goal_sampler import (
@@ -284,6 +285,7 @@ class Planner:
         self._codes: NDArray[np.int8] | None = None
         self._starts: FloatArray | None = None
         self._pool: ThreadPoolExecutor | None = None  # helper threads of large buckets
+        self._end_ok: NDArray[np.bool_] | None = None
         self._thread_scratches: dict[tuple[int, int], tuple[NDArray[Any], ...]] = {}
         self._step_obstacles = 0
         self._witness: FloatArray | None = None
@@ -770,7 +772,10 @@ class Planner:
         codes = np.full(n, Outcome.FEASIBLE, dtype=np.int8)
         clearance = np.full(n, np.inf)
         codes[~safe] = Outcome.INFEASIBLE_STOP
-        self._cascade_numpy(prim, np.flatnonzero(safe), np.arange(n) < sampled, env,
+        fresh = np.arange(n) < sampled
+        end_ok = end_rate_ok(prim, self.fresh_limits) | ~fresh
+        codes[safe & ~end_ok] = Outcome.INFEASIBLE_END_RATE
+        self._cascade_numpy(prim, np.flatnonzero(safe & end_ok), fresh, env,
                             with_obstacles, codes, clearance, 0.0)  # fmt: skip
         selection = self.selection_cost(prim.cost, goals)
         batch = None
@@ -798,8 +803,10 @@ class Planner:
             jump_ok = jump <= self.detours.max_rate_jump
             d_codes[~stop_ok] = Outcome.INFEASIBLE_STOP
             d_codes[stop_ok & ~jump_ok] = Outcome.INFEASIBLE_RATE_JUMP
-            alive = np.flatnonzero(stop_ok & jump_ok)
             fresh_rows = ~batch.incumbent
+            d_end_ok = end_rate_ok(second, self.fresh_limits) | ~fresh_rows
+            d_codes[stop_ok & jump_ok & ~d_end_ok] = Outcome.INFEASIBLE_END_RATE
+            alive = np.flatnonzero(stop_ok & jump_ok & d_end_ok)
             for t1 in np.unique(batch.start_time[alive]):
                 rows = alive[batch.start_time[alive] == t1]
                 self._cascade_numpy(
@@ -919,6 +926,12 @@ class Planner:
         assert v is not None and self._safe is not None
         return c[0, :n], c[1, :n], c[2, :n], v[0, :n], v[1, :n], v[2, :n], self._safe[:n]
 
+    def _end_ok_buffer(self, n: int) -> NDArray[np.bool_]:
+        """(n,) bool view of an array kept between steps: the end-rate pre-verdicts."""
+        if self._end_ok is None or self._end_ok.shape[0] < n:
+            self._end_ok = np.empty(max(n, 1024), dtype=bool)
+        return self._end_ok[:n]
+
     def _verdict_buffers(self, n: int) -> tuple[NDArray[np.int8], FloatArray, FloatArray]:
         """(codes, witness, clearance) (n,) views of arrays kept between steps (the kernel
         writes only the candidates it checks; the planner reads only those)."""
@@ -979,6 +992,10 @@ class Planner:
             safe[sampled:n] = self.stop_safe(extras)
         codes, witness, clearance = self._verdict_buffers(total)
         codes[:] = _UNCHECKED
+        end_ok = self._end_ok_buffer(total)
+        end_ok[sampled:] = True  # the committed end states: checked against the limits
+        lim = self._limit_vector
+        fused.end_rates_into(p0, v0, a0, alpha, beta, gamma, duration, lim, 0, sampled, end_ok)
         starts: tuple[FloatArray, FloatArray, FloatArray] = (p0, v0, a0)
         start_time = _NO_OFFSET
         allowed = None
@@ -988,12 +1005,18 @@ class Planner:
             jump_ok = jump <= self.detours.max_rate_jump
             codes[n:][safe[n:] & ~jump_ok] = Outcome.INFEASIBLE_RATE_JUMP
             safe[n:] &= jump_ok
+            fused.end_rates_into(batch.p0, batch.v0, batch.a0, alpha[n:total], beta[n:total],
+                                 gamma[n:total], duration[n:total], lim, 0, m,
+                                 end_ok[n:total])  # fmt: skip
+            end_ok[n:total] |= batch.incumbent
             starts = self._start_buffers(total)
             for buffer, s0, s1 in zip(starts, (p0, v0, a0), (batch.p0, batch.v0, batch.a0)):
                 buffer[:n] = s0
                 buffer[n:] = s1
             start_time = np.concatenate([np.zeros(n), batch.start_time])
             allowed = np.concatenate([np.ones(n, dtype=bool), batch.allowed])
+        codes[safe & ~end_ok] = Outcome.INFEASIBLE_END_RATE
+        safe &= end_ok
         codes[~safe & (codes == _UNCHECKED)] = Outcome.INFEASIBLE_STOP
         scratch = self._scratch_for(obstacles)
 

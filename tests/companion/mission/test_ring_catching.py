@@ -19,7 +19,7 @@ from companion.mission.catch_test import crossing_depth
 from companion.model.environment import CylinderObstacle, Environment
 from companion.model.rotations import from_axis_angle, to_rotation_matrix
 from companion.model.vehicle import HIPPO3
-from companion.planning.feasibility import FeasibilityLimits
+from companion.planning.feasibility import PRE_VERDICTS, FeasibilityLimits
 from companion.planning.goal_sampler import GoalSamplingParams
 from companion.planning.planner import Planner
 from tests.companion.clocks import TickingClock
@@ -213,6 +213,11 @@ def test_mission_timeout():
     assert again.phase is MissionPhase.ABORTED and again.command.thrust == 0.0
 
 
+def pre_verdicts(counts: dict[str, int]) -> int:
+    """Candidates given a verdict before the checks (stop point, rate at the end, ...)."""
+    return sum(counts[o.name] for o in PRE_VERDICTS)
+
+
 def test_the_planning_budget_ends_a_long_search_and_is_recorded():
     # every clock reading is 1 s later: every search runs late
     mission = make_mission(clock=TickingClock(1.0), planning_budget=0.5)
@@ -221,8 +226,8 @@ def test_the_planning_budget_ends_a_long_search_and_is_recorded():
     assert plans, "the ring was confirmed and planned for"
     for plan in plans:
         # past the deadline after the first cost bucket: at most that bucket (+ the
-        # committed goal) is checked beyond the stop check's verdicts
-        assert plan["evaluated"] - plan["counts"]["INFEASIBLE_STOP"] <= 256 + 1
+        # committed goal) is checked beyond the pre-verdicts
+        assert plan["evaluated"] - pre_verdicts(plan["counts"]) <= 256 + 1
         if plan["status"] == "NO_FEASIBLE":
             assert plan["budget_exhausted"]
     assert any(p["status"] == "OK" for p in plans)  # the cheapest candidates are checked first

@@ -12,7 +12,13 @@ from companion.model.environment import Environment, HalfSpace, SphereObstacle
 from companion.model.rotations import from_axis_angle
 from companion.model.vehicle import HIPPO3
 from companion.params import ConfigError
-from companion.planning.feasibility import FeasibilityLimits, force, force_rate, tip_position
+from companion.planning.feasibility import (
+    PRE_VERDICTS,
+    FeasibilityLimits,
+    force,
+    force_rate,
+    tip_position,
+)
 from companion.planning.goal_sampler import GoalSamplingParams, GoalSet, RingGeometry
 from companion.planning.planner import Planner, PlannerParams, PlanStatus, StartState
 from companion.planning.primitive import generate
@@ -231,7 +237,8 @@ def test_deadline_returns_the_best_found_so_far():
     # every clock reading is 1 s later: the deadline has passed once the first bucket is done
     planner = Planner(HIPPO3, LIMITS, clock=TickingClock(1.0))
     hurried = planner.plan(at_rest(), positions, normals, T, deadline=0.5)
-    assert hurried.evaluated <= 256 + hurried.counts["INFEASIBLE_STOP"]
+    pre_verdicts = sum(hurried.counts[o.name] for o in PRE_VERDICTS)
+    assert hurried.evaluated <= 256 + pre_verdicts
     assert hurried.budget_exhausted == (hurried.status is PlanStatus.NO_FEASIBLE)
     # a feasible committed end state is checked first: the hurried plan flies at least that
     later = dataclasses.replace(committed, duration=committed.duration * 1.2)

@@ -21,6 +21,7 @@ def test_defaults_are_valid_and_every_section_is_a_table(tmp_path):
         "feasibility",
         "sampling",
         "planner",
+        "detours",
         "controller",
         "ring_estimator",
         "detections",

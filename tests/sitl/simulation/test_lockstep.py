@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from companion.model.environment import Environment
+from companion.planning.feasibility import PRE_VERDICTS
 from sitl.simulation.lockstep import companion_config_for, run_closed_loop
 from sitl.simulation.scenario import InitialState, load_scenario
 from sitl.vehicle.world import RingMotion, RingParams
@@ -73,9 +74,9 @@ def test_a_much_slower_computer_still_catches_within_the_planning_budget():
     plans = [r["plan"] for r in result.records if "plan" in r]
     cut = [p for p in plans if p["budget_exhausted"]]
     assert cut, "the budget really ended searches"
-    for plan in cut:  # the verdicts given before the search (stop check, rate jump at a via)
-        # are not checks; the committed goal, and with its via, are checked first
-        before = plan["counts"]["INFEASIBLE_STOP"] + plan["counts"]["INFEASIBLE_RATE_JUMP"]
+    for plan in cut:  # the verdicts given before the search (stop check, rate jump at a via,
+        # rate at the end) are not checks; the committed goal, and with its via, come first
+        before = sum(plan["counts"][o.name] for o in PRE_VERDICTS)
         assert plan["evaluated"] - before <= 256 + 2
 
 
