@@ -23,6 +23,11 @@ runs first: it is one dot product per plane and candidate. Whether the hull is t
 through the ring (where the water behind it allows) or stops with the nose in it is the mission's
 choice at the catch (:meth:`Planner.through_point`).
 
+**Rate at the end.** A fresh candidate whose planned body rate at its end exceeds the fresh
+ω (by the rate check's measure) gets ``INFEASIBLE_END_RATE`` before any check
+(:func:`~companion.planning.feasibility.end_rate_ok`): the check could never prove it, so no
+choice changes, and a step whose candidates all end turning too fast (from rest) stays cheap.
+
 **Search order and time budget.** A candidate's selection cost is known as soon as it is
 generated, before any check, so the compiled backend (``backend = "fused"``,
 :mod:`companion.planning.fused`) checks candidates in ascending selection cost and stops at the
