@@ -711,13 +711,14 @@ def end_rate_ok(primitive: Primitive, limits: FeasibilityLimits) -> NDArray[np.b
     """
     T = np.asarray(primitive.duration, dtype=np.float64)[:, None]
     T2 = T * T
-    T3 = T2 * T
-    T4 = T3 * T
+    h2 = T2 * 0.5
+    t3 = T2 * T / 6.0
+    t4 = T2 * T2 / 24.0
     al, be, ga = primitive.alpha, primitive.beta, primitive.gamma
     a0, v0 = primitive.a0, primitive.v0
-    jerk = al * T2 * 0.5 + be * T + ga
-    acc = a0 + ga * T + be * T2 * 0.5 + al * T3 / 6.0
-    vel = v0 + a0 * T + ga * T2 * 0.5 + be * T3 / 6.0 + al * T4 / 24.0
+    jerk = al * h2 + be * T + ga
+    acc = a0 + ga * T + be * h2 + al * t3
+    vel = v0 + a0 * T + ga * h2 + be * t3 + al * t4
     fb = np.asarray(limits.force_offset, dtype=np.float64)
     f = limits.mass * acc + limits.damping * vel + fb
     fd = limits.mass * jerk + limits.damping * acc

@@ -983,7 +983,10 @@ class Planner:
         p0 = start.position.reshape(1, 3)
         v0 = start.velocity.reshape(1, 3)
         a0 = start.acceleration.reshape(1, 3)
-        self._sample(grid, p0, v0, a0, duration, alpha, beta, gamma, cost, selection, safe)
+        end_ok = self._end_ok_buffer(total)
+        end_ok[sampled:] = True  # the committed end states: checked against the limits
+        self._sample(grid, p0, v0, a0, end_ok, duration, alpha, beta, gamma, cost, selection,
+                     safe)  # fmt: skip
         if extras is not None:
             duration[sampled:n] = extras.duration
             fused.generate_into(
@@ -997,10 +1000,7 @@ class Planner:
             safe[sampled:n] = self.stop_safe(extras)
         codes, witness, clearance = self._verdict_buffers(total)
         codes[:] = _UNCHECKED
-        end_ok = self._end_ok_buffer(total)
-        end_ok[sampled:] = True  # the committed end states: checked against the limits
         lim = self._limit_vector
-        fused.end_rates_into(p0, v0, a0, alpha, beta, gamma, duration, lim, 0, sampled, end_ok)
         starts: tuple[FloatArray, FloatArray, FloatArray] = (p0, v0, a0)
         start_time = _NO_OFFSET
         allowed = None
@@ -1110,12 +1110,14 @@ class Planner:
         p0: FloatArray,
         v0: FloatArray,
         a0: FloatArray,
+        end_ok: NDArray[np.bool_],
         *out: NDArray[Any],
     ) -> None:
         """The grid's candidates into rows ``:len(grid)`` of the step's arrays ``out``
-        (duration, alpha, beta, gamma, cost, selection, safe) by :func:`fused.sample_into`;
-        a large grid is split by horizon over ``threads`` threads (the same numbers: each
-        candidate is computed alone)."""
+        (duration, alpha, beta, gamma, cost, selection, safe) by :func:`fused.sample_into`,
+        and their end-rate pre-verdicts (fresh limits) into ``end_ok`` by
+        :func:`fused.end_rates_into`; a large grid is split by horizon over ``threads``
+        threads (the same numbers: each candidate is computed alone)."""
         consts = self._grid_constants(grid)
         horizons = grid.horizons.shape[0]
         per_horizon = len(grid) // horizons
@@ -1132,6 +1134,9 @@ class Planner:
                 grid.thrusts, grid.ring_velocities[k0:k1], grid.angles, consts, p0, v0, a0,
                 self._normals, self._offsets, *(a[i0:i1] for a in out),
             )  # fmt: skip
+            duration, alpha, beta, gamma = out[:4]
+            fused.end_rates_into(p0, v0, a0, alpha, beta, gamma, duration, self._limit_vector,
+                                 i0, i1, end_ok)  # fmt: skip
 
         jobs = [self._helpers().submit(part, j) for j in range(1, parts)]
         part(0)

@@ -329,8 +329,9 @@ def test_a_large_grid_sampled_on_several_threads_is_the_grid_of_one_thread(threa
                   np.zeros(size, dtype=bool)]  # fmt: skip
         p0, v0, a0 = (x.reshape(1, 3) for x in (start.position, start.velocity,
                                                 start.acceleration))  # fmt: skip
-        planner._sample(grid, p0, v0, a0, *arrays)
-        out[n] = arrays
+        end_ok = np.zeros(size, dtype=bool)
+        planner._sample(grid, p0, v0, a0, end_ok, *arrays)
+        out[n] = [*arrays, end_ok]
     assert not np.isnan(out[1][4]).any()  # every candidate written
     for one, many in zip(out[1], out[threads], strict=True):
         np.testing.assert_array_equal(many, one)
