@@ -8,7 +8,7 @@ axis, are written to a YUV4MPEG2 file; ``hippo detect``'s own loop
 process pinned to one CPU and OpenCV to one thread. Figures: frames per second of the whole
 loop (read, detect, pose, send), the estimator's time per frame (median, 99th percentile),
 one frame's latency from grab to datagram sent (median, 99th percentile, max), the frames
-with a pose, and the CPU (``/proc/cpuinfo``'s model name). Rendering is not timed.
+with a pose, and the CPU (``lscpu``'s model name). Rendering is not timed.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.tools.bench.timing import machine_info
+from companion.tools.bench.timing import cpu_model
 from sitl.analysis.detection import simulated_setup, view
 from sitl.sensors.rendered_camera import write_y4m
 
@@ -32,17 +32,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=300, help="frames to detect (300)")
     parser.add_argument("--cpu", type=int, default=None, help="CPU to pin to (the current one)")
     parser.add_argument("--seed", type=int, default=3, help="seed of the views and the noise")
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return str(machine_info()["processor"])
 
 
 def _pin(cpu: int | None) -> int | None:
