@@ -92,12 +92,16 @@ def test_the_wheel_carries_its_data_and_not_the_checkout(installed, tmp_path):
     assert unit.returncode == 0 and "ExecStart=" in unit.stdout
 
 
+# A fresh install has no compiled kernels yet: the demo's companion compiles them before it
+# arms (~100 s on the CI machine, then cached in the installed package), so this one test
+# gets longer than the suite's 120 s.
+@pytest.mark.timeout(600)
 def test_hippo_demo_from_another_directory_catches_and_prints_one_json(installed, tmp_path):
     done = _run(
         [str(installed / "hippo"), "demo", "--json", "--run-dir", str(tmp_path / "run")],
         cwd=tmp_path,
         env=_clean_env(),
-        timeout=120,
+        timeout=540,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     summary = json.loads(done.stdout)  # the whole of stdout is one JSON document

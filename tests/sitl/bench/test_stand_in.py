@@ -15,7 +15,7 @@ def test_benchmark_prints_all_figures_as_json(capsys):
     assert main(["bench", "stand-in", "--json", "--seconds", "0.3"]) == 0
     figures = json.loads(capsys.readouterr().out)
     figures.pop("benchmark")
-    for key in ("numpy", "python", "machine", "processor"):
+    for key in ("numpy", "python", "machine", "processor", "cpu_model"):
         assert figures.pop(key)
     assert set(figures) == {
         "sim_step_us",
