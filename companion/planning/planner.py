@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import os
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -106,6 +107,13 @@ _Check = Callable[..., int]
 BACKENDS = ("fused", "numpy")
 
 
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask; the CPU count where there is none)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
 def _cost_order(index: NDArray[np.intp], values: FloatArray) -> NDArray[np.int64]:
     """``index`` (ascending) sorted by ``values``, ties by index: what argmin would pick first.
 
@@ -157,7 +165,9 @@ class PlannerParams:
     threads: int = 2
     """Threads that check a large cost bucket (≥ 2,048 candidates) of the fused backend side by
     side, each a contiguous part of it in cost order; the first part with a proven-feasible
-    candidate wins, so the choice is the one thread's (1: the calling thread alone)."""
+    candidate wins, so the choice is the one thread's (1: the calling thread alone). At most
+    the CPUs the process may run on (:func:`usable_cpus`: the systemd unit pins the service to
+    one core, where a second thread would only take turns with the first)."""
 
     def __post_init__(self) -> None:
         if (
@@ -290,6 +300,8 @@ class Planner:
         self._codes: NDArray[np.int8] | None = None
         self._starts: FloatArray | None = None
         self._pool: ThreadPoolExecutor | None = None  # helper threads of large buckets
+        # threads the fused backend uses: params.threads, at most the usable CPUs
+        self.threads = min(self.params.threads, usable_cpus())
         self._end_ok: NDArray[np.bool_] | None = None
         self._thread_scratches: dict[tuple[int, int], tuple[NDArray[Any], ...]] = {}
         self._step_obstacles = 0
@@ -1121,7 +1133,7 @@ class Planner:
         consts = self._grid_constants(grid)
         horizons = grid.horizons.shape[0]
         per_horizon = len(grid) // horizons
-        parts = min(self.params.threads, horizons)
+        parts = min(self.threads, horizons)
         if len(grid) < _PARALLEL_SAMPLE_MIN:
             parts = 1
         bounds = np.linspace(0, horizons, parts + 1).astype(np.int64)
@@ -1146,9 +1158,7 @@ class Planner:
     def _helpers(self) -> ThreadPoolExecutor:
         """The pool of the planner's ``threads`` − 1 helper threads (made when first needed)."""
         if self._pool is None:
-            self._pool = ThreadPoolExecutor(
-                max(self.params.threads - 1, 1), thread_name_prefix="planner"
-            )
+            self._pool = ThreadPoolExecutor(max(self.threads - 1, 1), thread_name_prefix="planner")
         return self._pool
 
     def _fused_pairs(
@@ -1223,7 +1233,7 @@ class Planner:
         ``threads`` contiguous parts checked side by side (the kernels release the GIL); a
         part gives up, a chunk at a time, once a part before it has found one, and the first
         part that found one wins."""
-        threads = self.params.threads
+        threads = self.threads
         if threads <= 1 or hi - lo < _PARALLEL_MIN:
             return check(order, lo, hi, self._limit_vector)
         bounds = np.linspace(lo, hi, threads + 1).astype(np.int64)

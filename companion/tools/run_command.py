@@ -461,6 +461,16 @@ def _stop_child(child: subprocess.Popen[Any]) -> None:
         child.wait()
 
 
+def beside_simulator(config: CompanionConfig) -> CompanionConfig:
+    """``config`` for a companion that shares its computer with the real-time stand-in: the
+    planner's threads leave one CPU to the simulator (whose 1 kHz physics falls behind real
+    time when the planner takes every core: a 2-core laptop plans on one thread)."""
+    from companion.planning.planner import usable_cpus
+
+    threads = max(1, min(config.planner.threads, usable_cpus() - 1))
+    return dataclasses.replace(config, planner=dataclasses.replace(config.planner, threads=threads))
+
+
 def demo(args: argparse.Namespace) -> int:
     """Entry point of ``hippo demo``: stand-in child process + the service, then a summary."""
     _setup_logging(args.verbosity)
@@ -477,7 +487,8 @@ def demo(args: argparse.Namespace) -> int:
     from sitl.simulation.lockstep import companion_config_for
     from sitl.simulation.scenario import load_scenario
 
-    config = companion_config_for(load_scenario(args.scenario), configured(namespace))
+    scenario = load_scenario(args.scenario)
+    config = beside_simulator(companion_config_for(scenario, configured(namespace)))
     run_dir = prepare_run_directory(
         args.run_dir
         or Path(config.service.run_directory) / f"demo-{time.strftime('%Y%m%d-%H%M%S')}",

@@ -86,7 +86,7 @@ def _one_run(args: argparse.Namespace, flooded: bool, directory: Path) -> dict[s
 
     from companion.runtime.config import CompanionConfig
     from companion.runtime.service import run_service
-    from companion.tools.run_command import free_udp_port, simulator_counts
+    from companion.tools.run_command import beside_simulator, free_udp_port, simulator_counts
     from sitl.simulation.lockstep import (
         companion_config_for,
     )  # laptop benchmark: the simulator, lazily
@@ -104,6 +104,7 @@ def _one_run(args: argparse.Namespace, flooded: bool, directory: Path) -> dict[s
             service=dataclasses.replace(base.service, lock_directory=str(directory)),
         ),
     )
+    config = beside_simulator(config)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sitl_log = (directory / "sitl.log").open("w", encoding="utf-8")
     stand_in = subprocess.Popen(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from companion.model.environment import Environment, HalfSpace, SphereObstacle
 from companion.model.rotations import from_axis_angle
 from companion.model.vehicle import HIPPO3
 from companion.params import ConfigError
+from companion.planning import planner as planner_module
 from companion.planning.feasibility import (
     PRE_VERDICTS,
     FeasibilityLimits,
@@ -284,10 +286,12 @@ def test_fresh_candidates_keep_the_rate_headroom_with_the_exact_rate(backend):
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_large_buckets_on_several_threads_choose_what_one_thread_chooses(seed):
+def test_large_buckets_on_several_threads_choose_what_one_thread_chooses(seed, monkeypatch):
     """Buckets of 4,096 candidates and more are split over threads; the first part with a
     feasible candidate wins, which is the candidate one thread finds first."""
     from companion.tools.bench.replan import large_sampling
+
+    monkeypatch.setattr(planner_module, "usable_cpus", lambda: 8)  # three parts on any machine
 
     sampling = large_sampling(SAMPLING)
     start, positions, normals, T, velocities, env = _random_problem(np.random.default_rng(seed))
@@ -308,12 +312,13 @@ def test_large_buckets_on_several_threads_choose_what_one_thread_chooses(seed):
 
 
 @pytest.mark.parametrize("threads", [2, 3, 4])
-def test_a_large_grid_sampled_on_several_threads_is_the_grid_of_one_thread(threads):
+def test_a_large_grid_sampled_on_several_threads_is_the_grid_of_one_thread(threads, monkeypatch):
     """The grid is split by horizon over the threads: every number (end states, jerk
     coefficients, costs, stop checks) is the one thread's, bit for bit, for any split."""
     from companion.planning.goal_sampler import goal_grid
     from companion.tools.bench.replan import large_sampling
 
+    monkeypatch.setattr(planner_module, "usable_cpus", lambda: 8)  # the split, on any machine
     sampling = large_sampling(SAMPLING)
     start, positions, normals, T, velocities, env = _random_problem(np.random.default_rng(7))
     out = {}
@@ -349,6 +354,18 @@ def test_the_parallel_buckets_are_met():
             256 + 1024 + 2048
         )
     assert reached >= 2
+
+
+def test_the_threads_are_at_most_the_cpus_the_process_may_run_on(monkeypatch):
+    """The systemd unit pins the service to one core: one thread there, the configured
+    number where the CPUs are."""
+    monkeypatch.setattr(planner_module, "usable_cpus", lambda: 1)
+    assert Planner(HIPPO3, LIMITS, params=PlannerParams(threads=2)).threads == 1
+    monkeypatch.setattr(planner_module, "usable_cpus", lambda: 4)
+    assert Planner(HIPPO3, LIMITS, params=PlannerParams(threads=2)).threads == 2
+    assert Planner(HIPPO3, LIMITS, params=PlannerParams(threads=8)).threads == 4
+    monkeypatch.undo()
+    assert 1 <= planner_module.usable_cpus() <= (os.cpu_count() or 1)
 
 
 def test_threads_are_validated():

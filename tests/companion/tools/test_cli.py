@@ -71,3 +71,22 @@ def test_bench_estimator_json(capsys):
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert figures["benchmark"] == "estimator"
     assert all(v > 0 for k, v in figures.items() if k.endswith("_us"))
+
+
+def test_a_companion_beside_the_simulator_leaves_it_a_cpu(monkeypatch):
+    """hippo demo and bench flood run the stand-in on the same computer: the planner's threads
+    leave it one CPU (a 2-core laptop plans on one), and never go below one."""
+    import dataclasses
+
+    from companion.planning import planner as planner_module
+    from companion.runtime.config import CompanionConfig
+    from companion.tools.run_command import beside_simulator
+
+    config = CompanionConfig()
+    four = dataclasses.replace(config.planner, threads=4)
+    for cpus, threads in ((1, 1), (2, 1), (3, 2), (8, 2)):
+        monkeypatch.setattr(planner_module, "usable_cpus", lambda cpus=cpus: cpus)
+        assert beside_simulator(config).planner.threads == threads
+    monkeypatch.setattr(planner_module, "usable_cpus", lambda: 3)
+    assert beside_simulator(dataclasses.replace(config, planner=four)).planner.threads == 2
+    assert beside_simulator(config).mission == config.mission  # nothing else changes
