@@ -28,7 +28,7 @@ from threadpoolctl import threadpool_limits
 
 from companion.planning.feasibility import RATE_CHECKS, FeasibilityConfig
 from companion.planning.goal_sampler import GoalSamplingParams
-from companion.tools.bench.timing import machine_info
+from companion.tools.bench.timing import machine_info, reference_ms
 
 SCENARIOS = ("default", "static", "obstacles", "blocked")
 
@@ -154,6 +154,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "backend": args.backend,
         "rate_check": rate_check or FeasibilityConfig().rate_check,
     }
+    before = reference_ms()
     default = measure(base, args.backend, args.scenarios, args.max_time, rate_check)
     figures.update(default)
     if not args.no_large:
@@ -162,6 +163,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         )
         figures["large"] = large
     figures.update(machine_info())
+    # the machine's speed before and after the runs (timing.reference_ms): what makes runs on
+    # a shared machine comparable
+    figures["reference_ms"] = {"before": before, "after": reference_ms()}
     return figures
 
 
@@ -209,11 +213,14 @@ def render_text(figures: dict[str, Any]) -> str:
         return f"{left}  {right}"
 
     warm = f"{figures['warm_up_s']:.1f} s"
+    ref = figures["reference_ms"]
     text = [
         f"hippo bench replan: backend {figures['backend']}, rate check {figures['rate_check']}, "
         "lock step (no planning budget)",
         f"CPU {figures['cpu_model']} ({figures['machine']}), numpy {figures['numpy']}, "
-        f"python {figures['python']}; kernels compiled or loaded in {warm}",
+        f"python {figures['python']}; kernels compiled or loaded in {warm}; machine "
+        f"reference (argsort of 51,840 doubles) {ref['before']:.2f} ms before, "
+        f"{ref['after']:.2f} ms after",
         "plan time a step [ms], all planner calls of the step; candidates a step: generated",
         "(cand.), checked (eval.), two-segment among them (2-seg p50/max/mean, the share of",
         "steps with any); via flown: steps whose plan goes through a via",

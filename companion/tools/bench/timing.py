@@ -28,6 +28,21 @@ def best_time(fn: Callable[[], Any], repeats: int, min_total: float = 0.2) -> fl
     return best
 
 
+def reference_ms(repeats: int = 15) -> float:
+    """The machine's speed right now, as the median time [ms] of a fixed workload: argsort of
+    51,840 seeded random doubles (a planning step's sort, numpy only). Shared or throttled
+    machines (a cloud VM's neighbours) change it by tens of percent from hour to hour; a
+    benchmark that reports it beside its figures can be compared with another run's."""
+    values = np.random.default_rng(0).random(51_840)
+    np.argsort(values)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        np.argsort(values)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) * 1e3
+
+
 @functools.cache
 def cpu_model() -> str:
     """The CPU's model name as ``lscpu`` prints it ("Model name", one per core type joined

@@ -92,6 +92,11 @@ def test_replan_benchmark_reports_plan_times_per_step_and_the_outcomes(capsys):
     assert 0 < figures["evaluated_per_step"] <= figures["candidates_per_step"]
     assert set(figures["outcomes"]) == {"static"}
     assert "large" not in figures
+    # the machine's speed before and after, to compare runs on a shared machine
+    assert set(figures["reference_ms"]) == {"before", "after"}
+    assert all(0 < v < 1e3 for v in figures["reference_ms"].values())
+    text = render_text(figures)
+    assert "machine reference (argsort of 51,840 doubles)" in text
 
 
 def test_replan_benchmark_reports_the_two_segment_candidates_per_scenario(capsys):
