@@ -451,7 +451,8 @@ def detector_command(video_port: int, detection_port: int, intrinsics: Path) -> 
     ]
 
 
-def _stop_child(child: subprocess.Popen[Any]) -> None:
+def stop_child(child: subprocess.Popen[Any]) -> None:
+    """End a child process: SIGTERM (its clean shutdown), SIGKILL after 10 s; reaped."""
     if child.poll() is None:
         child.send_signal(signal.SIGTERM)
     try:
@@ -544,8 +545,8 @@ def demo(args: argparse.Namespace) -> int:
             time.sleep(1.0)  # the vehicle coasts on: let the simulator see the pass (or the miss)
     finally:
         if detector is not None:
-            _stop_child(detector)
-        _stop_child(stand_in)
+            stop_child(detector)
+        stop_child(stand_in)
         sitl_out.close()
     if died is not None:
         print(

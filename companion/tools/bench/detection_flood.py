@@ -86,7 +86,12 @@ def _one_run(args: argparse.Namespace, flooded: bool, directory: Path) -> dict[s
 
     from companion.runtime.config import CompanionConfig
     from companion.runtime.service import run_service
-    from companion.tools.run_command import beside_simulator, free_udp_port, simulator_counts
+    from companion.tools.run_command import (
+        beside_simulator,
+        free_udp_port,
+        simulator_counts,
+        stop_child,
+    )
     from sitl.simulation.lockstep import (
         companion_config_for,
     )  # laptop benchmark: the simulator, lazily
@@ -156,12 +161,7 @@ def _one_run(args: argparse.Namespace, flooded: bool, directory: Path) -> dict[s
             figures = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
             flood_sent = float(figures.get("sent", 0))
             flood_seconds = float(figures.get("seconds", 0.0))
-        stand_in.send_signal(signal.SIGTERM)
-        try:
-            stand_in.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            stand_in.kill()
-            stand_in.wait()
+        stop_child(stand_in)
         sitl_log.close()
     truth = simulator_counts((directory / "sitl.log").read_text(encoding="utf-8")) or {}
     counts = summary.detection_counts
