@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.model.rotations import cross
 from companion.model.vehicle import VehicleParams
 from companion.params import (
     ConfigError,
@@ -729,10 +730,8 @@ def end_rate_ok(primitive: Primitive, limits: FeasibilityLimits) -> NDArray[np.b
         g = w2 * p - q
         scale = 2.0 * w2 * p + q
     else:
-        c0 = f[:, 1] * fd[:, 2] - f[:, 2] * fd[:, 1]
-        c1 = f[:, 2] * fd[:, 0] - f[:, 0] * fd[:, 2]
-        c2 = f[:, 0] * fd[:, 1] - f[:, 1] * fd[:, 0]
-        cc = c0 * c0 + c1 * c1 + c2 * c2
+        c = cross(f, fd)
+        cc = c[:, 0] * c[:, 0] + c[:, 1] * c[:, 1] + c[:, 2] * c[:, 2]
         g = w2 * p * p - cc
         scale = 2.0 * w2 * p * p + cc
     return ~(g < -END_RATE_SLACK * scale)

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.model.rotations import cross
 from companion.planning.primitive import Primitive, generate
 from companion.planning.via_sampler import ViaSet
 
@@ -112,13 +113,11 @@ def rate_jump(
     a = np.asarray(acceleration, dtype=np.float64)
     f = mass * a + damping * v + np.asarray(force_offset, dtype=np.float64)
     dj = np.asarray(jerk_after, dtype=np.float64) - np.asarray(jerk_before, dtype=np.float64)
-    cx = f[:, 1] * dj[:, 2] - f[:, 2] * dj[:, 1]
-    cy = f[:, 2] * dj[:, 0] - f[:, 0] * dj[:, 2]
-    cz = f[:, 0] * dj[:, 1] - f[:, 1] * dj[:, 0]
+    c = cross(f, dj)
     f2 = f[:, 0] * f[:, 0] + f[:, 1] * f[:, 1] + f[:, 2] * f[:, 2]
-    cross = np.sqrt(cx * cx + cy * cy + cz * cz)
+    norm = np.sqrt(c[:, 0] * c[:, 0] + c[:, 1] * c[:, 1] + c[:, 2] * c[:, 2])
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = np.where(f2 > 0.0, mass * cross / f2, np.inf)
+        out = np.where(f2 > 0.0, mass * norm / f2, np.inf)
     return np.asarray(out, dtype=np.float64)
 
 

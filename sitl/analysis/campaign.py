@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 from collections import Counter
@@ -119,11 +118,10 @@ def default_workers(planner_slowdown: float | None, cores: int | None = None) ->
     count as planning time on the scaled clock and would model a slower computer than K×."""
     if planner_slowdown is None:
         return 2
-    from companion.planning.planner import PlannerParams
+    from companion.planning.planner import PlannerParams, usable_cpus
 
     if cores is None:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
-        cores = cores or os.cpu_count() or 1
+        cores = usable_cpus()
     return max(1, cores // PlannerParams().threads)
 
 
