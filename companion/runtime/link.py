@@ -365,11 +365,24 @@ class MavsdkLink:
 
     async def wait_for_estimate(self, fresh: bool = False) -> VehicleEstimate:
         """Wait (up to estimate_timeout) for the first complete estimate (``fresh``: for the
-        next one from now, e.g. after the loop was busy with something else)."""
-        if fresh:
-            self._estimate_event.clear()
+        next one from now — pose and velocity both received since the call, e.g. after the
+        loop was busy with something else; one stream's update alone while the other lags
+        is not yet an estimate)."""
+        since = self._clock()
+
+        async def complete() -> None:
+            while True:
+                if fresh:
+                    self._estimate_event.clear()
+                await self._estimate_event.wait()
+                if not fresh:
+                    return
+                assert self._pose is not None and self._velocity is not None
+                if min(self._pose[0], self._velocity[0]) >= since:
+                    return
+
         try:
-            await asyncio.wait_for(self._estimate_event.wait(), self.params.estimate_timeout)
+            await asyncio.wait_for(complete(), self.params.estimate_timeout)
         except TimeoutError as exc:
             raise LinkLost(f"no vehicle estimate within {self.params.estimate_timeout} s") from exc
         return self.latest_estimate()
