@@ -151,10 +151,13 @@ def is_indeterminable(codes: ArrayLike) -> NDArray[np.bool_]:
     return (c > Outcome.FEASIBLE) & (c < _FIRST_INFEASIBLE)
 
 
+_OUTCOME_NAMES = tuple((o.name, int(o.value)) for o in Outcome)
+
+
 def count_by_reason(codes: ArrayLike) -> dict[str, int]:
     """Number of candidates per :class:`Outcome` name (every name present, zeros included)."""
-    counts = np.bincount(np.asarray(codes, dtype=np.intp).ravel(), minlength=len(Outcome))
-    return {o.name: int(counts[o.value]) for o in Outcome}
+    counts = np.bincount(np.asarray(codes).ravel(), minlength=len(_OUTCOME_NAMES)).tolist()
+    return {name: counts[value] for name, value in _OUTCOME_NAMES}
 
 
 @dataclass(frozen=True)

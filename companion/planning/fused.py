@@ -2162,6 +2162,34 @@ def end_rates_into(p0, v0, a0, alpha, beta, gamma, duration, lim, lo, hi, ok):  
         ok[i] = not (g < -END_RATE_SLACK * scale)
 
 
+@_kernel()
+def pair_goals_into(fresh, via_time, horizons, per_horizon, per_via, min_time, blocks, via, goal):
+    """:func:`companion.planning.two_segment.pair_goals` of the vias ``fresh`` (int64 (V',),
+    indices into ``via_time`` (V,) [s]; the offsets counted along ``fresh``) into ``via`` and
+    ``goal`` (int64, room for V'·``per_via``): the vias' indices (into ``via_time``, not
+    ``fresh``) and the goal indices, in the reference's order; returns how many.
+    ``blocks``: int64 scratch (K,)."""
+    K = horizons.shape[0]
+    m = 0
+    for idx in range(fresh.shape[0]):
+        v = fresh[idx]
+        t1 = via_time[v]
+        nb = 0
+        for k in range(K):
+            if horizons[k] - t1 >= min_time:
+                blocks[nb] = k
+                nb += 1
+        count = nb * per_horizon
+        if count == 0:
+            continue
+        stride = (count + per_via - 1) // per_via
+        for j in range(idx % stride, count, stride):
+            via[m] = v
+            goal[m] = blocks[j // per_horizon] * per_horizon + j % per_horizon
+            m += 1
+    return m
+
+
 def limit_vector(limits: FeasibilityLimits) -> FloatArray:
     """The scalars of ``limits`` in :data:`LIMIT_FIELDS` order, as the kernels take them
     (``rate_check`` as 0 bound, 1 bound then exact, 2 exact)."""

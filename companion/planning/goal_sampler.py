@@ -227,7 +227,19 @@ class GoalGrid:
         )
 
     def __len__(self) -> int:
-        return int(np.prod(self.shape))
+        k, d, r, s, f = self.shape
+        return k * d * r * s * f
+
+    def horizon_rows(self, rows: NDArray[np.bool_] | slice) -> GoalGrid:
+        """The grid of the horizons ``rows`` only (the same numbers: every factor but the
+        shared ones is computed per horizon)."""
+        return dataclasses.replace(
+            self,
+            horizons=self.horizons[rows],
+            tips=np.ascontiguousarray(self.tips[rows]),
+            directions=np.ascontiguousarray(self.directions[rows]),
+            ring_velocities=np.ascontiguousarray(self.ring_velocities[rows]),
+        )
 
     def _factors(
         self, k: NDArray[np.intp], d: NDArray[np.intp], r: NDArray[np.intp],

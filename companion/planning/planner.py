@@ -471,7 +471,6 @@ class Planner:
                 None if ring_velocities is None else ring_velocities[rows],
             )
 
-        grid = grid_of(direct)
         extras = extra_goals if extra_goals is not None and len(extra_goals) else None
         env = self.environment.at(environment_time) if environment_time else self.environment
         with_obstacles = self.params.check_obstacles and bool(env.spheres or env.cylinders)
@@ -479,7 +478,11 @@ class Planner:
             start, ring_positions[direct], env, environment_time, extras, with_obstacles,
             float(horizons.max()),
         )  # fmt: skip
-        detour_grid = grid if bool(direct.all()) or not len(vias) else grid_of(slice(None))
+        if bool(direct.all()) or not len(vias):
+            grid = detour_grid = grid_of(direct)
+        else:  # one grid of every horizon; the direct candidates' is its rows (same numbers)
+            detour_grid = grid_of(slice(None))
+            grid = detour_grid.horizon_rows(direct)
         step = _Step(start, grid, detour_grid, extras, env, with_obstacles, environment_time, t0)
         if self.params.backend == "numpy":
             goals = grid.expand(extras, self._goal_buffers)
@@ -541,18 +544,11 @@ class Planner:
         ok = np.flatnonzero(first_codes == Outcome.FEASIBLE)
         fresh = ok[ok != committed]
         per_horizon = sampled // grid.horizons.shape[0]
-        per_via, min_time = self.detours.goals_per_via, self.detours.min_segment_time
-        via_rows, goal_rows = pair_goals(
-            vias.time[fresh], grid.horizons, per_horizon, per_via, min_time
-        )
-        via_rows = fresh[via_rows]
+        via_rows, goal_rows = self._pair(fresh, vias.time, grid.horizons, per_horizon)
         incumbent = np.zeros(via_rows.size, dtype=bool)
         if committed >= 0 and bool(first_codes[committed] == Outcome.FEASIBLE):
             # the committed via with the sampled goals, and with the committed goal(s)
-            _, g_rows = pair_goals(
-                vias.time[committed : committed + 1], grid.horizons, per_horizon, per_via,
-                min_time,
-            )  # fmt: skip
+            _, g_rows = self._pair(np.array([committed]), vias.time, grid.horizons, per_horizon)
             via_rows = np.concatenate([via_rows, np.full(g_rows.size, committed)])
             goal_rows = np.concatenate([goal_rows, g_rows])
             incumbent = np.concatenate([incumbent, np.zeros(g_rows.size, dtype=bool)])
@@ -591,6 +587,26 @@ class Planner:
             incumbent=incumbent,
             allowed=allowed,
         )
+
+    def _pair(
+        self, fresh: NDArray[np.intp], via_time: FloatArray, horizons: FloatArray, per_horizon: int
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """(via (M,), goal (M,)) of :func:`pair_goals` for the vias ``fresh`` (indices into
+        ``via_time``), by the reference or by its compiled copy (the same pairs)."""
+        per_via, min_time = self.detours.goals_per_via, self.detours.min_segment_time
+        if self.params.backend == "numpy":
+            via_rows, goal_rows = pair_goals(
+                via_time[fresh], horizons, per_horizon, per_via, min_time
+            )
+            return fresh[via_rows], goal_rows
+        via = np.empty(fresh.size * per_via, dtype=np.int64)
+        goal = np.empty(fresh.size * per_via, dtype=np.int64)
+        m = fused.pair_goals_into(
+            fresh.astype(np.int64), np.ascontiguousarray(via_time), np.ascontiguousarray(horizons),
+            per_horizon, per_via, min_time,
+            np.empty(horizons.shape[0], dtype=np.int64), via, goal,
+        )  # fmt: skip
+        return via[:m].astype(np.intp), goal[:m].astype(np.intp)
 
     @staticmethod
     def _pair_goals(step: _Step, goal_rows: NDArray[np.intp]) -> GoalSet:

@@ -14,6 +14,7 @@ from companion.planning.goal_sampler import (
     RingGeometry,
     cap_pattern,
     disc_pattern,
+    goal_grid,
     sample_goals,
 )
 
@@ -67,6 +68,27 @@ def test_the_approach_side_follows_the_vehicle():
     fixed = GoalSamplingParams(horizon_count=8, approach_from_vehicle_side=False)
     goals = sample_goals(centres, normals, T, np.array([1.0, 3.9, 0.7]), fixed, ring, HIPPO3)
     assert np.all(goals.direction[:, 1] > 0)
+
+
+def test_the_grid_of_some_horizons_is_those_rows_of_the_grid_of_all():
+    """The planner builds one grid of every horizon and takes the direct ones' rows from it:
+    the same numbers as a grid of those horizons alone."""
+    params, T, centres, normals = ring_track(K=12)
+    rng = np.random.default_rng(5)
+    centres = centres + rng.normal(0.0, 0.3, centres.shape)
+    normals = normals + rng.normal(0.0, 0.4, normals.shape)  # each row another basis helper
+    velocities = rng.normal(0.0, 0.2, centres.shape)
+    vehicle = np.array([1.0, 0.5, 0.7])
+    rows = T <= T[7]
+    ring = RingGeometry()
+    args = (vehicle, params, ring, HIPPO3, 0.7)
+    whole = goal_grid(centres, normals, T, *args, velocities)
+    part = goal_grid(centres[rows], normals[rows], T[rows], *args, velocities[rows])
+    taken = whole.horizon_rows(rows)
+    assert len(taken) == len(part)
+    for name in ("horizons", "tips", "directions", "ring_velocities", "speeds", "angles"):
+        np.testing.assert_array_equal(getattr(taken, name), getattr(part, name))
+        assert getattr(taken, name).flags.c_contiguous
 
 
 def test_free_end_acceleration_leaves_it_nan():

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.model.environment import CylinderObstacle, Environment
 from companion.model.vehicle import HIPPO3
+from companion.planning import fused
 from companion.planning.feasibility import FeasibilityLimits, force, force_rate
 from companion.planning.primitive import generate
 from companion.planning.two_segment import combined_cost, first_segments, pair_goals, rate_jump
@@ -54,6 +57,29 @@ def test_pairing_keeps_room_for_the_second_segment_and_spreads_over_the_goals():
     # vias start at different offsets, so they see different goals
     a, b = goal[via == 0], goal[via == 1]
     assert not np.array_equal(a[: b.size], b)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    vias=st.integers(0, 40),
+    per_horizon=st.integers(1, 300),
+    per_via=st.integers(1, 80),
+)
+def test_the_compiled_pairing_gives_the_references_pairs(seed, vias, per_horizon, per_via):
+    rng = np.random.default_rng(seed)
+    horizons = np.sort(rng.uniform(0.2, 6.0, rng.integers(1, 16)))
+    via_time = rng.uniform(0.0, 6.5, vias)
+    fresh = np.sort(rng.choice(vias, rng.integers(0, vias + 1), replace=False)).astype(np.int64)
+    ref_via, ref_goal = pair_goals(via_time[fresh], horizons, per_horizon, per_via, 0.35)
+    via = np.empty(fresh.size * per_via, dtype=np.int64)
+    goal = np.empty(fresh.size * per_via, dtype=np.int64)
+    blocks = np.empty(horizons.size, dtype=np.int64)
+    m = fused.pair_goals_into(
+        fresh, via_time, horizons, per_horizon, per_via, 0.35, blocks, via, goal
+    )
+    np.testing.assert_array_equal(via[:m], fresh[ref_via])
+    np.testing.assert_array_equal(goal[:m], ref_goal)
 
 
 def test_the_rate_jump_is_the_change_of_the_planned_rate_across_the_via():
