@@ -437,19 +437,120 @@ def pairs_into(
         mean = (first_cost[i] * first + c * t) / (first + t)
         selection[i] = mean + w_t * horizon + w_a * (theta * theta)
         safe[i] = ok
-        # the rate jump at the via (F continuous there)
-        fx = mass * a0[i, 0] + damp * v0[i, 0] + consts[3]
-        fy = mass * a0[i, 1] + damp * v0[i, 1] + consts[4]
-        fz = mass * a0[i, 2] + damp * v0[i, 2] + consts[5]
-        jx = gamma[i, 0] - first_jerk[i, 0]
-        jy = gamma[i, 1] - first_jerk[i, 1]
-        jz = gamma[i, 2] - first_jerk[i, 2]
-        cx = fy * jz - fz * jy
-        cy = fz * jx - fx * jz
-        cz = fx * jy - fy * jx
-        f2 = fx * fx + fy * fy + fz * fz
-        cross = math.sqrt(cx * cx + cy * cy + cz * cz)
-        jump[i] = mass * cross / f2 if f2 > 0.0 else math.inf
+        jump[i] = _jump(i, mass, damp, consts, a0, v0, gamma, first_jerk)
+
+
+@_kernel(contract=False)
+def end_acc_jerk_into(p0, v0, a0, alpha, beta, gamma, duration, acceleration, jerk):
+    """Acceleration and jerk (N, 3) at t = T of each candidate (start states (1, 3) or
+    (N, 3)): :meth:`companion.planning.primitive.Primitive.acceleration` and ``jerk`` at
+    ``duration``, their coefficients and Horner steps in their order of operations."""
+    shared = p0.shape[0] == 1
+    for i in range(duration.shape[0]):
+        s = 0 if shared else i
+        t = duration[i]
+        for a in range(3):
+            # the scaled monomials' coefficients, differentiated as Primitive.coefficients does
+            c2 = a0[s, a] / 2.0 * 2.0
+            c3 = gamma[i, a] / 6.0 * 3.0
+            c4 = beta[i, a] / 24.0 * 4.0
+            c5 = alpha[i, a] / 120.0 * 5.0
+            d0 = c2 * 1.0
+            d1 = c3 * 2.0
+            d2 = c4 * 3.0
+            d3 = c5 * 4.0
+            acceleration[i, a] = (((0.0 * t + d3) * t + d2) * t + d1) * t + d0
+            jerk[i, a] = ((0.0 * t + d3 * 3.0) * t + d2 * 2.0) * t + d1 * 1.0
+
+
+@_kernel(inline=True, contract=False)
+def _stop_ok(px, py, pz, vx, vy, vz, travel, normals, offsets):
+    """Whether the stop point p + v · travel is inside every plane (the planner's stop
+    check: :meth:`companion.planning.planner.Planner.inside_walls` of the stop point)."""
+    st0 = px + vx * travel
+    st1 = py + vy * travel
+    st2 = pz + vz * travel
+    ok = True
+    for h in range(normals.shape[0]):
+        if not (normals[h, 0] * st0 + normals[h, 1] * st1 + normals[h, 2] * st2 <= offsets[h]):
+            ok = False
+    return ok
+
+
+@_kernel(contract=False)
+def stop_safe_into(position, velocity, consts, normals, offsets, safe):
+    """:meth:`companion.planning.planner.Planner.stop_safe` of end states (N, 3) each into
+    ``safe`` (N,): braking to rest from each, inside the planes; ``consts`` as
+    :func:`sample_into`'s (the stop model at 8–12)."""
+    for i in range(position.shape[0]):
+        vx = velocity[i, 0]
+        vy = velocity[i, 1]
+        vz = velocity[i, 2]
+        u0 = math.sqrt(vx * vx + vy * vy + vz * vz)
+        travel = _stop_travel(u0, consts[8], consts[9], consts[10], consts[11], consts[12])
+        safe[i] = _stop_ok(
+            position[i, 0], position[i, 1], position[i, 2], vx, vy, vz, travel, normals, offsets
+        )
+
+
+@_kernel(contract=False)
+def explicit_pairs_into(
+    p0, v0, a0, t1, first_cost, first_jerk, pf, vf, af, horizon, angle, consts, normals,
+    offsets, duration, alpha, beta, gamma, cost, selection, safe, jump,
+):  # fmt: skip
+    """:func:`pairs_into` for end states given as such (``pf``, ``vf``, ``af`` (M, 3),
+    ``horizon`` (M,) [s] from the plan's start, approach ``angle`` (M,) [rad]) instead of
+    grid indices: the committed goals joined to the committed via. The numbers of
+    :func:`generate_into`, ``combined_cost``, the selection cost, the stop check and
+    ``rate_jump``."""
+    mass = consts[1]
+    damp = consts[2]
+    w_t = consts[6]
+    w_a = consts[7]
+    for i in range(pf.shape[0]):
+        first = t1[i]
+        t = horizon[i] - first
+        inv = 1.0 / t
+        inv3 = inv * inv * inv
+        total = 0.0
+        for a in range(3):
+            ca, cb, cg, term = _axis(
+                p0[i, a], v0[i, a], a0[i, a], pf[i, a], vf[i, a], af[i, a], t, inv, inv3
+            )
+            alpha[i, a] = ca
+            beta[i, a] = cb
+            gamma[i, a] = cg
+            total += term
+        c = total * (inv3 * inv3)
+        duration[i] = t
+        cost[i] = c
+        mean = (first_cost[i] * first + c * t) / (first + t)
+        theta = angle[i]
+        selection[i] = mean + w_t * horizon[i] + w_a * (theta * theta)
+        vx = vf[i, 0]
+        vy = vf[i, 1]
+        vz = vf[i, 2]
+        u0 = math.sqrt(vx * vx + vy * vy + vz * vz)
+        travel = _stop_travel(u0, consts[8], consts[9], consts[10], consts[11], consts[12])
+        safe[i] = _stop_ok(pf[i, 0], pf[i, 1], pf[i, 2], vx, vy, vz, travel, normals, offsets)
+        jump[i] = _jump(i, mass, damp, consts, a0, v0, gamma, first_jerk)
+
+
+@_kernel(inline=True, contract=False)
+def _jump(i, mass, damp, consts, a0, v0, gamma, first_jerk):
+    """The rate jump at the via of pair ``i`` (:func:`pairs_into`), F continuous there."""
+    fx = mass * a0[i, 0] + damp * v0[i, 0] + consts[3]
+    fy = mass * a0[i, 1] + damp * v0[i, 1] + consts[4]
+    fz = mass * a0[i, 2] + damp * v0[i, 2] + consts[5]
+    jx = gamma[i, 0] - first_jerk[i, 0]
+    jy = gamma[i, 1] - first_jerk[i, 1]
+    jz = gamma[i, 2] - first_jerk[i, 2]
+    cx = fy * jz - fz * jy
+    cy = fz * jx - fx * jz
+    cz = fx * jy - fy * jx
+    f2 = fx * fx + fy * fy + fz * fz
+    cross = math.sqrt(cx * cx + cy * cy + cz * cz)
+    return mass * cross / f2 if f2 > 0.0 else math.inf
 
 
 # ---------------------------------------------------------------------------------------------

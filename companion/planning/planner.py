@@ -673,6 +673,34 @@ class Planner:
             codes[alive] = result.outcome
         return codes
 
+    @staticmethod
+    def _first_segments_fused(start: StartState, vias: ViaSet) -> FirstSegments:
+        """The compiled counterpart of :func:`first_segments` (the same numbers)."""
+        v = len(vias)
+        p0, v0, a0 = (
+            np.ascontiguousarray(x, dtype=np.float64).reshape(1, 3)
+            for x in (start.position, start.velocity, start.acceleration)
+        )
+        alpha, beta, gamma, acc, jerk = (np.empty((v, 3)) for _ in range(5))
+        cost = np.empty(v)
+        duration = np.array(vias.time, dtype=np.float64)
+        fused.generate_into(
+            p0, v0, a0, np.ascontiguousarray(vias.position), np.ascontiguousarray(vias.velocity),
+            np.full((v, 3), np.nan), duration, alpha, beta, gamma, cost,
+        )  # fmt: skip
+        fused.end_acc_jerk_into(p0, v0, a0, alpha, beta, gamma, duration, acc, jerk)
+        primitive = Primitive(
+            p0=np.repeat(p0, v, axis=0),
+            v0=np.repeat(v0, v, axis=0),
+            a0=np.repeat(a0, v, axis=0),
+            alpha=alpha,
+            beta=beta,
+            gamma=gamma,
+            duration=duration,
+            cost=cost,
+        )
+        return FirstSegments(vias, primitive, acc, jerk)
+
     def _first_codes_fused(
         self, first: FirstSegments, committed: int, step: _Step, obstacles: tuple[Any, ...]
     ) -> NDArray[np.int8]:
@@ -732,9 +760,12 @@ class Planner:
     def warm_up(self) -> float:
         """Compile (or load) the fused kernels and plan twice on a synthetic ring; seconds.
 
-        The two plans (the second offering the first one's goal, as the mission does) run
-        exactly the calls of a control step, so every kernel specialisation a step needs
-        exists afterwards. Leaves no state behind (``last_goals`` is reset). 0 for numpy.
+        The two plans (the second offering the first one's goal, as the mission does, or a
+        sampled goal where the configured obstacles leave no plan) run exactly the calls of a
+        control step, and with detours on, two more round a post half way (the second
+        offering the first one's via and goal), so that every kernel specialisation a step
+        needs exists afterwards — a kernel's first call in a step would cost it milliseconds.
+        Leaves no state behind (``last_goals`` is reset). 0 for numpy.
         """
         if self.params.backend != "fused":
             return 0.0
@@ -755,8 +786,12 @@ class Planner:
             (np.array([0.0, 2.0, 0.0]) - np.asarray(self.limits.force_offset)) / self.limits.mass,
         )
         first = self.plan(start, ring, normal, horizons, ring_velocities=np.zeros((k, 3)))
-        if first.status is PlanStatus.OK:
-            self.plan(start, ring, normal, horizons, 0.5, 1.0, np.zeros((k, 3)), self.last_goals)
+        offered = self.last_goals  # the committed end state of the next step
+        if first.status is not PlanStatus.OK or offered is None:  # (obstacles in the way)
+            grid = goal_grid(ring, normal, horizons, start.position, self.sampling, self.ring,
+                             self.vehicle)  # fmt: skip
+            offered = grid.goals(np.array([0]))
+        self.plan(start, ring, normal, horizons, 0.5, 1.0, np.zeros((k, 3)), offered)
         if self.detours.enabled:  # and a step with two-segment candidates: a post half way
             post = CylinderObstacle(
                 center=(float(centre[0]), float(centre[1])),
@@ -770,8 +805,11 @@ class Planner:
             )  # fmt: skip
             longer = np.concatenate([horizons, probe.detour_horizons()])
             j = longer.shape[0]
-            probe.plan(start, np.tile(centre + across, (j, 1)), np.tile([0.0, 1.0, 0.0], (j, 1)),
-                       longer, ring_velocities=np.zeros((j, 3)))  # fmt: skip
+            ring_j, normal_j = np.tile(centre + across, (j, 1)), np.tile([0.0, 1.0, 0.0], (j, 1))
+            probe.plan(start, ring_j, normal_j, longer, ring_velocities=np.zeros((j, 3)))
+            if probe.last_detour is not None:  # the next step: the committed via, its goal
+                probe.plan(start, ring_j, normal_j, longer, 0.5, 0.02, np.zeros((j, 3)),
+                           probe.last_goals)  # fmt: skip
         self.last_goals = None
         self.last_detour = None
         self._committed_via = None
@@ -1002,7 +1040,7 @@ class Planner:
         )
         batch = None
         if len(vias):
-            first = first_segments(start.position, start.velocity, start.acceleration, vias)
+            first = self._first_segments_fused(start, vias)
             codes_first = self._first_codes_fused(first, committed, step, obstacles)
             batch = self._detour_batch(step, vias, committed, codes_first, first, False)
         m = 0 if batch is None else batch.via.size
@@ -1025,7 +1063,11 @@ class Planner:
                 cost[sampled:n],
             )  # fmt: skip
             selection[sampled:n] = self.selection_cost(cost[sampled:n], extras)
-            safe[sampled:n] = self.stop_safe(extras)
+            fused.stop_safe_into(
+                np.ascontiguousarray(extras.position, dtype=np.float64),
+                np.ascontiguousarray(extras.velocity, dtype=np.float64),
+                self._grid_constants(grid), self._normals, self._offsets, safe[sampled:n],
+            )  # fmt: skip
         codes, witness, clearance = self._verdict_buffers(total)
         codes[:] = _UNCHECKED
         lim = self._limit_vector
@@ -1229,18 +1271,18 @@ class Planner:
             jump[:k] = self._fused_pairs(step, part, n, duration, alpha, beta, gamma, cost,
                                          selection, safe)  # fmt: skip
         lo, hi = n + k, n + m
-        tail = np.arange(k, m)
         goals = self._pair_goals(step, batch.goal_rows[k:])
-        duration[lo:hi] = batch.duration[k:]
-        fused.generate_into(
-            batch.p0[k:], batch.v0[k:], batch.a0[k:], np.ascontiguousarray(goals.position),
-            np.ascontiguousarray(goals.velocity), np.ascontiguousarray(goals.acceleration),
+        via = batch.via[k:]
+        fused.explicit_pairs_into(
+            batch.p0[k:], batch.v0[k:], batch.a0[k:], batch.start_time[k:],
+            np.ascontiguousarray(first.primitive.cost[via]), np.ascontiguousarray(first.jerk[via]),
+            np.ascontiguousarray(goals.position), np.ascontiguousarray(goals.velocity),
+            np.ascontiguousarray(goals.acceleration), np.ascontiguousarray(goals.duration),
+            np.ascontiguousarray(goals.approach_angle, dtype=np.float64),
+            self._grid_constants(step.detour_grid), self._normals, self._offsets,
             duration[lo:hi], alpha[lo:hi], beta[lo:hi], gamma[lo:hi], cost[lo:hi],
+            selection[lo:hi], safe[lo:hi], jump[k:],
         )  # fmt: skip
-        jump[k:], selection[lo:hi] = self._detour_rates_and_cost(
-            batch, gamma[lo:hi], cost[lo:hi], goals, tail
-        )
-        safe[lo:hi] = self.stop_safe(goals)
         return jump
 
     def _check_bucket(self, check: _Check, order: NDArray[np.int64], lo: int, hi: int) -> int:

@@ -17,7 +17,7 @@ from companion.planning.feasibility import (
     force,
     force_rate,
 )
-from companion.planning.goal_sampler import GoalSamplingParams
+from companion.planning.goal_sampler import GoalSamplingParams, goal_grid
 from companion.planning.planner import Planner, PlannerParams, PlanStatus, StartState
 from companion.planning.via_sampler import LEFT, RIGHT, DetourParams
 from tests.companion import reference_checks as ref
@@ -280,8 +280,12 @@ def test_after_the_warm_up_a_blocked_step_compiles_nothing():
     env = Environment(cylinders=(post(),))
     planner = Planner(HIPPO3, LIMITS, env)
     planner.warm_up()
-    kernels = (fused.sample_into, fused.generate_into, fused.check_into, fused.pairs_into)
-    assert all(k.signatures for k in kernels)
+    kernels = (
+        fused.sample_into, fused.generate_into, fused.check_into, fused.pairs_into,
+        fused.end_rates_into, fused.pair_goals_into, fused.end_acc_jerk_into,
+        fused.explicit_pairs_into, fused.stop_safe_into,
+    )  # fmt: skip
+    assert all(k.signatures for k in kernels), [k for k in kernels if not k.signatures]
     before = {k: len(k.signatures) for k in kernels}
     positions, normals, T, velocities = ring_at(planner=planner)
     plan = planner.plan(start_state(speed=0.3), positions, normals, T, 0.0, 0.0, velocities)
@@ -289,3 +293,59 @@ def test_after_the_warm_up_a_blocked_step_compiles_nothing():
                          planner.last_goals)  # fmt: skip
     assert plan.detour_candidates > 0 and later.detour_candidates > 0
     assert {k: len(k.signatures) for k in kernels} == before
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_the_compiled_first_segments_pairs_and_stop_checks_are_the_references_numbers(seed):
+    """The fused backend's first segments (:func:`fused.end_acc_jerk_into`), the committed
+    goals joined to a via (:func:`fused.explicit_pairs_into`) and the stop check of given end
+    states (:func:`fused.stop_safe_into`) against the numpy functions, bit for bit."""
+    from companion.planning.two_segment import combined_cost, first_segments, rate_jump
+
+    rng = np.random.default_rng(seed)
+    start, centre, velocity, env = _blocked_problem(rng)
+    planner = Planner(HIPPO3, LIMITS, env)
+    positions, normals, T, velocities = ring_at(centre, velocity, planner)
+    batch, _, second = planner.two_segment_candidates(start, positions, normals, T, 0.3, 0.0,
+                                                      velocities)  # fmt: skip
+    vias = batch.first.vias
+    ref = first_segments(start.position, start.velocity, start.acceleration, vias)
+    fast = planner._first_segments_fused(start, vias)
+    for name in ("alpha", "beta", "gamma", "duration", "cost", "p0", "v0", "a0"):
+        np.testing.assert_array_equal(getattr(fast.primitive, name), getattr(ref.primitive, name))
+    np.testing.assert_array_equal(fast.acceleration, ref.acceleration)
+    np.testing.assert_array_equal(fast.jerk, ref.jerk)
+    # some pairs, their end states given explicitly (as committed goals are)
+    rows = rng.choice(batch.via.size, min(batch.via.size, 300), replace=False)
+    goals = batch.goals.take(rows)
+    m = rows.size
+    grid = goal_grid(positions, normals, T, start.position, planner.sampling, planner.ring,
+                     planner.vehicle)  # fmt: skip
+    consts = planner._grid_constants(grid)
+    out = [np.empty(m), *(np.empty((m, 3)) for _ in range(3)), np.empty(m), np.empty(m)]
+    safe, jump = np.empty(m, dtype=bool), np.empty(m)
+    via = batch.via[rows]
+    fused.explicit_pairs_into(
+        np.ascontiguousarray(batch.p0[rows]), np.ascontiguousarray(batch.v0[rows]),
+        np.ascontiguousarray(batch.a0[rows]), np.ascontiguousarray(batch.start_time[rows]),
+        np.ascontiguousarray(ref.primitive.cost[via]), np.ascontiguousarray(ref.jerk[via]),
+        goals.position, goals.velocity, goals.acceleration, goals.duration,
+        goals.approach_angle, consts, planner._normals, planner._offsets, *out, safe, jump,
+    )  # fmt: skip
+    duration, alpha, beta, gamma, cost, selection = out
+    sec = second.take(rows)
+    np.testing.assert_array_equal(duration, batch.duration[rows])
+    for name, got in (("alpha", alpha), ("beta", beta), ("gamma", gamma), ("cost", cost)):
+        np.testing.assert_array_equal(got, getattr(sec, name))
+    mean = combined_cost(ref.primitive.cost[via], batch.start_time[rows], sec.cost,
+                         batch.duration[rows])  # fmt: skip
+    np.testing.assert_array_equal(selection, planner.selection_cost(mean, goals))
+    np.testing.assert_array_equal(safe, planner.stop_safe(goals))
+    np.testing.assert_array_equal(
+        jump, rate_jump(M, D, FB, batch.v0[rows], batch.a0[rows], ref.jerk[via], sec.gamma)
+    )
+    stop = np.empty(m, dtype=bool)
+    fused.stop_safe_into(goals.position, goals.velocity, consts, planner._normals,
+                         planner._offsets, stop)  # fmt: skip
+    np.testing.assert_array_equal(stop, planner.stop_safe(goals))
