@@ -227,20 +227,27 @@ def generate_into(p0, v0, a0, pf, vf, af, duration, alpha, beta, gamma, cost):
     n = duration.shape[0]
     shared = p0.shape[0] == 1
     for i in range(n):
-        s = 0 if shared else i
-        t = duration[i]
-        inv = 1.0 / t
-        inv3 = inv * inv * inv
-        total = 0.0
-        for k in range(3):
-            a, b, g, term = _axis(
-                p0[s, k], v0[s, k], a0[s, k], pf[i, k], vf[i, k], af[i, k], t, inv, inv3
-            )
-            alpha[i, k] = a
-            beta[i, k] = b
-            gamma[i, k] = g
-            total += term
-        cost[i] = total * (inv3 * inv3)
+        cost[i] = _generate_row(
+            i, 0 if shared else i, p0, v0, a0, pf, vf, af, duration[i], alpha, beta, gamma
+        )
+
+
+@_kernel(inline=True, contract=False)
+def _generate_row(i, s, p0, v0, a0, pf, vf, af, t, alpha, beta, gamma):
+    """Candidate ``i`` of :func:`generate_into` (start row ``s``, duration ``t``): writes its
+    coefficients, returns its cost."""
+    inv = 1.0 / t
+    inv3 = inv * inv * inv
+    total = 0.0
+    for k in range(3):
+        a, b, g, term = _axis(
+            p0[s, k], v0[s, k], a0[s, k], pf[i, k], vf[i, k], af[i, k], t, inv, inv3
+        )
+        alpha[i, k] = a
+        beta[i, k] = b
+        gamma[i, k] = g
+        total += term
+    return total * (inv3 * inv3)
 
 
 @_kernel(inline=True, contract=False)
@@ -286,6 +293,12 @@ def sample_into(
     f_b = consts[12]
     H = normals.shape[0]
     free_acc = math.isnan(thrusts[0])  # all end thrusts are given, or none (free end acceleration)
+    if not free_acc:
+        _sample_fixed_into(
+            horizons, tips, directions, speeds, thrusts, ring_v, angles, consts, p0, v0, a0,
+            normals, offsets, duration, alpha, beta, gamma, cost, selection, safe,
+        )  # fmt: skip
+        return
     i = 0
     for k in range(K):
         t = horizons[k]
@@ -303,7 +316,6 @@ def sample_into(
                     travel = _stop_travel(u0, t_r, m_w, d_w, k_b, f_b)
                     for f in range(F):
                         total = 0.0
-                        ok = True
                         st0 = 0.0
                         st1 = 0.0
                         st2 = 0.0
@@ -312,14 +324,9 @@ def sample_into(
                             pos = tips[k, d, a] - L * u
                             vel = ring_v[k, a] + speed * u
                             acc = (thrusts[f] * u - damp * vel - consts[3 + a]) / mass
-                            if free_acc:
-                                ca, cb, cg, term = _axis(
-                                    p0[0, a], v0[0, a], a0[0, a], pos, vel, acc, t, inv, inv3
-                                )
-                            else:
-                                ca, cb, cg, term = _axis_fixed(
-                                    p0[0, a], v0[0, a], a0[0, a], pos, vel, acc, t, inv, inv3
-                                )
+                            ca, cb, cg, term = _axis(
+                                p0[0, a], v0[0, a], a0[0, a], pos, vel, acc, t, inv, inv3
+                            )
                             alpha[i, a] = ca
                             beta[i, a] = cb
                             gamma[i, a] = cg
@@ -331,6 +338,7 @@ def sample_into(
                                 st1 = stop
                             else:
                                 st2 = stop
+                        ok = True
                         for h in range(H):
                             if not (
                                 normals[h, 0] * st0 + normals[h, 1] * st1 + normals[h, 2] * st2
@@ -343,6 +351,127 @@ def sample_into(
                         selection[i] = c + w_t * t + w_a * (theta * theta)
                         safe[i] = ok
                         i += 1
+
+
+@_kernel(inline=True, contract=False)
+def _sample_fixed_into(
+    horizons, tips, directions, speeds, thrusts, ring_v, angles, consts, p0, v0, a0,
+    normals, offsets, duration, alpha, beta, gamma, cost, selection, safe,
+):  # fmt: skip
+    """:func:`sample_into` with every end thrust given (every end component fixed): each
+    operation at the loop level of the factors it depends on — the start's terms per horizon,
+    the end position's per tip point and direction, the velocity's, the stop point and its
+    plane test per speed — and only the end acceleration's per thrust; the same operations on
+    the same operands, so the same numbers as :func:`_axis_fixed` per candidate."""
+    K = horizons.shape[0]
+    D = tips.shape[1]
+    R = directions.shape[1]
+    S = speeds.shape[0]
+    F = thrusts.shape[0]
+    L = consts[0]
+    mass = consts[1]
+    damp = consts[2]
+    w_t = consts[6]
+    w_a = consts[7]
+    i = 0
+    for k in range(K):
+        t = horizons[k]
+        inv = 1.0 / t
+        inv3 = inv * inv * inv
+        s_a = inv3 * inv * inv
+        s_b = inv3 * inv
+        tt = t * t
+        scale = inv3 * inv3
+        # the start's terms of x0 = pf − p0 − v0 t − ½ a0 t², x1 = (vf − v0 − a0 t) t
+        v0t0 = v0[0, 0] * t
+        v0t1 = v0[0, 1] * t
+        v0t2 = v0[0, 2] * t
+        h0 = 0.5 * a0[0, 0] * t * t
+        h1 = 0.5 * a0[0, 1] * t * t
+        h2 = 0.5 * a0[0, 2] * t * t
+        a0t0 = a0[0, 0] * t
+        a0t1 = a0[0, 1] * t
+        a0t2 = a0[0, 2] * t
+        for d in range(D):
+            for r in range(R):
+                theta = angles[r]
+                angle_cost = w_a * (theta * theta)
+                u_0 = directions[k, r, 0]
+                u_1 = directions[k, r, 1]
+                u_2 = directions[k, r, 2]
+                pos0 = tips[k, d, 0] - L * u_0
+                pos1 = tips[k, d, 1] - L * u_1
+                pos2 = tips[k, d, 2] - L * u_2
+                x00 = pos0 - p0[0, 0] - v0t0 - h0
+                x01 = pos1 - p0[0, 1] - v0t1 - h1
+                x02 = pos2 - p0[0, 2] - v0t2 - h2
+                for sp in range(S):
+                    speed = speeds[sp]
+                    vel0 = ring_v[k, 0] + speed * u_0
+                    vel1 = ring_v[k, 1] + speed * u_1
+                    vel2 = ring_v[k, 2] + speed * u_2
+                    u0 = math.sqrt(vel0 * vel0 + vel1 * vel1 + vel2 * vel2)
+                    travel = _stop_travel(u0, consts[8], consts[9], consts[10], consts[11],
+                                          consts[12])  # fmt: skip
+                    ok = _stop_ok(pos0, pos1, pos2, vel0, vel1, vel2, travel, normals, offsets)
+                    x10 = (vel0 - v0[0, 0] - a0t0) * t
+                    x11 = (vel1 - v0[0, 1] - a0t1) * t
+                    x12 = (vel2 - v0[0, 2] - a0t2) * t
+                    # the gains' first two products, summed as _axis_fixed sums them
+                    pa0 = _GAIN[7, 0, 0] * x00 + _GAIN[7, 0, 1] * x10
+                    pb0 = _GAIN[7, 1, 0] * x00 + _GAIN[7, 1, 1] * x10
+                    pg0 = _GAIN[7, 2, 0] * x00 + _GAIN[7, 2, 1] * x10
+                    pa1 = _GAIN[7, 0, 0] * x01 + _GAIN[7, 0, 1] * x11
+                    pb1 = _GAIN[7, 1, 0] * x01 + _GAIN[7, 1, 1] * x11
+                    pg1 = _GAIN[7, 2, 0] * x01 + _GAIN[7, 2, 1] * x11
+                    pa2 = _GAIN[7, 0, 0] * x02 + _GAIN[7, 0, 1] * x12
+                    pb2 = _GAIN[7, 1, 0] * x02 + _GAIN[7, 1, 1] * x12
+                    pg2 = _GAIN[7, 2, 0] * x02 + _GAIN[7, 2, 1] * x12
+                    dv0 = damp * vel0
+                    dv1 = damp * vel1
+                    dv2 = damp * vel2
+                    for f in range(F):
+                        thrust = thrusts[f]
+                        acc0 = (thrust * u_0 - dv0 - consts[3]) / mass
+                        acc1 = (thrust * u_1 - dv1 - consts[4]) / mass
+                        acc2 = (thrust * u_2 - dv2 - consts[5]) / mass
+                        x20 = (acc0 - a0[0, 0]) * tt
+                        x21 = (acc1 - a0[0, 1]) * tt
+                        x22 = (acc2 - a0[0, 2]) * tt
+                        A0 = pa0 + _GAIN[7, 0, 2] * x20
+                        B0 = pb0 + _GAIN[7, 1, 2] * x20
+                        G0 = pg0 + _GAIN[7, 2, 2] * x20
+                        A1 = pa1 + _GAIN[7, 0, 2] * x21
+                        B1 = pb1 + _GAIN[7, 1, 2] * x21
+                        G1 = pg1 + _GAIN[7, 2, 2] * x21
+                        A2 = pa2 + _GAIN[7, 0, 2] * x22
+                        B2 = pb2 + _GAIN[7, 1, 2] * x22
+                        G2 = pg2 + _GAIN[7, 2, 2] * x22
+                        alpha[i, 0] = A0 * s_a
+                        alpha[i, 1] = A1 * s_a
+                        alpha[i, 2] = A2 * s_a
+                        beta[i, 0] = B0 * s_b
+                        beta[i, 1] = B1 * s_b
+                        beta[i, 2] = B2 * s_b
+                        gamma[i, 0] = G0 * inv3
+                        gamma[i, 1] = G1 * inv3
+                        gamma[i, 2] = G2 * inv3
+                        total = 0.0
+                        total += _term(A0, B0, G0)
+                        total += _term(A1, B1, G1)
+                        total += _term(A2, B2, G2)
+                        c = total * scale
+                        cost[i] = c
+                        duration[i] = t
+                        selection[i] = c + w_t * t + angle_cost
+                        safe[i] = ok
+                        i += 1
+
+
+@_kernel(inline=True, contract=False)
+def _term(A, B, G):
+    """One axis's J·T⁶ term of the closed form (as :func:`_axis` sums it)."""
+    return G * G + B * G + (B * B + A * G) / 3.0 + A * B / 4.0 + A * A / 20.0
 
 
 @_kernel(contract=False)
@@ -510,18 +639,7 @@ def explicit_pairs_into(
     for i in range(pf.shape[0]):
         first = t1[i]
         t = horizon[i] - first
-        inv = 1.0 / t
-        inv3 = inv * inv * inv
-        total = 0.0
-        for a in range(3):
-            ca, cb, cg, term = _axis(
-                p0[i, a], v0[i, a], a0[i, a], pf[i, a], vf[i, a], af[i, a], t, inv, inv3
-            )
-            alpha[i, a] = ca
-            beta[i, a] = cb
-            gamma[i, a] = cg
-            total += term
-        c = total * (inv3 * inv3)
+        c = _generate_row(i, i, p0, v0, a0, pf, vf, af, t, alpha, beta, gamma)
         duration[i] = t
         cost[i] = c
         mean = (first_cost[i] * first + c * t) / (first + t)
