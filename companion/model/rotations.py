@@ -199,6 +199,10 @@ def cross(a: ArrayLike, b: ArrayLike) -> FloatArray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
+_AXES = np.eye(3)
+_AXES.setflags(write=False)
+
+
 def orthonormal_basis(normal: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Unit e1, e2 (..., 3) with (e1, e2, n) right-handed, spanning the plane normal to ``n``.
 
@@ -206,8 +210,7 @@ def orthonormal_basis(normal: ArrayLike) -> tuple[FloatArray, FloatArray]:
     least aligned with n (no singular direction), e2 = n × e1.
     """
     n = np.asarray(normal, dtype=np.float64)
-    helper = np.zeros_like(n)
-    np.put_along_axis(helper, np.argmin(np.abs(n), axis=-1)[..., None], 1.0, axis=-1)
+    helper = _AXES[np.argmin(np.abs(n), axis=-1)]  # the one-hot rows of that axis
     e1 = cross(n, helper)
     e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
     return e1, cross(n, e1)

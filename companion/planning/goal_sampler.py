@@ -25,6 +25,7 @@ cap patterns about the normal so that successive control steps see different sam
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -172,25 +173,34 @@ class GoalBuffers:
         return buf[:rows]
 
 
+@functools.lru_cache(maxsize=8)
 def disc_pattern(count: int, rotation: float = 0.0) -> FloatArray:
-    """``count`` points (count, 2) in the unit disc: a Vogel spiral starting at the centre."""
+    """``count`` points (count, 2) in the unit disc: a Vogel spiral starting at the centre
+    (read-only: kept for the planner calls of a step, which share the rotation)."""
     k = np.arange(count, dtype=np.float64)
     radius = np.sqrt(k / max(count - 1, 1)) if count > 1 else np.zeros(1)
     angle = k * _GOLDEN_ANGLE + rotation
-    return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+    return _frozen(np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1))
 
 
+def _frozen(a: FloatArray) -> FloatArray:
+    a.setflags(write=False)
+    return a
+
+
+@functools.lru_cache(maxsize=8)
 def cap_pattern(count: int, cap_angle: float, rotation: float = 0.0) -> FloatArray:
     """``count`` unit vectors (count, 3) in local coordinates (z = axis) on a spherical cap.
 
-    Uniform in area on the cap (spiral in cos θ), the first along the axis.
+    Uniform in area on the cap (spiral in cos θ), the first along the axis (read-only, as
+    :func:`disc_pattern`).
     """
     k = np.arange(count, dtype=np.float64)
     frac = k / max(count - 1, 1) if count > 1 else np.zeros(1)
     cos_theta = 1.0 - frac * (1.0 - math.cos(cap_angle))
     sin_theta = np.sqrt(np.clip(1.0 - cos_theta**2, 0.0, None))
     phi = k * _GOLDEN_ANGLE + rotation
-    return np.stack([sin_theta * np.cos(phi), sin_theta * np.sin(phi), cos_theta], axis=1)
+    return _frozen(np.stack([sin_theta * np.cos(phi), sin_theta * np.sin(phi), cos_theta], axis=1))
 
 
 @dataclass(frozen=True)

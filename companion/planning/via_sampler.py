@@ -29,6 +29,7 @@ obstacle, which the planner keeps between steps.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -258,6 +259,7 @@ def sample_vias(
     times: list[float] = []
     obstacles: list[int] = []
     sides: list[int] = []
+    via_velocities = [speed * d for speed in params.speeds]
     for k in blocking:
         is_sphere = k < len(spheres)
         if is_sphere:
@@ -292,15 +294,16 @@ def sample_vias(
                     obstacle_distance + clearance, obstacle_distance, tank_top, tank_bottom,
                 )  # fmt: skip
             for side, point in points:
-                distance = float(np.linalg.norm(point - a))
-                for speed in params.speeds:
+                offset = point - a
+                distance = math.sqrt(float(offset.dot(offset)))  # np.linalg.norm's numbers
+                for speed, velocity in zip(params.speeds, via_velocities):
                     mean = max(params.nominal_speed, 0.5 * (u0 + speed))
                     for factor in params.time_factors:
                         t_via = max(factor * distance / mean, params.min_segment_time)
                         if t_via > max_time - params.min_segment_time:
                             continue
                         positions.append(point)
-                        velocities.append(speed * d)
+                        velocities.append(velocity)
                         times.append(t_via)
                         obstacles.append(k)
                         sides.append(side)
