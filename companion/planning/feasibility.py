@@ -102,8 +102,9 @@ class Outcome(IntEnum):
     """A two-segment candidate's planned body rate jumps at its via by more than the
     attitude compensation follows (:mod:`companion.planning.two_segment`)."""
     INFEASIBLE_END_RATE = 12
-    """The planned body rate at the candidate's end (t = T) exceeds ω_max: a pre-verdict
-    (:func:`end_rate_ok`) before the checks, which could never prove such a candidate."""
+    """The planned body rate at an end of the candidate (its start t = 0 or its end t = T)
+    exceeds ω_max: a pre-verdict (:func:`end_rate_ok`) before the checks, which could never
+    prove such a candidate."""
 
 
 _FIRST_INFEASIBLE = int(Outcome.INFEASIBLE_RATES)
@@ -695,23 +696,24 @@ _RATES_OPEN = (int(Outcome.INDETERMINABLE_RATES), int(Outcome.INFEASIBLE_RATES))
 
 END_RATE_SLACK = 1e-9
 """Relative margin of :func:`end_rate_ok`: far above the rounding of the end values
-(~1e-15), so a candidate it rejects has its end node beyond the limit for every check."""
+(~1e-15), so a candidate it rejects has its first or last node beyond the limit for every
+check."""
 
 
 def end_rate_ok(primitive: Primitive, limits: FeasibilityLimits) -> NDArray[np.bool_]:
-    """Whether each candidate's planned body rate at its end, t = T, is within
-    ``limits.omega_max`` (N,) — by the measure the body-rate check proves over the whole
-    primitive: the bound ‖Ḟ‖ ≤ ω‖F‖ with ``rate_check = "bound"``, else the roll-free rate
-    ‖F × Ḟ‖ ≤ ω‖F‖² (which ``"bound_then_exact"`` falls back to), F = m̃a + dv + f_b [N] and
-    Ḟ = m̃j + da [N/s] at T (world NED).
+    """Whether each candidate's planned body rate at both its ends, t = 0 and t = T, is
+    within ``limits.omega_max`` (N,) — by the measure the body-rate check proves over the
+    whole primitive: the bound ‖Ḟ‖ ≤ ω‖F‖ with ``rate_check = "bound"``, else the roll-free
+    rate ‖F × Ḟ‖ ≤ ω‖F‖² (which ``"bound_then_exact"`` falls back to), F = m̃a + dv + f_b [N]
+    and Ḟ = m̃j + da [N/s] (world NED) — at t = 0 from the start state and γ = j(0).
 
-    False only where ω²‖F‖² − ‖Ḟ‖² (exact: ω²‖F‖⁴ − ‖F × Ḟ‖²) is below zero by more than
-    :data:`END_RATE_SLACK` of its terms' magnitudes: the check's polynomial has that value at
-    its last node, so its hull can never prove such a candidate. The planner rejects them
-    before the checks (:attr:`Outcome.INFEASIBLE_END_RATE`), which makes a step whose every
-    candidate ends turning too fast cheap; a NaN end state passes on to the checks. The
-    compiled :func:`companion.planning.fused.end_rates_into` computes the same numbers in the
-    same order of operations.
+    False only where ω²‖F‖² − ‖Ḟ‖² (exact: ω²‖F‖⁴ − ‖F × Ḟ‖²) is below zero at an end by more
+    than :data:`END_RATE_SLACK` of its terms' magnitudes: the check's polynomial has that
+    value at its first or last node, so its hull can never prove such a candidate. The
+    planner rejects them before the checks (:attr:`Outcome.INFEASIBLE_END_RATE`), which makes
+    a step whose every candidate starts or ends turning too fast cheap; a NaN end state
+    passes on to the checks. The compiled :func:`companion.planning.fused.end_rates_into`
+    computes the same numbers in the same order of operations.
     """
     T = np.asarray(primitive.duration, dtype=np.float64)[:, None]
     T2 = T * T
@@ -724,8 +726,13 @@ def end_rate_ok(primitive: Primitive, limits: FeasibilityLimits) -> NDArray[np.b
     acc = a0 + ga * T + be * h2 + al * t3
     vel = v0 + a0 * T + ga * h2 + be * t3 + al * t4
     fb = np.asarray(limits.force_offset, dtype=np.float64)
-    f = limits.mass * acc + limits.damping * vel + fb
-    fd = limits.mass * jerk + limits.damping * acc
+    m, d = limits.mass, limits.damping
+    at_end = _rate_within(m * acc + d * vel + fb, m * jerk + d * acc, limits)
+    return at_end & _rate_within(m * a0 + d * v0 + fb, m * ga + d * a0, limits)
+
+
+def _rate_within(f: FloatArray, fd: FloatArray, limits: FeasibilityLimits) -> NDArray[np.bool_]:
+    """:func:`end_rate_ok`'s test of one end: F, Ḟ (N, 3)."""
     w2 = limits.omega_max * limits.omega_max
     p = f[:, 0] * f[:, 0] + f[:, 1] * f[:, 1] + f[:, 2] * f[:, 2]
     if limits.rate_check == "bound":
@@ -737,7 +744,7 @@ def end_rate_ok(primitive: Primitive, limits: FeasibilityLimits) -> NDArray[np.b
         cc = c[:, 0] * c[:, 0] + c[:, 1] * c[:, 1] + c[:, 2] * c[:, 2]
         g = w2 * p * p - cc
         scale = 2.0 * w2 * p * p + cc
-    return ~(g < -END_RATE_SLACK * scale)
+    return np.asarray(~(g < -END_RATE_SLACK * scale))
 
 
 def check_inputs(primitive: Primitive, limits: FeasibilityLimits) -> CheckResult:

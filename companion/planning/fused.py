@@ -363,16 +363,14 @@ def _sample_fixed_into(
     the end position's per tip point and direction, the velocity's, the stop point and its
     plane test per speed — and only the end acceleration's per thrust; the same operations on
     the same operands, so the same numbers as :func:`_axis_fixed` per candidate."""
-    K = horizons.shape[0]
-    D = tips.shape[1]
-    R = directions.shape[1]
-    S = speeds.shape[0]
-    F = thrusts.shape[0]
-    L = consts[0]
-    mass = consts[1]
-    damp = consts[2]
-    w_t = consts[6]
-    w_a = consts[7]
+    K, D, R, S, F = (
+        horizons.shape[0],
+        tips.shape[1],
+        directions.shape[1],
+        speeds.shape[0],
+        thrusts.shape[0],
+    )
+    L, mass, damp, w_t, w_a = consts[0], consts[1], consts[2], consts[6], consts[7]
     i = 0
     for k in range(K):
         t = horizons[k]
@@ -2343,8 +2341,8 @@ def _end_force(al, be, ga, a0, v0, T, h2, t3, t4, mass, damp, fb):
 @_kernel(contract=False)
 def end_rates_into(p0, v0, a0, alpha, beta, gamma, duration, lim, lo, hi, ok):  # fmt: skip
     """:func:`companion.planning.feasibility.end_rate_ok` of candidates ``lo:hi`` into ``ok``
-    (bool (N,)): the body rate at each end within ``lim``'s ω (its rate mode's measure), the
-    reference's numbers in its order of operations. Start states (1, 3) or (N, 3).
+    (bool (N,)): the body rate at both ends within ``lim``'s ω (its rate mode's measure),
+    the reference's numbers in its order of operations. Start states (1, 3) or (N, 3).
 
     A kernel of its own: computed inside :func:`sample_into`'s loop it cost that loop twice
     as much as here (51,840 candidates: 2.2 against 0.9 ms)."""
@@ -2366,19 +2364,33 @@ def end_rates_into(p0, v0, a0, alpha, beta, gamma, duration, lim, lo, hi, ok):  
                             t3, t4, mass, damp, lim[_FBX + 1])  # fmt: skip
         f2, d2 = _end_force(alpha[i, 2], beta[i, 2], gamma[i, 2], a0[s, 2], v0[s, 2], T, h2,
                             t3, t4, mass, damp, lim[_FBX + 2])  # fmt: skip
-        p = f0 * f0 + f1 * f1 + f2 * f2
-        if bound:
-            q = d0 * d0 + d1 * d1 + d2 * d2
-            g = w2 * p - q
-            scale = 2.0 * w2 * p + q
-        else:
-            c0 = f1 * d2 - f2 * d1
-            c1 = f2 * d0 - f0 * d2
-            c2 = f0 * d1 - f1 * d0
-            cc = c0 * c0 + c1 * c1 + c2 * c2
-            g = w2 * p * p - cc
-            scale = 2.0 * w2 * p * p + cc
-        ok[i] = not (g < -END_RATE_SLACK * scale)
+        at_end = _rate_within(f0, f1, f2, d0, d1, d2, w2, bound)
+        # t = 0: the start state and γ = j(0)
+        s0 = mass * a0[s, 0] + damp * v0[s, 0] + lim[_FBX]
+        s1 = mass * a0[s, 1] + damp * v0[s, 1] + lim[_FBX + 1]
+        s2 = mass * a0[s, 2] + damp * v0[s, 2] + lim[_FBX + 2]
+        e0 = mass * gamma[i, 0] + damp * a0[s, 0]
+        e1 = mass * gamma[i, 1] + damp * a0[s, 1]
+        e2 = mass * gamma[i, 2] + damp * a0[s, 2]
+        ok[i] = at_end and _rate_within(s0, s1, s2, e0, e1, e2, w2, bound)
+
+
+@_kernel(inline=True, contract=False)
+def _rate_within(f0, f1, f2, d0, d1, d2, w2, bound):
+    """:func:`end_rates_into`'s test of one end (F, Ḟ by components)."""
+    p = f0 * f0 + f1 * f1 + f2 * f2
+    if bound:
+        q = d0 * d0 + d1 * d1 + d2 * d2
+        g = w2 * p - q
+        scale = 2.0 * w2 * p + q
+    else:
+        c0 = f1 * d2 - f2 * d1
+        c1 = f2 * d0 - f0 * d2
+        c2 = f0 * d1 - f1 * d0
+        cc = c0 * c0 + c1 * c1 + c2 * c2
+        g = w2 * p * p - cc
+        scale = 2.0 * w2 * p * p + cc
+    return not (g < -END_RATE_SLACK * scale)
 
 
 @_kernel()

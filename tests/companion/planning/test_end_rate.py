@@ -1,8 +1,8 @@
-"""The end-rate pre-verdict: the body rate at a candidate's end, before any check.
+"""The end-rate pre-verdict: the body rate at a candidate's ends, before any check.
 
 It may only reject what the checks could never prove (so the planner's choice is the one it
 made without it), the compiled kernel must give the reference's booleans, and a rejection
-must be a real violation at t = T.
+must be a real violation at t = 0 or t = T.
 """
 
 from __future__ import annotations
@@ -47,13 +47,20 @@ def _compiled(prim, limits, shared=False):
 
 
 def _end_rates(prim, limits):
-    """(bound ‖Ḟ‖/‖F‖, roll-free ‖F × Ḟ‖/‖F‖²) at each end, from the primitive's own
-    evaluation (not the pre-verdict's formulas)."""
-    t = prim.duration
-    f = force(prim, t, limits.mass, limits.damping, limits.force_offset)
-    fd = force_rate(prim, t, limits.mass, limits.damping)
-    fn = np.linalg.norm(f, axis=1)
-    return np.linalg.norm(fd, axis=1) / fn, np.linalg.norm(np.cross(f, fd), axis=1) / fn**2
+    """(bound ‖Ḟ‖/‖F‖, roll-free ‖F × Ḟ‖/‖F‖²) of each candidate, the larger of its two
+    ends (t = 0, t = T), from the primitive's own evaluation (not the pre-verdict's
+    formulas)."""
+    rates = []
+    for t in (np.zeros(len(prim)), prim.duration):
+        f = force(prim, t, limits.mass, limits.damping, limits.force_offset)
+        fd = force_rate(prim, t, limits.mass, limits.damping)
+        fn = np.linalg.norm(f, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rates.append(
+                (np.linalg.norm(fd, axis=1) / fn, np.linalg.norm(np.cross(f, fd), axis=1) / fn**2)
+            )
+    (b0, r0), (b1, r1) = rates
+    return np.fmax(b0, b1), np.fmax(r0, r1)
 
 
 @pytest.mark.parametrize("rate_check", RATE_CHECKS)
@@ -78,7 +85,7 @@ def test_compiled_end_rates_are_the_reference_s_on_large_random_batches(rate_che
 def test_a_rejected_candidate_is_never_proven_by_the_checks(rate_check):
     """On realistic candidates: every one the pre-verdict rejects is infeasible or
     indeterminable by the full check (so leaving it out changes no choice), and its rate at
-    the end truly exceeds ω by the rate check's measure."""
+    an end truly exceeds ω by the rate check's measure."""
     limits = dataclasses.replace(LIMITS, rate_check=rate_check)
     prim = generate(**realistic_candidates(np.random.default_rng(7), 6_000, limits))
     ok = end_rate_ok(prim, limits)
@@ -91,6 +98,29 @@ def test_a_rejected_candidate_is_never_proven_by_the_checks(rate_check):
     assert np.all(rate > limits.omega_max)
 
 
+@pytest.mark.parametrize("rate_check", RATE_CHECKS)
+def test_a_candidate_starting_too_fast_is_rejected_though_its_end_is_within(rate_check):
+    """The start, t = 0, is an end too: a candidate whose initial jerk turns the thrust axis
+    faster than ω is rejected however calm its end, and the check agrees it is unprovable."""
+    limits = dataclasses.replace(LIMITS, rate_check=rate_check)
+    prim = generate(**realistic_candidates(np.random.default_rng(4), 20_000, limits))
+    ok = end_rate_ok(prim, limits)
+    rates = {}
+    for name, t in (("start", np.zeros(len(prim))), ("end", prim.duration)):
+        f = force(prim, t, limits.mass, limits.damping, limits.force_offset)
+        fd = force_rate(prim, t, limits.mass, limits.damping)
+        fn = np.linalg.norm(f, axis=1)
+        exact = np.linalg.norm(np.cross(f, fd), axis=1) / fn**2
+        rates[name] = np.linalg.norm(fd, axis=1) / fn if rate_check == "bound" else exact
+    w = limits.omega_max
+    only_start = (rates["start"] > w * (1 + 1e-6)) & (rates["end"] < w * (1 - 1e-6))
+    assert only_start.sum() > 50
+    assert not np.any(ok[only_start])
+    codes, _, _ = fused.check_primitive(prim.take(only_start), Environment(), limits,
+                                        obstacles=False)  # fmt: skip
+    assert not np.any(codes == Outcome.FEASIBLE)
+
+
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     data=st.integers(1, 6).flatmap(_paths),
@@ -98,9 +128,9 @@ def test_a_rejected_candidate_is_never_proven_by_the_checks(rate_check):
     rate_check=st.sampled_from(RATE_CHECKS),
 )
 def test_the_pre_verdict_holds_against_the_primitive_s_own_end_rate(data, omega, rate_check):
-    """Soundness under any start and end state: rejected ⇒ the end rate exceeds ω (the check
-    would find the violation at its last node); accepted ⇒ not above ω beyond the slack; and
-    no rejected candidate is proven feasible by the check."""
+    """Soundness under any start and end state: rejected ⇒ the rate at an end exceeds ω (the
+    check would find the violation at its first or last node); accepted ⇒ neither end above
+    ω beyond the slack; and no rejected candidate is proven feasible by the check."""
     p0, v0, a0, pf, vf, T = data
     prim = generate(p0, v0, a0, pf, vf, np.full_like(pf, np.nan), T)
     limits = FeasibilityConfig(omega_max=omega, rate_check=rate_check).resolve(HIPPO3)
