@@ -30,7 +30,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
-import gc
 import logging
 import time
 from collections.abc import Callable
@@ -49,6 +48,7 @@ from companion.mission import MissionPhase, RingCatchingMission, VehicleSnapshot
 from companion.model.px4_attitude import AttitudeGains
 from companion.params import ConfigError
 from companion.planning.planner import Planner
+from companion.runtime.collector import StepCollector
 from companion.runtime.config import CompanionConfig
 from companion.runtime.detections import DetectionListener, PlacingSink, estimator_sink
 from companion.runtime.instance_lock import InstanceLock, InstanceLocked
@@ -96,6 +96,8 @@ class ServiceSummary:
     warm_up: dict[str, float] | None = None
     """Seconds the warm-up before arming took (``kernel_seconds``: compiling or loading the
     planner's kernels)."""
+    collect_longest: float = 0.0
+    """The longest garbage collection between two control steps [s]."""
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict for JSON output."""
@@ -113,6 +115,7 @@ class ServiceSummary:
             "plan_time_median_ms": float(np.median(times) * 1e3) if times.size else None,
             "plan_time_p99_ms": float(np.percentile(times, 99) * 1e3) if times.size else None,
             "plan_time_max_ms": float(times.max() * 1e3) if times.size else None,
+            "collect_time_max_ms": self.collect_longest * 1e3,
             "detections": self.detection_counts,
             "estimator": self.estimator_counts,
             "preflight": self.preflight,
@@ -314,6 +317,7 @@ async def _run(
         run_directory=str(run_log.directory),
     )
     armed = {"by_us": False}
+    collector = StepCollector()
     keepalive = _spawn_keepalive(notifier)
     try:
         notifier.status("starting: detection input")
@@ -332,10 +336,6 @@ async def _run(
         # off the loop, which keeps serving telemetry meanwhile
         summary.warm_up = await asyncio.to_thread(warm_up, config)
         run_log.event("warmed_up", **summary.warm_up)
-        # everything allocated so far lives for the run: out of the collector's way, so that
-        # a full collection in the control loop stays short (one took ~50 ms otherwise)
-        gc.collect()
-        gc.freeze()
         await link.wait_for_estimate(fresh=True)
         if config.service.arm:
             if config.service.arm_when == "ring_confirmed" and not await _wait_for_ring(
@@ -356,9 +356,13 @@ async def _run(
         log.info("offboard started: mission running at %g Hz", config.mission.rate)
         if keepalive is not None:  # from now on only the control steps ping systemd
             keepalive.cancel()
+        # what is alive now lives for the run: frozen out of the collector's way, and the
+        # collections moved between the steps (collector.StepCollector)
+        collector.start()
         await _control_loop(
-            config, mission, link, run_log, stop, clock, summary, notifier, armed, detections
-        )
+            config, mission, link, run_log, stop, clock, summary, notifier, armed, detections,
+            collector,
+        )  # fmt: skip
     except WatchdogTripped as exc:
         summary.reason = f"watchdog: {exc}"
         log.error("watchdog: %s", exc)
@@ -371,7 +375,8 @@ async def _run(
         run_log.event("error", message=repr(exc))
         raise
     finally:
-        gc.unfreeze()  # the run's objects may be collected again
+        collector.stop()  # automatic collections again, the frozen objects collectable
+        summary.collect_longest = collector.longest
         if keepalive is not None:
             keepalive.cancel()
         summary.phase = mission.phase.name  # where it was, also when interrupted
@@ -542,6 +547,7 @@ async def _control_loop(
     notifier: SystemdNotifier,
     armed: dict[str, bool],
     detections: StepDeferredSink,
+    collector: StepCollector,
 ) -> None:
     loop = asyncio.get_running_loop()
     period = 1.0 / config.mission.rate
@@ -577,6 +583,7 @@ async def _control_loop(
                 detections.busy = False
                 detections.flush()
             await link.send(result.command)
+            collector.after_step()  # the setpoint is out: this step's garbage collection
             if watchdog is not None:
                 watchdog.kick()
             notifier.watchdog()

@@ -40,6 +40,7 @@ from companion.estimation.detection_format import RingDetection
 from companion.mission import MissionPhase, RingCatchingMission, VehicleSnapshot
 from companion.model.vehicle import VehicleParams
 from companion.planning.goal_sampler import RingGeometry
+from companion.runtime.collector import StepCollector
 from companion.runtime.config import CompanionConfig
 from companion.runtime.service import build_mission
 from sitl.sensors.camera import CameraParams, SimulatedCamera
@@ -125,6 +126,9 @@ class LockstepResult:
     plan_times: list[float] = field(default_factory=list)
     """Wall time of every planning step [s] (on the planner's clock: with a
     :class:`ScaledClock`, the slower computer's time)."""
+    collect_times: list[float] = field(default_factory=list)
+    """Wall time of the garbage collection after every control step [s]
+    (:class:`companion.runtime.collector.StepCollector`, as in the service)."""
     budget_exhausted: int = 0
     """Planning steps the planning budget ended before their search did (never without a
     ``planner_clock``: the budget is off)."""
@@ -257,6 +261,8 @@ def run_closed_loop(
     )
     period = 1.0 / cfg.mission.rate
     coast_until: float | None = None
+    collector = StepCollector()  # the service's collections: between the steps
+    collector.start()
     try:
         while sim.time < max_time:
             state = sim.state
@@ -269,6 +275,7 @@ def run_closed_loop(
             if detector is not None:
                 detector.update(sim.time)
             step = mission.step(sim.time, VehicleSnapshot.of(state))
+            result.collect_times.append(collector.after_step())
             if step.plan is not None:
                 result.plan_times.append(step.plan.calculation_duration)
                 result.budget_exhausted += step.plan.budget_exhausted
@@ -307,6 +314,7 @@ def run_closed_loop(
             if coast_until is not None and sim.time >= coast_until:
                 break
     finally:
+        collector.stop()
         cam.close()
     if detector is not None:
         result.frames = dict(frames + detector.outcomes)

@@ -11,7 +11,9 @@ p50/p95/p99/max in ms, the candidates generated and checked a step, the two-segm
 candidates among them (p50/max/mean a step, the share of steps with any, the steps whose plan
 goes through a via) and each scenario's outcome (caught, contacts), which must not depend on
 the number of threads or the backend's speed; then the same figures over all scenarios
-together, and the machine (CPU model as ``lscpu`` names it). The planning budget is off (lock
+together, the garbage collection between the steps (p99, max: the automatic collections
+are moved there, :class:`companion.runtime.collector.StepCollector`, as in the service), and
+the machine (CPU model as ``lscpu`` names it). The planning budget is off (lock
 step is deterministic); ``--backend numpy`` measures the reference on the same runs,
 ``--rate-check`` another way of checking the body rate (default: the configuration's, the
 bound ‖Ḟ‖ ≤ ω‖F‖; ``exact``: the roll-free rate itself).
@@ -109,6 +111,7 @@ def measure(
 
     compile_s = warm_up()
     times: list[float] = []
+    collects: list[float] = []
     records: list[dict[str, Any]] = []
     per_scenario: dict[str, Any] = {}
     outcomes = {}
@@ -123,6 +126,7 @@ def measure(
             cfg = dataclasses.replace(cfg, feasibility=feasibility)
         result = run_closed_loop(scen, cfg, max_time=max_time)
         times += result.plan_times
+        collects += result.collect_times
         records += result.records
         outcomes[name] = {
             "caught": result.caught,
@@ -135,9 +139,13 @@ def measure(
             "outcome": result.verdict,
             **outcomes[name],
         }
+    collect = _percentiles(collects)
     return {
         "sampled_candidates": sampling.candidate_count,
         **step_figures(times, records),
+        # the garbage collection after each step, between the steps as in the service
+        "collect_p99_ms": collect["p99"],
+        "collect_max_ms": collect["max"],
         "warm_up_s": compile_s,
         "scenarios": per_scenario,
         "outcomes": outcomes,
@@ -227,5 +235,12 @@ def render_text(figures: dict[str, Any]) -> str:
         "",
         line(head),
         *(line(r) for r in rows),
+        "",
+        *(
+            f"garbage collection between the steps ({sizes['sampled_candidates']:,}): "
+            f"p99 {sizes['collect_p99_ms']:.2f} ms, max {sizes['collect_max_ms']:.2f} ms"
+            for sizes in (figures, figures.get("large"))
+            if sizes is not None and sizes.get("collect_p99_ms") is not None
+        ),
     ]
     return "\n".join(text)
