@@ -669,6 +669,83 @@ def _jump(i, mass, damp, consts, a0, v0, gamma, first_jerk):
     return mass * cross / f2 if f2 > 0.0 else math.inf
 
 
+@_kernel(contract=False)
+def grid_factors_into(centres, normals, vehicle, flip, disc, cap, unit, tips, directions):
+    """The per-horizon factors of :func:`companion.planning.goal_sampler.goal_grid` — the
+    unit ring normals (K, 3) (turned towards the vehicle at ``vehicle`` (3,) if ``flip``), the
+    tip points (K, D, 3) from the scaled disc pattern (D, 2) and the approach directions
+    (K, R, 3) from the cap pattern (R, 3) in the basis of ``orthonormal_basis`` — into
+    ``unit``, ``tips`` and ``directions``: numpy's numbers in numpy's order of operations
+    (norms summed left to right, as numpy's reduction over three components does; tested)."""
+    for k in range(centres.shape[0]):
+        m0 = normals[k, 0]
+        m1 = normals[k, 1]
+        m2 = normals[k, 2]
+        norm = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        n0 = m0 / norm
+        n1 = m1 / norm
+        n2 = m2 / norm
+        if flip:
+            t0 = centres[k, 0] - vehicle[0]
+            t1 = centres[k, 1] - vehicle[1]
+            t2 = centres[k, 2] - vehicle[2]
+            if t0 * n0 + t1 * n1 + t2 * n2 < 0.0:
+                n0 = -n0
+                n1 = -n1
+                n2 = -n2
+        unit[k, 0] = n0
+        unit[k, 1] = n1
+        unit[k, 2] = n2
+        # the world axis least aligned with n (the first of equals, as argmin), one-hot
+        h0, h1, h2 = 1.0, 0.0, 0.0
+        if abs(n1) < abs(n0) and abs(n1) <= abs(n2):
+            h0, h1, h2 = 0.0, 1.0, 0.0
+        elif abs(n2) < abs(n0) and abs(n2) < abs(n1):
+            h0, h1, h2 = 0.0, 0.0, 1.0
+        c0 = n1 * h2 - n2 * h1
+        c1 = n2 * h0 - n0 * h2
+        c2 = n0 * h1 - n1 * h0
+        length = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        e0 = c0 / length
+        e1 = c1 / length
+        e2 = c2 / length
+        f0 = n1 * e2 - n2 * e1
+        f1 = n2 * e0 - n0 * e2
+        f2 = n0 * e1 - n1 * e0
+        for d in range(disc.shape[0]):
+            a = disc[d, 0]
+            b = disc[d, 1]
+            tips[k, d, 0] = centres[k, 0] + a * e0 + b * f0
+            tips[k, d, 1] = centres[k, 1] + a * e1 + b * f1
+            tips[k, d, 2] = centres[k, 2] + a * e2 + b * f2
+        for r in range(cap.shape[0]):
+            a = cap[r, 0]
+            b = cap[r, 1]
+            c = cap[r, 2]
+            directions[k, r, 0] = a * e0 + b * f0 + c * n0
+            directions[k, r, 1] = a * e1 + b * f1 + c * n1
+            directions[k, r, 2] = a * e2 + b * f2 + c * n2
+
+
+def grid_factors(
+    centres: FloatArray,
+    normals: FloatArray,
+    vehicle_position: FloatArray,
+    flip: bool,
+    disc: FloatArray,
+    cap: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`companion.planning.goal_sampler.grid_factors` by :func:`grid_factors_into`."""
+    k, d, r = centres.shape[0], disc.shape[0], cap.shape[0]
+    unit, tips, dirs = np.empty((k, 3)), np.empty((k, d, 3)), np.empty((k, r, 3))
+    grid_factors_into(
+        np.ascontiguousarray(centres), np.ascontiguousarray(normals),
+        np.ascontiguousarray(vehicle_position), bool(flip), np.ascontiguousarray(disc),
+        np.ascontiguousarray(cap), unit, tips, dirs,
+    )  # fmt: skip
+    return unit, tips, dirs
+
+
 # ---------------------------------------------------------------------------------------------
 # Scratch layout
 # ---------------------------------------------------------------------------------------------

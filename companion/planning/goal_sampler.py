@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -321,6 +322,44 @@ class GoalGrid:
         )
 
 
+GridFactors = Callable[
+    [FloatArray, FloatArray, FloatArray, bool, FloatArray, FloatArray],
+    tuple[FloatArray, FloatArray, FloatArray],
+]
+"""(centres, normals, vehicle position, flip, disc, cap) → (unit normals, tips, directions)."""
+
+
+def grid_factors(
+    centres: FloatArray,
+    normals: FloatArray,
+    vehicle_position: FloatArray,
+    flip: bool,
+    disc: FloatArray,
+    cap: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The per-horizon factors of :func:`goal_grid`: the ring normals (K, 3) made unit and,
+    if ``flip``, turned towards the vehicle (approach from its side); the tip points (K, D, 3)
+    ``centre + disc · (e1, e2)`` and the approach directions (K, R, 3) ``cap · (e1, e2, n)`` in
+    the basis of :func:`orthonormal_basis` (world NED; C-contiguous)."""
+    normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    if flip:
+        to_ring = centres - vehicle_position.reshape(1, 3)
+        away = np.einsum("ki,ki->k", to_ring, normals) < 0.0
+        normals = np.where(away[:, None], -normals, normals)
+    e1, e2 = orthonormal_basis(normals)  # (K, 3) each
+    tips = (
+        centres[:, None, :]
+        + disc[None, :, 0:1] * e1[:, None, :]
+        + disc[None, :, 1:2] * e2[:, None, :]
+    )
+    dirs = (
+        cap[None, :, 0:1] * e1[:, None, :]
+        + cap[None, :, 1:2] * e2[:, None, :]
+        + cap[None, :, 2:3] * normals[:, None, :]
+    )
+    return normals, np.ascontiguousarray(tips), np.ascontiguousarray(dirs)
+
+
 def goal_grid(
     ring_positions: FloatArray,
     ring_normals: FloatArray,
@@ -331,8 +370,11 @@ def goal_grid(
     vehicle: VehicleParams,
     rotation: float = 0.0,
     ring_velocities: FloatArray | None = None,
+    factors: GridFactors | None = None,
 ) -> GoalGrid:
-    """The factors of the candidate grid (arguments as :func:`sample_goals`)."""
+    """The factors of the candidate grid (arguments as :func:`sample_goals`); ``factors``
+    computes the per-horizon ones (default :func:`grid_factors`; the compiled planner passes
+    :func:`companion.planning.fused.grid_factors`, the same numbers)."""
     centres = np.asarray(ring_positions, dtype=np.float64).reshape(-1, 3)
     normals = np.asarray(ring_normals, dtype=np.float64).reshape(-1, 3)
     T = np.asarray(horizons, dtype=np.float64).reshape(-1)
@@ -346,13 +388,6 @@ def goal_grid(
             raise ValueError(f"{name} must be finite")
     if np.any(T <= 0):
         raise ValueError("horizons must be > 0")
-    normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-    if params.approach_from_vehicle_side:
-        to_ring = centres - np.asarray(vehicle_position, dtype=np.float64).reshape(1, 3)
-        flip = np.einsum("ki,ki->k", to_ring, normals) < 0.0
-        normals = np.where(flip[:, None], -normals, normals)
-    e1, e2 = orthonormal_basis(normals)  # (K, 3) each
-
     disc_radius = max(0.0, ring.inner_radius - vehicle.hull_radius - params.catch_margin)
     disc = disc_pattern(params.disc_count, rotation) * disc_radius  # (D, 2)
     cap = cap_pattern(params.direction_count, params.cap_angle, rotation)  # (R, 3)
@@ -360,18 +395,10 @@ def goal_grid(
     thrusts = (
         np.full(1, np.nan) if params.free_end_acceleration else np.asarray(params.end_thrusts)
     )  # (F,)
-
-    # (K, D, 3) tip points and (K, R, 3) directions in world NED
-    tips = (
-        centres[:, None, :]
-        + disc[None, :, 0:1] * e1[:, None, :]
-        + disc[None, :, 1:2] * e2[:, None, :]
-    )
-    dirs = (
-        cap[None, :, 0:1] * e1[:, None, :]
-        + cap[None, :, 1:2] * e2[:, None, :]
-        + cap[None, :, 2:3] * normals[:, None, :]
-    )
+    _, tips, dirs = (factors or grid_factors)(
+        centres, normals, np.asarray(vehicle_position, dtype=np.float64).reshape(3),
+        params.approach_from_vehicle_side, disc, cap,
+    )  # fmt: skip
     ring_v = (
         np.zeros((T.shape[0], 3))
         if ring_velocities is None
@@ -379,8 +406,8 @@ def goal_grid(
     )
     return GoalGrid(
         horizons=T,
-        tips=np.ascontiguousarray(tips),
-        directions=np.ascontiguousarray(dirs),
+        tips=tips,
+        directions=dirs,
         speeds=speeds,
         thrusts=np.asarray(thrusts, dtype=np.float64),
         ring_velocities=ring_v,

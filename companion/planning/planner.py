@@ -469,6 +469,7 @@ class Planner:
                 self.vehicle,
                 rotation,
                 None if ring_velocities is None else ring_velocities[rows],
+                fused.grid_factors if self.params.backend == "fused" else None,
             )
 
         extras = extra_goals if extra_goals is not None and len(extra_goals) else None

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.model.vehicle import HIPPO3
 from companion.params import ConfigError
@@ -132,3 +134,30 @@ def test_inputs_are_validated():
         GoalSamplingParams(cap_angle=2.0)
     with pytest.raises(ConfigError, match=r"ring\.outer_radius"):
         RingGeometry(inner_radius=0.2, outer_radius=0.1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), flip=st.booleans(), axis_aligned=st.booleans())
+def test_the_compiled_grid_factors_are_numpy_s_bit_for_bit(seed, flip, axis_aligned):
+    """The compiled planner's per-horizon factors (fused.grid_factors) against goal_grid's
+    numpy ones, on random rings — normals of any length and direction, some exactly along an
+    axis or with equal components (the basis helper's ties)."""
+    from companion.planning import fused
+    from companion.planning.goal_sampler import grid_factors
+
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(1, 20))
+    centres = rng.uniform([0.0, 0.0, 0.0], [2.0, 4.0, 1.5], (k, 3))
+    normals = rng.normal(size=(k, 3)) * rng.uniform(0.1, 5.0, (k, 1))
+    if axis_aligned:
+        normals[::2] = np.eye(3)[rng.integers(0, 3, normals[::2].shape[0])] * rng.choice([-1, 1])
+        normals[1::3] = np.array([1.0, -1.0, 1.0]) / math.sqrt(3.0)
+    vehicle = rng.uniform([0.0, 0.0, 0.0], [2.0, 4.0, 1.5])
+    disc = disc_pattern(int(rng.integers(1, 30)), float(rng.uniform(0, 6))) * 0.07
+    cap = cap_pattern(int(rng.integers(1, 30)), 0.4, float(rng.uniform(0, 6)))
+    ref = grid_factors(centres, normals, vehicle, flip, disc, cap)
+    got = fused.grid_factors(centres, normals, vehicle, flip, disc, cap)
+    for a, b in zip(got, ref, strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(np.signbit(a), np.signbit(b))  # zeros' signs too
