@@ -728,13 +728,9 @@ def grid_factors_into(centres, normals, vehicle, flip, disc, cap, unit, tips, di
 
 
 def grid_factors(
-    centres: FloatArray,
-    normals: FloatArray,
-    vehicle_position: FloatArray,
-    flip: bool,
-    disc: FloatArray,
-    cap: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+    centres: FloatArray, normals: FloatArray, vehicle_position: FloatArray, flip: bool,
+    disc: FloatArray, cap: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:  # fmt: skip
     """:func:`companion.planning.goal_sampler.grid_factors` by :func:`grid_factors_into`."""
     k, d, r = centres.shape[0], disc.shape[0], cap.shape[0]
     unit, tips, dirs = np.empty((k, 3)), np.empty((k, d, 3)), np.empty((k, r, 3))

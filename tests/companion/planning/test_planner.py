@@ -17,11 +17,13 @@ from companion.planning import planner as planner_module
 from companion.planning.feasibility import (
     PRE_VERDICTS,
     FeasibilityLimits,
+    Outcome,
+    check_inputs,
     force,
     force_rate,
     tip_position,
 )
-from companion.planning.goal_sampler import GoalSamplingParams, GoalSet, RingGeometry
+from companion.planning.goal_sampler import GoalSamplingParams, GoalSet, RingGeometry, sample_goals
 from companion.planning.planner import Planner, PlannerParams, PlanStatus, StartState
 from companion.planning.primitive import generate
 from companion.tools.bench.planner import benchmark_obstacles
@@ -145,12 +147,22 @@ def test_ring_against_the_wall_gives_no_feasible_plan():
 
 
 def test_starting_without_thrust_is_infeasible_at_t0():
-    """Neutrally buoyant at rest with no thrust: F(0) = 0 < f_min, the attitude is undefined."""
+    """Neutrally buoyant at rest with no thrust: F(0) = 0 < f_min, the attitude is undefined.
+    Every candidate turns the thrust axis from nothing, ‖Ḟ(0)‖ > ω‖F(0)‖ = 0: the end-rate
+    pre-verdict at t = 0 rejects them all before the checks; checked, each is infeasible."""
     planner = Planner(HIPPO3, LIMITS)
     positions, normals, T = ring_prediction()
-    plan = planner.plan(at_rest(thrust=0.0), positions, normals, T)
+    start = at_rest(thrust=0.0)
+    plan = planner.plan(start, positions, normals, T)
     assert plan.status is PlanStatus.NO_FEASIBLE
-    assert plan.counts["INFEASIBLE_THRUST_LOW"] > 0
+    assert plan.counts["INFEASIBLE_END_RATE"] == plan.candidates
+    goals = sample_goals(positions, normals, T, start.position, planner.sampling, planner.ring,
+                         planner.vehicle)  # fmt: skip
+    prim = generate(start.position, start.velocity, start.acceleration, goals.position,
+                    goals.velocity, goals.acceleration, goals.duration)  # fmt: skip
+    result = check_inputs(prim, planner.fresh_limits)
+    assert np.all(result.outcome >= Outcome.INFEASIBLE_RATES)  # every one proven infeasible
+    assert np.any(result.outcome == Outcome.INFEASIBLE_THRUST_LOW)
 
 
 def test_bad_start_state_is_a_clear_error():
