@@ -184,6 +184,13 @@ def disc_pattern(count: int, rotation: float = 0.0) -> FloatArray:
     return _frozen(np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1))
 
 
+@functools.lru_cache(maxsize=8)
+def _approach_angles(count: int, cap_angle: float, rotation: float) -> FloatArray:
+    """The angle [rad] of each :func:`cap_pattern` direction to the axis (read-only)."""
+    cap = cap_pattern(count, cap_angle, rotation)
+    return _frozen(np.arccos(np.clip(cap[:, 2], -1.0, 1.0)))
+
+
 def _frozen(a: FloatArray) -> FloatArray:
     a.setflags(write=False)
     return a
@@ -384,9 +391,9 @@ def goal_grid(
             f"{T.shape} must describe the same K horizons"
         )
     for name, arr in (("ring_positions", centres), ("ring_normals", normals), ("horizons", T)):
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise ValueError(f"{name} must be finite")
-    if np.any(T <= 0):
+    if (T <= 0).any():
         raise ValueError("horizons must be > 0")
     disc_radius = max(0.0, ring.inner_radius - vehicle.hull_radius - params.catch_margin)
     disc = disc_pattern(params.disc_count, rotation) * disc_radius  # (D, 2)
@@ -411,7 +418,7 @@ def goal_grid(
         speeds=speeds,
         thrusts=np.asarray(thrusts, dtype=np.float64),
         ring_velocities=ring_v,
-        angles=np.arccos(np.clip(cap[:, 2], -1.0, 1.0)),
+        angles=_approach_angles(params.direction_count, params.cap_angle, rotation).copy(),
         tip_length=vehicle.tip_length,
         mass=vehicle.planning_mass,
         damping=vehicle.planning_damping,
