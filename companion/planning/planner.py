@@ -300,6 +300,7 @@ class Planner:
         self._codes: NDArray[np.int8] | None = None
         self._starts: FloatArray | None = None
         self._pool: ThreadPoolExecutor | None = None  # helper threads of large buckets
+        self._constants: tuple[tuple[float, ...], FloatArray] | None = None
         # threads the fused backend uses: params.threads, at most the usable CPUs
         self.threads = min(self.params.threads, usable_cpus())
         self._end_ok: NDArray[np.bool_] | None = None
@@ -569,20 +570,24 @@ class Planner:
         if extras is not None:
             horizon[~in_grid] = extras.duration[goal_rows[~in_grid] - sampled]
         goals = self._pair_goals(step, goal_rows) if build_goals else None
-        t1 = vias.time[via_rows]
+        # row gathers by np.take: the same rows, a third of fancy indexing's time
+        t1 = np.take(vias.time, via_rows)
         allowed = np.ones(via_rows.size, dtype=bool)
         if self._kept_side is not None:
             obstacle, side = self._kept_side
-            allowed = ~((vias.obstacle[via_rows] == obstacle) & (vias.side[via_rows] != side))
+            allowed = ~(
+                (np.take(vias.obstacle, via_rows) == obstacle)
+                & (np.take(vias.side, via_rows) != side)
+            )
         return DetourBatch(
             first=first,
             via=via_rows,
             goal_rows=goal_rows,
             in_grid=in_grid,
             goals=goals,
-            p0=np.ascontiguousarray(vias.position[via_rows]),
-            v0=np.ascontiguousarray(vias.velocity[via_rows]),
-            a0=np.ascontiguousarray(first.acceleration[via_rows]),
+            p0=np.take(vias.position, via_rows, axis=0),
+            v0=np.take(vias.velocity, via_rows, axis=0),
+            a0=np.take(first.acceleration, via_rows, axis=0),
             duration=horizon - t1,
             start_time=np.ascontiguousarray(t1),
             incumbent=incumbent,
@@ -1249,8 +1254,8 @@ class Planner:
                 np.ascontiguousarray(batch.goal_rows, dtype=np.int64), g.horizons, g.tips,
                 g.directions, g.speeds, g.thrusts, g.ring_velocities, g.angles,
                 self._grid_constants(g), batch.p0, batch.v0, batch.a0, batch.start_time,
-                np.ascontiguousarray(first.primitive.cost[batch.via]),
-                np.ascontiguousarray(first.jerk[batch.via]), self._normals, self._offsets,
+                np.take(first.primitive.cost, batch.via), np.take(first.jerk, batch.via, axis=0),
+                self._normals, self._offsets,
                 duration[lo:hi], alpha[lo:hi], beta[lo:hi], gamma[lo:hi], cost[lo:hi],
                 selection[lo:hi], safe[lo:hi], jump,
             )  # fmt: skip
@@ -1377,19 +1382,21 @@ class Planner:
         return best, False
 
     def _grid_constants(self, grid: GoalGrid) -> FloatArray:
-        """The scalars :func:`companion.planning.fused.sample_into` takes."""
-        return np.array(
-            [
-                grid.tip_length,
-                grid.mass,
-                grid.damping,
-                *grid.force_offset,
-                self.params.duration_weight,
-                self.params.angle_weight,
-                *self.stop_model.as_array(),
-            ],
-            dtype=np.float64,
-        )
+        """The scalars :func:`companion.planning.fused.sample_into` takes (kept while the
+        grid's vehicle constants are those of the last call; the kernels only read them)."""
+        key = (grid.tip_length, grid.mass, grid.damping, *grid.force_offset.tolist())
+        if self._constants is None or self._constants[0] != key:
+            values = np.array(
+                [
+                    *key,
+                    self.params.duration_weight,
+                    self.params.angle_weight,
+                    *self.stop_model.as_array(),
+                ],
+                dtype=np.float64,
+            )
+            self._constants = (key, values)
+        return self._constants[1]
 
     def _result(
         self,
