@@ -7,7 +7,10 @@ through a via beside it reach the ring — once with the default sampling (5,760
 step) and once with about 50,000 (three times the tip points and approach directions), and
 reports per scenario and per sampling size the wall time the planner took a step — all
 planner calls of the step together, as the service's control loop sees it — as
-p50/p95/p99/max in ms, the candidates generated and checked a step, the two-segment (detour)
+p50/p95/p99/max in ms (each scenario runs ``--repeat`` times, 3 by default: the lock step plans
+the same steps every time, so a step's fastest run is its own time, without what other
+processes or tenants of a shared machine took meanwhile; :func:`step_minimum`), the
+candidates generated and checked a step, the two-segment (detour)
 candidates among them (p50/max/mean a step, the share of steps with any, the steps whose plan
 goes through a via) and each scenario's outcome (caught, contacts), which must not depend on
 the number of threads or the backend's speed; then the same figures over all scenarios
@@ -42,6 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--max-time", type=float, default=20.0, help="simulated seconds per run")
     parser.add_argument("--no-large", action="store_true", help="skip the ~50,000-candidate runs")
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        help="runs of each scenario; a step's time is its fastest run (default 3, see above)",
+    )
     parser.add_argument(
         "--rate-check",
         choices=RATE_CHECKS,
@@ -96,15 +105,39 @@ def step_figures(plan_times: list[float], records: list[dict[str, Any]]) -> dict
     }
 
 
+def step_minimum(runs: list[Any]) -> list[float]:
+    """Each planning step's fastest time [s] over ``runs`` of the same lock-step mission.
+
+    The lock step is deterministic — every run plans the same steps to the same plans — so a
+    step's runs differ only by what else the machine did meanwhile (other processes, other
+    tenants of a shared machine); the fastest is the step's own time. Raises ValueError if
+    the runs did not plan the same steps."""
+    first = runs[0]
+    for other in runs[1:]:
+        same = (
+            len(other.plan_times) == len(first.plan_times)
+            and len(other.records) == len(first.records)
+            and all(
+                repr((a.get("plan") or {}).get("cost")) == repr((b.get("plan") or {}).get("cost"))
+                for a, b in zip(first.records, other.records, strict=True)
+            )
+        )
+        if not same:
+            raise ValueError("the repeated lock-step runs planned different steps")
+    return [float(t) for t in np.min([r.plan_times for r in runs], axis=0)]
+
+
 def measure(
     sampling: GoalSamplingParams,
     backend: str,
     scenarios: list[str],
     max_time: float,
     rate_check: str | None = None,
+    repeat: int = 1,
 ) -> dict[str, Any]:
-    """Lock-step runs of ``scenarios``: the figures over all of them (top level), per
-    scenario (``scenarios``: the figures and the outcome) and the outcomes alone."""
+    """Lock-step runs of ``scenarios``, each ``repeat`` times (a step's time is its fastest:
+    :func:`step_minimum`): the figures over all of them (top level), per scenario
+    (``scenarios``: the figures and the outcome) and the outcomes alone."""
     from companion.planning.fused import warm_up
     from sitl.simulation.lockstep import companion_config_for, run_closed_loop
     from sitl.simulation.scenario import load_scenario
@@ -124,9 +157,11 @@ def measure(
         if rate_check is not None:
             feasibility = dataclasses.replace(cfg.feasibility, rate_check=rate_check)
             cfg = dataclasses.replace(cfg, feasibility=feasibility)
-        result = run_closed_loop(scen, cfg, max_time=max_time)
-        times += result.plan_times
-        collects += result.collect_times
+        runs = [run_closed_loop(scen, cfg, max_time=max_time) for _ in range(max(repeat, 1))]
+        result = runs[0]
+        plan_times = step_minimum(runs)
+        times += plan_times
+        collects += [t for r in runs for t in r.collect_times]
         records += result.records
         outcomes[name] = {
             "caught": result.caught,
@@ -135,12 +170,13 @@ def measure(
             "steps": result.steps,
         }
         per_scenario[name] = {
-            **step_figures(result.plan_times, result.records),
+            **step_figures(plan_times, result.records),
             "outcome": result.verdict,
             **outcomes[name],
         }
     collect = _percentiles(collects)
     return {
+        "repeat": max(repeat, 1),
         "sampled_candidates": sampling.candidate_count,
         **step_figures(times, records),
         # the garbage collection after each step, between the steps as in the service
@@ -162,13 +198,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "backend": args.backend,
         "rate_check": rate_check or FeasibilityConfig().rate_check,
     }
+    if args.repeat < 1:
+        raise ValueError(f"--repeat must be >= 1, got {args.repeat}")
     before = reference_ms()
-    default = measure(base, args.backend, args.scenarios, args.max_time, rate_check)
+    default = measure(base, args.backend, args.scenarios, args.max_time, rate_check, args.repeat)
     figures.update(default)
     if not args.no_large:
         large = measure(
-            large_sampling(base), args.backend, args.scenarios, args.max_time, rate_check
-        )
+            large_sampling(base), args.backend, args.scenarios, args.max_time, rate_check,
+            args.repeat,
+        )  # fmt: skip
         figures["large"] = large
     figures.update(machine_info())
     # the machine's speed before and after the runs (timing.reference_ms): what makes runs on
@@ -229,7 +268,8 @@ def render_text(figures: dict[str, Any]) -> str:
         f"python {figures['python']}; kernels compiled or loaded in {warm}; machine "
         f"reference (argsort of 51,840 doubles) {ref['before']:.2f} ms before, "
         f"{ref['after']:.2f} ms after",
-        "plan time a step [ms], all planner calls of the step; candidates a step: generated",
+        f"plan time a step [ms], all planner calls of the step, the fastest of "
+        f"{figures['repeat']} runs; candidates a step: generated",
         "(cand.), checked (eval.), two-segment among them (2-seg p50/max/mean, the share of",
         "steps with any); via flown: steps whose plan goes through a via",
         "",

@@ -82,9 +82,10 @@ def test_realistic_candidates_start_inside_and_end_at_the_ring():
 
 def test_replan_benchmark_reports_plan_times_per_step_and_the_outcomes(capsys):
     argv = ["bench", "replan", "--scenarios", "static", "--max-time", "6", "--no-large"]
-    assert main([*argv, "--json"]) == 0
+    assert main([*argv, "--repeat", "1", "--json"]) == 0
     figures = json.loads(capsys.readouterr().out)
     assert figures["benchmark"] == "replan" and figures["backend"] == "fused"
+    assert figures["repeat"] == 1
     assert 0 < figures["plan_p50_ms"] <= figures["plan_p99_ms"] <= figures["plan_max_ms"]
     assert figures["planning_steps"] > 0
     # up to the default 5,760 (fewer horizons when the arrival is committed) + the committed goal
@@ -103,9 +104,9 @@ def test_replan_benchmark_reports_the_two_segment_candidates_per_scenario(capsys
     """The blocked scenario (a post on the straight line) needs two-segment candidates; the
     static one (no obstacle) has none. Per scenario and overall, in the JSON and the table."""
     argv = ["bench", "replan", "--scenarios", "blocked", "static", "--no-large"]
-    assert main([*argv, "--max-time", "8", "--json"]) == 0
+    assert main([*argv, "--max-time", "8", "--repeat", "2", "--json"]) == 0
     figures = json.loads(capsys.readouterr().out)
-    assert figures["sampled_candidates"] == 5760
+    assert figures["sampled_candidates"] == 5760 and figures["repeat"] == 2
     assert figures["cpu_model"] and figures["cpu_model"] == cpu_model()
     blocked, static = figures["scenarios"]["blocked"], figures["scenarios"]["static"]
     assert blocked["outcome"] == "caught" and blocked["contacts"] == 0
@@ -125,6 +126,22 @@ def test_replan_benchmark_reports_the_two_segment_candidates_per_scenario(capsys
     rows = {line.split()[1]: line.split() for line in text.splitlines() if line[:5] == "5,760"}
     assert set(rows) == {"blocked", "static", "all"}
     assert rows["blocked"][2] == "caught" and rows["static"][-2:] == ["0%", "0"]
+
+
+def test_a_step_s_time_is_its_fastest_run_of_the_same_steps():
+    from types import SimpleNamespace
+
+    from companion.tools.bench.replan import step_minimum
+
+    def run(times, costs):
+        records = [{"plan": {"cost": c}} if c is not None else {} for c in costs]
+        return SimpleNamespace(plan_times=times, records=records)
+
+    costs = [1.5, float("nan"), None, 2.0]  # a plan, no feasible plan, no planning step
+    runs = [run([3e-3, 2e-3, 5e-3], costs), run([1e-3, 4e-3, 6e-3], costs)]
+    assert step_minimum(runs) == [1e-3, 2e-3, 5e-3]
+    with pytest.raises(ValueError, match="planned different steps"):
+        step_minimum([runs[0], run([1e-3, 2e-3, 3e-3], [1.5, float("nan"), None, 2.5])])
 
 
 def test_the_bench_scenarios_include_the_blocked_one():
