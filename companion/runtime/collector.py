@@ -10,9 +10,10 @@ each counted into the step it fell in.
 collects at the point of a step where the setpoint is already out: the young generation
 after every step, the middle one every ``middle_every`` steps and the whole heap every
 ``full_every`` steps; what was alive when the run began (configuration, compiled kernels,
-warm-up) is frozen out of the collector's way once. Used by the service's control loop and
-by the lock-step simulation, so that the planning times measured in simulation are those the
-vehicle sees.
+warm-up) is frozen out of the collector's way once (:meth:`StepCollector.freeze`, before the
+run: after compiling the kernels that collection takes most of a second). Used by the
+service's control loop and by the lock-step simulation, so that the planning times measured in
+simulation are those the vehicle sees.
 """
 
 from __future__ import annotations
@@ -40,18 +41,28 @@ class StepCollector:
         self.longest = 0.0
         """The longest collection after a step [s]."""
         self._was_enabled: bool | None = None
+        self._frozen = False
 
     @property
     def active(self) -> bool:
         return self._was_enabled is not None
 
-    def start(self) -> None:
-        """Collect and freeze what is alive now, then turn the automatic collections off."""
-        if self.active:
+    def freeze(self) -> None:
+        """Collect the whole heap once and freeze what is alive: out of every later
+        collection's way. Slow after a kernel compilation (a heap of compiler objects: most
+        of a second), so the service calls it before arming, not in the control loop."""
+        if self._frozen:
             return
-        self._was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()
+        self._frozen = True
+
+    def start(self) -> None:
+        """:meth:`freeze` (unless done), then turn the automatic collections off."""
+        if self.active:
+            return
+        self.freeze()
+        self._was_enabled = gc.isenabled()
         gc.disable()
 
     def after_step(self) -> float:
@@ -73,9 +84,11 @@ class StepCollector:
 
     def stop(self) -> None:
         """Automatic collections as before :meth:`start`; the frozen objects collectable again."""
+        if self._frozen:
+            gc.unfreeze()
+            self._frozen = False
         if self._was_enabled is None:
             return
-        gc.unfreeze()
         if self._was_enabled:
             gc.enable()
         self._was_enabled = None

@@ -336,6 +336,9 @@ async def _run(
         # off the loop, which keeps serving telemetry meanwhile
         summary.warm_up = await asyncio.to_thread(warm_up, config)
         run_log.event("warmed_up", **summary.warm_up)
+        # everything allocated so far lives for the run: collected once and frozen out of the
+        # collector's way now (most of a second after a kernel compilation: before arming)
+        collector.freeze()
         await link.wait_for_estimate(fresh=True)
         if config.service.arm:
             if config.service.arm_when == "ring_confirmed" and not await _wait_for_ring(
@@ -356,8 +359,7 @@ async def _run(
         log.info("offboard started: mission running at %g Hz", config.mission.rate)
         if keepalive is not None:  # from now on only the control steps ping systemd
             keepalive.cancel()
-        # what is alive now lives for the run: frozen out of the collector's way, and the
-        # collections moved between the steps (collector.StepCollector)
+        # the automatic collections off: they run between the steps (collector.StepCollector)
         collector.start()
         await _control_loop(
             config, mission, link, run_log, stop, clock, summary, notifier, armed, detections,

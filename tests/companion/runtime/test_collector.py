@@ -72,3 +72,29 @@ def test_outside_a_run_it_does_nothing_and_rejects_negative_intervals():
     with disabled:
         disabled.after_step()
         assert disabled.steps == 1
+
+
+def test_the_freeze_before_the_run_is_not_repeated_by_the_start():
+    """The service freezes before arming (a full collection: slow after compiling) and starts
+    the collector at the control loop: that start collects nothing more."""
+    collected: list[int] = []
+
+    def watch(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            collected.append(info["generation"])
+
+    gc.callbacks.append(watch)
+    try:
+        collector = StepCollector()
+        collector.freeze()
+        assert collected == [2] and gc.get_freeze_count() > 0 and gc.isenabled()
+        collector.start()
+        assert collected == [2] and not gc.isenabled()
+        collector.stop()
+        assert gc.isenabled() and gc.get_freeze_count() == 0
+        frozen_only = StepCollector()
+        frozen_only.freeze()
+        frozen_only.stop()  # never started: unfrozen all the same
+        assert gc.get_freeze_count() == 0 and gc.isenabled()
+    finally:
+        gc.callbacks.remove(watch)
