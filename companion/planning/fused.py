@@ -291,7 +291,6 @@ def sample_into(
     d_w = consts[10]
     k_b = consts[11]
     f_b = consts[12]
-    H = normals.shape[0]
     free_acc = math.isnan(thrusts[0])  # all end thrusts are given, or none (free end acceleration)
     if not free_acc:
         _sample_fixed_into(
@@ -338,13 +337,7 @@ def sample_into(
                                 st1 = stop
                             else:
                                 st2 = stop
-                        ok = True
-                        for h in range(H):
-                            if not (
-                                normals[h, 0] * st0 + normals[h, 1] * st1 + normals[h, 2] * st2
-                                <= offsets[h]
-                            ):
-                                ok = False
+                        ok = _inside(st0, st1, st2, normals, offsets)
                         c = total * (inv3 * inv3)
                         cost[i] = c
                         duration[i] = t
@@ -504,7 +497,6 @@ def pairs_into(
     d_w = consts[10]
     k_b = consts[11]
     f_b = consts[12]
-    H = normals.shape[0]
     free_acc = math.isnan(thrusts[0])
     for i in range(goal.shape[0]):
         g = goal[i]
@@ -554,10 +546,7 @@ def pairs_into(
                 st1 = stop
             else:
                 st2 = stop
-        ok = True
-        for h in range(H):
-            if not (normals[h, 0] * st0 + normals[h, 1] * st1 + normals[h, 2] * st2 <= offsets[h]):
-                ok = False
+        ok = _inside(st0, st1, st2, normals, offsets)
         c = total * (inv3 * inv3)
         duration[i] = t
         cost[i] = c
@@ -594,12 +583,16 @@ def end_acc_jerk_into(p0, v0, a0, alpha, beta, gamma, duration, acceleration, je
 def _stop_ok(px, py, pz, vx, vy, vz, travel, normals, offsets):
     """Whether the stop point p + v · travel is inside every plane (the planner's stop
     check: :meth:`companion.planning.planner.Planner.inside_walls` of the stop point)."""
-    st0 = px + vx * travel
-    st1 = py + vy * travel
-    st2 = pz + vz * travel
+    return _inside(px + vx * travel, py + vy * travel, pz + vz * travel, normals, offsets)
+
+
+@_kernel(inline=True, contract=False)
+def _inside(x, y, z, normals, offsets):
+    """Whether the point (x, y, z) satisfies every plane ``normals · p ≤ offsets`` (the
+    products summed as :meth:`companion.planning.planner.Planner.inside_walls` sums them)."""
     ok = True
     for h in range(normals.shape[0]):
-        if not (normals[h, 0] * st0 + normals[h, 1] * st1 + normals[h, 2] * st2 <= offsets[h]):
+        if not (normals[h, 0] * x + normals[h, 1] * y + normals[h, 2] * z <= offsets[h]):
             ok = False
     return ok
 
