@@ -299,6 +299,7 @@ class Planner:
         self._goal_buffers = GoalBuffers()
         self._codes: NDArray[np.int8] | None = None
         self._starts: FloatArray | None = None
+        self._start_times: FloatArray = np.empty(0)
         self._pool: ThreadPoolExecutor | None = None  # helper threads of large buckets
         self._constants: tuple[tuple[float, ...], FloatArray] | None = None
         # threads the fused backend uses: params.threads, at most the usable CPUs
@@ -1020,12 +1021,15 @@ class Planner:
         assert self._witness is not None and self._clearance is not None
         return self._codes[:n], self._witness[:n], self._clearance[:n]
 
-    def _start_buffers(self, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(p0, v0, a0) (n, 3) views of arrays kept between steps: a start state per candidate
-        (the plan's start for direct candidates, the via for second segments)."""
+    def _start_buffers(self, n: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(p0, v0, a0) (n, 3) and start time (n,) views of arrays kept between steps: a start
+        state per candidate (the plan's start for direct candidates, the via for second
+        segments) and when it is reached [s]. Kept, because a fresh array of that size is a
+        fresh mapping whose pages fault in as they are written."""
         if self._starts is None or self._starts.shape[1] < n:
             self._starts = np.empty((3, max(n, 1024), 3))
-        return self._starts[0, :n], self._starts[1, :n], self._starts[2, :n]
+            self._start_times = np.empty(max(n, 1024))
+        return self._starts[0, :n], self._starts[1, :n], self._starts[2, :n], self._start_times[:n]
 
     def _scratch_for(self, obstacles: tuple[Any, ...]) -> tuple[NDArray[Any], ...]:
         k = obstacles[2].shape[0]
@@ -1090,11 +1094,14 @@ class Planner:
                                  gamma[n:total], duration[n:total], lim, 0, m,
                                  end_ok[n:total])  # fmt: skip
             end_ok[n:total] |= batch.incumbent
-            starts = self._start_buffers(total)
+            sp, sv, sa, start_time = self._start_buffers(total)
+            starts = (sp, sv, sa)
             for buffer, s0, s1 in zip(starts, (p0, v0, a0), (batch.p0, batch.v0, batch.a0)):
-                buffer[:n] = s0
+                for k in range(3):  # a column at a time: 4x faster than broadcasting s0
+                    buffer[:n, k] = s0[0, k]
                 buffer[n:] = s1
-            start_time = np.concatenate([np.zeros(n), batch.start_time])
+            start_time[:n] = 0.0
+            start_time[n:] = batch.start_time
             allowed = np.concatenate([np.ones(n, dtype=bool), batch.allowed])
         codes[safe & ~end_ok] = Outcome.INFEASIBLE_END_RATE
         safe &= end_ok
