@@ -13,9 +13,9 @@ setpoint (:data:`~companion.mission.phases.TRANSITIONS`, diagram in docs/design.
   later steps may only bring forward (slipping by at most ``deadline_slip`` a step and
   ``max_total_slip`` in all); the committed end state (moved with the ring's prediction) is
   offered again every step, so the choice stays continuous. Close in front of the ring
-  (``terminal_distance``, the nose inside the opening's radius from the axis: where the last
-  plan ended) the mission stops re-planning and steers the hull along the ring's axis at the
-  pass speed (terminal guidance, :meth:`_steer_through`).
+  (``terminal_distance``, the nose within ``terminal_radius`` of the axis, the opening's
+  radius: where the last plan ended) the mission stops re-planning and steers the nose into
+  the opening (terminal guidance, :meth:`_terminal_guidance`).
   **Without a feasible plan** (:meth:`_without_plan`) the last plan is flown on — closed loop —
   for at most ``max_hold_time``; then the vehicle brakes to rest and turns in place towards the
   ring with zero collective thrust: it never thrusts along a path no check has proven clear.
@@ -680,14 +680,12 @@ class RingCatchingMission:
         normal: FloatArray,
         ring_velocity: FloatArray,
     ) -> AttitudeThrustCommand:
-        """The last ``terminal_distance`` to the ring plane: zero-effort-miss and
-        zero-effort-velocity guidance of the nose. With t_go the time to the plane at the
-        current closing speed, r and w the nose's lateral offset and lateral velocity relative
-        to the ring, the lateral acceleration −6 r / t_go² − 4 w / t_go (the least-effort one
-        that brings both to zero at the plane; capped at ``terminal_acceleration``) aims the
-        nose at the centre *and* its velocity along the normal, which is what the approach
-        angle of the catch test measures; along the normal the speed relative to the ring is
-        held at the pass speed."""
+        """The last ``terminal_distance`` to the ring plane: zero-effort-miss guidance of the
+        nose. With t_go the time to the plane at the current closing speed and m the nose's
+        lateral miss at the plane if nothing changed (its lateral offset r from the ring's axis
+        plus its lateral velocity w relative to the ring times t_go), the lateral acceleration
+        −2 m / t_go² (capped at ``terminal_acceleration``) aims the nose at the centre; along
+        the normal the speed relative to the ring is held at the pass speed."""
         v_params = self.controller.vehicle
         x_body = to_rotation_matrix(q)[:, 0]
         tip = np.asarray(vehicle.position) + v_params.tip_length * x_body
