@@ -323,3 +323,47 @@ def test_terminal_guidance_never_starts_from_rest():
     t += DT
     result = mission.step(t, vehicle.snapshot())
     assert result.record.get("source") != "terminal"
+
+
+def test_terminal_guidance_steers_in_a_nose_that_comes_in_just_outside_the_opening():
+    """A nose heading for the ring plane a few centimetres outside the opening (the ring's
+    slow motion predicted as noise, a tracking error) is within the terminal zone: guidance
+    steers it in, rather than a re-plan that finds nothing this close and brakes in front of
+    the ring."""
+    params = MissionParams()
+    assert params.terminal_radius > 0.2  # wider than the opening (inner radius 0.2 m)
+    mission = make_mission()
+    vehicle = PointMass([1.0, 0.7, 0.7])
+    ring = np.array([1.0, 2.7, 0.7])
+    for k in range(round(20.0 / DT)):
+        t = k * DT
+        if k % 3 == 0:
+            see_ring(mission, t, ring, seq=k)
+        result = mission.step(t, vehicle.snapshot())
+        if result.record.get("source") == "terminal":
+            break
+        vehicle.apply(result.command, DT)
+    else:
+        pytest.fail("terminal guidance never engaged")
+    # the same instant, but the nose 0.5 m in front of the plane and off the axis by halfway
+    # between the opening's radius and the terminal radius, closing at 0.8 m/s along the axis
+    off = 0.5 * (0.2 + params.terminal_radius)
+    vehicle.q = from_axis_angle([0.0, 0.0, 1.0], np.pi / 2)
+    vehicle.p = ring + np.array([off, -0.5 - HIPPO3.tip_length, 0.0])
+    vehicle.v = np.array([0.0, 0.8, 0.0])
+    crossed = None
+    for j in range(1, 100):
+        t += DT
+        if (k + j) % 3 == 0:
+            see_ring(mission, t, ring, seq=k + j)
+        result = mission.step(t, vehicle.snapshot())
+        if j == 1:
+            assert result.record.get("source") == "terminal"
+        nose = vehicle.p + HIPPO3.tip_length * to_rotation_matrix(vehicle.q)[:, 0]
+        if crossed is None and nose[1] >= ring[1]:
+            crossed = math.hypot(nose[0] - ring[0], nose[2] - ring[2])
+        if result.phase.terminal:
+            break
+        vehicle.apply(result.command, DT)
+    assert crossed is not None and crossed < 0.2 - 0.02, crossed  # through the opening
+    assert "missed" not in mission.reason
