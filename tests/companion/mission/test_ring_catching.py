@@ -302,23 +302,27 @@ def test_a_post_behind_the_ring_keeps_the_hull_from_being_carried_through_into_i
     assert gap > 0.05
 
 
-def test_terminal_guidance_never_starts_from_rest():
-    """Close in front of the ring, where terminal guidance flew the nose in, a vehicle that
-    has come to rest (e.g. braked short of the ring) gets no terminal thrust: it plans, or
-    brakes and turns, like anywhere else."""
-    mission = make_mission()
-    vehicle = PointMass([1.0, 0.7, 0.7])
-    ring = np.array([1.0, 2.7, 0.7])
+def fly_until_terminal(mission, vehicle, ring):
+    """Fly towards the static ``ring`` (centre (3,)) until the first terminal-guidance step;
+    (that step's index, its time [s]); the vehicle as it was at that step."""
     for k in range(round(20.0 / DT)):
         t = k * DT
         if k % 3 == 0:
             see_ring(mission, t, ring, seq=k)
         result = mission.step(t, vehicle.snapshot())
         if result.record.get("source") == "terminal":
-            break
+            return k, t
         vehicle.apply(result.command, DT)
-    else:
-        pytest.fail("terminal guidance never engaged")
+    pytest.fail("terminal guidance never engaged")
+
+
+def test_terminal_guidance_never_starts_from_rest():
+    """Close in front of the ring, where terminal guidance flew the nose in, a vehicle that
+    has come to rest (e.g. braked short of the ring) gets no terminal thrust: it plans, or
+    brakes and turns, like anywhere else."""
+    mission = make_mission()
+    vehicle = PointMass([1.0, 0.7, 0.7])
+    _, t = fly_until_terminal(mission, vehicle, np.array([1.0, 2.7, 0.7]))
     vehicle.v = np.zeros(3)  # stopped dead where terminal guidance had begun
     t += DT
     result = mission.step(t, vehicle.snapshot())
@@ -335,16 +339,7 @@ def test_terminal_guidance_steers_in_a_nose_that_comes_in_just_outside_the_openi
     mission = make_mission()
     vehicle = PointMass([1.0, 0.7, 0.7])
     ring = np.array([1.0, 2.7, 0.7])
-    for k in range(round(20.0 / DT)):
-        t = k * DT
-        if k % 3 == 0:
-            see_ring(mission, t, ring, seq=k)
-        result = mission.step(t, vehicle.snapshot())
-        if result.record.get("source") == "terminal":
-            break
-        vehicle.apply(result.command, DT)
-    else:
-        pytest.fail("terminal guidance never engaged")
+    k, t = fly_until_terminal(mission, vehicle, ring)
     # the same instant, but the nose 0.5 m in front of the plane and off the axis by halfway
     # between the opening's radius and the terminal radius, closing at 0.8 m/s along the axis
     off = 0.5 * (0.2 + params.terminal_radius)
