@@ -114,22 +114,13 @@ class MissionParams:
     (``terminal_radius``), the mission stops re-planning and steers the hull along the ring's
     axis at the pass speed (terminal guidance), where the last plan ended."""
 
-    terminal_radius: float = 0.25
-    """… and the nose within this distance [m] of the ring's axis: the default ring's outer
-    radius, a little wider than its opening (0.2 m). A nose coming in a few centimetres outside
-    the opening (a ring's slow motion taken for noise, a tracking error) is steered in; with
-    the opening's radius it met a re-plan that found nothing this close to the ring and a
-    brake in front of it (the default scenario did so in lock step, and crept in afterwards at
-    an angle the catch test could not confirm). Only with the shorter ``terminal_freeze``:
-    alone, the wider zone cost the campaign's seed 2 two catches (nose 0.25–0.32 m off)."""
+    terminal_radius: float = 0.2
+    """… and the nose within this distance [m] of the ring's axis."""
     terminal_acceleration: float = 1.5
     """Largest lateral acceleration [m/s²] of the terminal guidance."""
-    terminal_freeze: float = 0.15
+    terminal_freeze: float = 0.3
     """No lateral correction in the last this long [s] before the ring plane (it would turn
-    the hull, and the nose's velocity with it, just as it crosses). Short: while it lasts the
-    thrust goes along the held hull, and a hull tilted by the correction before it (or still
-    turning from the plan's attitude) pushes the nose sideways all the while — with 0.3 s at
-    a pass speed of 1.3 m/s, the last 0.39 m of the 0.6 m terminal distance went so."""
+    the hull, and the nose's velocity with it, just as it crosses)."""
     terminal_tilt: float = math.radians(25.0)
     """Largest angle [rad] between the hull and the ring normal under terminal guidance: the
     hull points along the guidance force only within this cone around the normal (the

@@ -13,9 +13,9 @@ setpoint (:data:`~companion.mission.phases.TRANSITIONS`, diagram in docs/design.
   later steps may only bring forward (slipping by at most ``deadline_slip`` a step and
   ``max_total_slip`` in all); the committed end state (moved with the ring's prediction) is
   offered again every step, so the choice stays continuous. Close in front of the ring
-  (``terminal_distance``, the nose within ``terminal_radius`` of the axis, a little wider than
-  the opening: where the last plan ended) the mission stops re-planning and steers the nose
-  into the opening (terminal guidance, :meth:`_terminal_guidance`).
+  (``terminal_distance``, the nose within ``terminal_radius`` of the axis, the opening's
+  radius: where the last plan ended) the mission stops re-planning and steers the nose into
+  the opening (terminal guidance, :meth:`_terminal_guidance`).
   **Without a feasible plan** (:meth:`_without_plan`) the last plan is flown on — closed loop —
   for at most ``max_hold_time``; then the vehicle brakes to rest and turns in place towards the
   ring with zero collective thrust: it never thrusts along a path no check has proven clear.

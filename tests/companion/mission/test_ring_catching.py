@@ -302,63 +302,24 @@ def test_a_post_behind_the_ring_keeps_the_hull_from_being_carried_through_into_i
     assert gap > 0.05
 
 
-def fly_until_terminal(mission, vehicle, ring):
-    """Fly towards the static ``ring`` (centre (3,)) until the first terminal-guidance step;
-    (that step's index, its time [s]); the vehicle as it was at that step."""
-    for k in range(round(20.0 / DT)):
-        t = k * DT
-        if k % 3 == 0:
-            see_ring(mission, t, ring, seq=k)
-        result = mission.step(t, vehicle.snapshot())
-        if result.record.get("source") == "terminal":
-            return k, t
-        vehicle.apply(result.command, DT)
-    pytest.fail("terminal guidance never engaged")
-
-
 def test_terminal_guidance_never_starts_from_rest():
     """Close in front of the ring, where terminal guidance flew the nose in, a vehicle that
     has come to rest (e.g. braked short of the ring) gets no terminal thrust: it plans, or
     brakes and turns, like anywhere else."""
     mission = make_mission()
     vehicle = PointMass([1.0, 0.7, 0.7])
-    _, t = fly_until_terminal(mission, vehicle, np.array([1.0, 2.7, 0.7]))
+    ring = np.array([1.0, 2.7, 0.7])
+    for k in range(round(20.0 / DT)):
+        t = k * DT
+        if k % 3 == 0:
+            see_ring(mission, t, ring, seq=k)
+        result = mission.step(t, vehicle.snapshot())
+        if result.record.get("source") == "terminal":
+            break
+        vehicle.apply(result.command, DT)
+    else:
+        pytest.fail("terminal guidance never engaged")
     vehicle.v = np.zeros(3)  # stopped dead where terminal guidance had begun
     t += DT
     result = mission.step(t, vehicle.snapshot())
     assert result.record.get("source") != "terminal"
-
-
-def test_terminal_guidance_steers_in_a_nose_that_comes_in_just_outside_the_opening():
-    """A nose heading for the ring plane a few centimetres outside the opening (the ring's
-    slow motion predicted as noise, a tracking error) is within the terminal zone: guidance
-    steers it in, rather than a re-plan that finds nothing this close and brakes in front of
-    the ring."""
-    params = MissionParams()
-    assert params.terminal_radius > 0.2  # wider than the opening (inner radius 0.2 m)
-    mission = make_mission()
-    vehicle = PointMass([1.0, 0.7, 0.7])
-    ring = np.array([1.0, 2.7, 0.7])
-    k, t = fly_until_terminal(mission, vehicle, ring)
-    # the same instant, but the nose 0.5 m in front of the plane and off the axis by halfway
-    # between the opening's radius and the terminal radius, closing at 0.8 m/s along the axis
-    off = 0.5 * (0.2 + params.terminal_radius)
-    vehicle.q = from_axis_angle([0.0, 0.0, 1.0], np.pi / 2)
-    vehicle.p = ring + np.array([off, -0.5 - HIPPO3.tip_length, 0.0])
-    vehicle.v = np.array([0.0, 0.8, 0.0])
-    crossed = None
-    for j in range(1, 100):
-        t += DT
-        if (k + j) % 3 == 0:
-            see_ring(mission, t, ring, seq=k + j)
-        result = mission.step(t, vehicle.snapshot())
-        if j == 1:
-            assert result.record.get("source") == "terminal"
-        nose = vehicle.p + HIPPO3.tip_length * to_rotation_matrix(vehicle.q)[:, 0]
-        if crossed is None and nose[1] >= ring[1]:
-            crossed = math.hypot(nose[0] - ring[0], nose[2] - ring[2])
-        if result.phase.terminal:
-            break
-        vehicle.apply(result.command, DT)
-    assert crossed is not None and crossed < 0.2 - 0.02, crossed  # through the opening
-    assert "missed" not in mission.reason
