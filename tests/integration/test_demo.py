@@ -19,20 +19,20 @@ pytestmark = pytest.mark.integration
 
 def test_demo_catches_the_ring_and_the_simulator_confirms_it(tmp_path, capsys):
     # a real-time run on a shared 2-core machine misses now and then (1 of 18 local runs on
-    # 2026-12-17, as the lock-step campaign's ~5 %): a second run decides
+    # 2026-12-17): one that ends aborted (exit 3, the vehicle left safe) runs once more, as
+    # in test_two_terminals and test_wheel_install; any other failure fails at once
     for attempt in ("first", "second"):
         run_dir = tmp_path / attempt
         code = main(["demo", "--run-dir", str(run_dir), "--json"])
         output = capsys.readouterr().out
-        if code == 0:
+        if code != 3:
             break
     assert code == 0, output[-2000:]
-    tmp_path = run_dir
     summary = json.loads(output)  # stdout is exactly one JSON document
     assert summary["phase"] == "CAUGHT"
     assert summary["simulator"]["catches"] >= 1 and summary["simulator"]["contacts"] == 0
-    assert (tmp_path / "companion" / "steps.jsonl").stat().st_size > 0
-    assert "hippo sitl: stopped" in (tmp_path / "sitl.log").read_text()
+    assert (run_dir / "companion" / "steps.jsonl").stat().st_size > 0
+    assert "hippo sitl: stopped" in (run_dir / "sitl.log").read_text()
 
 
 def test_simulator_counts_come_from_the_last_status_line():
